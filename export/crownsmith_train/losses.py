@@ -1,0 +1,268 @@
+"""Training losses (pure functions; each checks its input shapes).
+
+All point sets are ``[B, N, 3]`` float tensors in the same frame (normally the model frame,
+0.1 units per mm). Conventions (``../shared/design/ANCHORS.md``, thesis ch. 6–7):
+
+* ``d(x, Y) = min_y |x − y|₂`` (Euclidean nearest-neighbour distance);
+* **CD-L1** ``= ½ (mean_x d(x, Y) + mean_y d(y, X))`` (the PoinTr / InfoCD convention);
+* **CD-L2** ``= mean_x d(x, Y)² + mean_y d(y, X)²``;
+* **InfoCD** exactly as its authors' code (``calc_cd_like_InfoV2``): with ``d = sqrt(max(d², 1e−9))``
+  per point ``ℓ = 0.5·d + λ·log(Σ_j exp(−0.5 d_j) + N·1e−7)`` (τ = 2), summed over points and
+  batch in both directions and halved — ≈ ``0.5·N·CD-L1`` for a single pair of N-point clouds.
+
+Batch reductions: every loss returns a scalar; "mean" means the mean over the batch.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .dpsr import dpsr
+
+__all__ = [
+    "pairwise_sq_dist",
+    "nn_sq_dist",
+    "chamfer_l1",
+    "chamfer_l2",
+    "infocd",
+    "margin_line_loss",
+    "dpsr_mse",
+    "antagonist_loss",
+    "soft_intersection_measures",
+    "intersection_loss",
+]
+
+
+def _check_cloud(x: torch.Tensor, name: str) -> None:
+    if x.dim() != 3 or x.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape [B, N, 3], got {tuple(x.shape)}")
+
+
+def _check_pair(x: torch.Tensor, y: torch.Tensor, xn: str = "x", yn: str = "y") -> None:
+    _check_cloud(x, xn)
+    _check_cloud(y, yn)
+    if x.shape[0] != y.shape[0]:
+        raise ValueError(f"{xn} and {yn} must share the batch size, got {x.shape[0]} and {y.shape[0]}")
+
+
+def pairwise_sq_dist(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Squared Euclidean distances ``[B, N, M]`` between ``x [B, N, 3]`` and ``y [B, M, 3]``.
+
+    Computed as an explicit difference (not the ``|x|² − 2x·y + |y|²`` expansion) so that tiny
+    distances keep their precision and the gradient matches a naive loop.
+    """
+    _check_pair(x, y)
+    diff = x.unsqueeze(2) - y.unsqueeze(1)  # [B, N, M, 3]
+    return (diff * diff).sum(-1)
+
+
+def nn_sq_dist(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest-neighbour squared distances both ways.
+
+    Returns ``(d_xy [B, N], d_yx [B, M])``: for each point of ``x`` the squared distance to the
+    nearest point of ``y`` and vice versa. Memory ``O(B·N·M)``.
+    """
+    d = pairwise_sq_dist(x, y)  # [B, N, M]
+    return d.min(dim=2).values, d.min(dim=1).values
+
+
+def chamfer_l1(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """CD-L1 ``½ (mean d(x, Y) + mean d(y, X))``, batch mean. ``x [B, N, 3]``, ``y [B, M, 3]``."""
+    dxy, dyx = nn_sq_dist(x, y)
+    dxy = torch.sqrt(dxy.clamp_min(1e-12))
+    dyx = torch.sqrt(dyx.clamp_min(1e-12))
+    return 0.5 * (dxy.mean(-1) + dyx.mean(-1)).mean()
+
+
+def chamfer_l2(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """CD-L2 ``mean d(x, Y)² + mean d(y, X)²``, batch mean. ``x [B, N, 3]``, ``y [B, M, 3]``."""
+    dxy, dyx = nn_sq_dist(x, y)
+    return (dxy.mean(-1) + dyx.mean(-1)).mean()
+
+
+def _info_term(d2: torch.Tensor, tau: float, lam: float) -> torch.Tensor:
+    """Per-point InfoCD term of one direction. ``d2 [B, N]`` squared NN distances → ``[B, N]``."""
+    d = torch.sqrt(d2.clamp_min(1e-9))  # [B, N]
+    e = torch.exp(-d / tau)  # [B, N]
+    denom = (e + 1e-7).sum(-1, keepdim=True)  # [B, 1]
+    # −log(e / denom^λ) = d/τ + λ·log(denom)
+    return d / tau + lam * torch.log(denom)
+
+
+def infocd(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    tau: float = 2.0,
+    lam: float = 1e-7,
+    reduction: str = "authors",
+) -> torch.Tensor:
+    """InfoCD contrastive Chamfer loss.
+
+    Args:
+        pred: ``[B, N, 3]``.
+        gt: ``[B, M, 3]``.
+        tau: temperature (the authors use 2, i.e. ``exp(−0.5 d)``).
+        lam: λ exponent of the normaliser (authors: 1e−7).
+        reduction: ``"authors"`` — sum over batch and points of both directions, halved (the
+            authors' code; ≈ ``0.5·N·CD-L1`` for B = 1, N = M); ``"mean"`` — the same divided by
+            ``B·(N + M)/2`` (≈ ``CD-L1 / τ``, independent of batch size and point count).
+
+    Returns:
+        scalar loss.
+    """
+    _check_pair(pred, gt, "pred", "gt")
+    d_pg, d_gp = nn_sq_dist(pred, gt)
+    total = 0.5 * (_info_term(d_pg, tau, lam).sum() + _info_term(d_gp, tau, lam).sum())
+    if reduction == "authors":
+        return total
+    if reduction == "mean":
+        b, n, m = pred.shape[0], pred.shape[1], gt.shape[1]
+        return total / (b * (n + m) / 2.0)
+    raise ValueError(f"reduction must be 'authors' or 'mean', got {reduction!r}")
+
+
+def margin_line_loss(pred: torch.Tensor, gt_margin: torch.Tensor, k: int = 300) -> torch.Tensor:
+    """Margin-line loss (thesis eq. 6.7): CD-L2 between the GT margin and the ``k`` predicted
+    points nearest to it.
+
+    Args:
+        pred: ``[B, N, 3]`` predicted crown points.
+        gt_margin: ``[B, M, 3]`` ground-truth margin line points.
+        k: number of predicted points kept (≈ 300; clipped to N).
+
+    Returns:
+        scalar, batch mean of ``mean_{x∈S1} min_{y∈S2} |x−y|² + mean_{y∈S2} min_{x∈S1} |y−x|²``.
+    """
+    _check_pair(pred, gt_margin, "pred", "gt_margin")
+    k = min(k, pred.shape[1])
+    d = pairwise_sq_dist(pred, gt_margin)  # [B, N, M]
+    to_margin = d.min(dim=2).values  # [B, N]
+    idx = torch.topk(to_margin, k, dim=1, largest=False).indices  # [B, k]
+    d_sel = torch.gather(d, 1, idx.unsqueeze(-1).expand(-1, -1, d.shape[2]))  # [B, k, M]
+    return (d_sel.min(dim=2).values.mean(-1) + d_sel.min(dim=1).values.mean(-1)).mean()
+
+
+def dpsr_mse(psi_pred: torch.Tensor, psi_gt: torch.Tensor, use_tanh: bool = True) -> torch.Tensor:
+    """MSE between indicator grids ``[B, r, r, r]`` (tanh applied to both, as the authors)."""
+    if psi_pred.dim() != 4 or psi_pred.shape != psi_gt.shape:
+        raise ValueError(
+            f"psi_pred and psi_gt must both be [B, r, r, r], got {tuple(psi_pred.shape)} and "
+            f"{tuple(psi_gt.shape)}"
+        )
+    if use_tanh:
+        psi_pred, psi_gt = torch.tanh(psi_pred), torch.tanh(psi_gt)
+    return ((psi_pred - psi_gt) ** 2).mean()
+
+
+def _cd_l1_per_case(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    dxy, dyx = nn_sq_dist(x, y)
+    return 0.5 * (torch.sqrt(dxy.clamp_min(1e-12)).mean(-1) + torch.sqrt(dyx.clamp_min(1e-12)).mean(-1))
+
+
+def antagonist_loss(pred: torch.Tensor, gt: torch.Tensor, antagonist: torch.Tensor) -> torch.Tensor:
+    """Antagonist interaction loss (thesis eq. 7.2): batch mean of
+    ``|CD_L1(pred, A) − CD_L1(gt, A)|``.
+
+    Args:
+        pred: ``[B, N, 3]``; gt: ``[B, M, 3]``; antagonist: ``[B, K, 3]`` (an FPS sample).
+    """
+    _check_pair(pred, antagonist, "pred", "antagonist")
+    _check_pair(gt, antagonist, "gt", "antagonist")
+    return (_cd_l1_per_case(pred, antagonist) - _cd_l1_per_case(gt, antagonist)).abs().mean()
+
+
+def _grid_nodes(res: int, device: torch.device) -> torch.Tensor:
+    ax = torch.arange(res, dtype=torch.float32, device=device) / res
+    gx, gy, gz = torch.meshgrid(ax, ax, ax, indexing="ij")
+    return torch.stack([gx, gy, gz], dim=-1).reshape(-1, 3)  # [r³, 3], node i at i/r
+
+
+def soft_intersection_measures(
+    psi_crown: torch.Tensor,
+    psi_context: torch.Tensor,
+    split_axis: torch.Tensor,
+    split_origin: torch.Tensor,
+    tau: float = 0.1,
+    temperature: float = 0.02,
+) -> torch.Tensor:
+    """Left/right interpenetration depth and area of two indicator fields (soft, differentiable).
+
+    The thesis (ch. 7, alg. 2) takes the grid nodes where both fields are ``≤ τ``, splits them into
+    left/right by the context's principal axis, and fits an oriented bounding box per side:
+    depth = smallest extent, area = product of the two larger. A hard mask has no gradient, so
+    here each node gets the weight ``w = σ((τ − ψ_c)/T)·σ((τ − ψ_x)/T)`` and the OBB extents
+    come from the weighted covariance of the node positions (extent = ``2·√3·√eigenvalue``, exact
+    for a uniformly filled box); as ``T → 0`` this tends to the hard version.
+
+    Args:
+        psi_crown, psi_context: ``[B, r, r, r]`` indicator grids in the same unit cube.
+        split_axis: ``[B, 3]`` unit vector (major principal axis of the context).
+        split_origin: ``[B, 3]`` split point in unit-cube coordinates (e.g. the crown centroid).
+        tau: solid threshold (thesis: 0.1).
+        temperature: softness ``T`` of the mask.
+
+    Returns:
+        ``[B, 4]``: ``(d_L, d_R, A_L, A_R)`` in unit-cube units (lengths, areas).
+    """
+    if psi_crown.dim() != 4 or psi_crown.shape != psi_context.shape:
+        raise ValueError(
+            f"psi_crown and psi_context must both be [B, r, r, r], got {tuple(psi_crown.shape)} and "
+            f"{tuple(psi_context.shape)}"
+        )
+    b, res = psi_crown.shape[0], psi_crown.shape[1]
+    if split_axis.shape != (b, 3) or split_origin.shape != (b, 3):
+        raise ValueError(f"split_axis and split_origin must be [{b}, 3]")
+    nodes = _grid_nodes(res, psi_crown.device)  # [r³, 3]
+    w = torch.sigmoid((tau - psi_crown.reshape(b, -1)) / temperature) * torch.sigmoid(
+        (tau - psi_context.reshape(b, -1)) / temperature
+    )  # [B, r³]
+    side = ((nodes.unsqueeze(0) - split_origin.unsqueeze(1)) * split_axis.unsqueeze(1)).sum(-1)  # [B, r³]
+    out = []
+    for sel in (side < 0, side >= 0):  # left, right
+        ws = w * sel.to(w.dtype)  # [B, r³]
+        mass = ws.sum(-1, keepdim=True) + 1e-6  # [B, 1]
+        mean = (ws.unsqueeze(-1) * nodes).sum(1) / mass  # [B, 3]
+        cen = nodes.unsqueeze(0) - mean.unsqueeze(1)  # [B, r³, 3]
+        cov = torch.einsum("bn,bni,bnj->bij", ws, cen, cen) / mass.unsqueeze(-1)  # [B, 3, 3]
+        cov = cov + 1e-9 * torch.eye(3, device=cov.device)
+        ev = torch.linalg.eigvalsh(cov).clamp_min(0.0)  # [B, 3] ascending
+        ext = 2.0 * (3.0**0.5) * torch.sqrt(ev + 1e-12)  # [B, 3]
+        present = (mass.squeeze(-1) > 1.0).to(ext.dtype)  # fewer than ~1 node: no intersection
+        out.append((ext[:, 0] * present, ext[:, 1] * ext[:, 2] * present))
+    (d_l, a_l), (d_r, a_r) = out
+    return torch.stack([d_l, d_r, a_l, a_r], dim=-1)
+
+
+def intersection_loss(
+    crown_points: torch.Tensor,
+    crown_normals: torch.Tensor,
+    psi_context: torch.Tensor,
+    split_axis: torch.Tensor,
+    split_origin: torch.Tensor,
+    gt_measures: torch.Tensor,
+    sigma: float = 2.0,
+    tau: float = 0.1,
+    alpha: float = 0.01,
+    temperature: float = 0.02,
+) -> torch.Tensor:
+    """Intersection loss (thesis eq. 7.3) with the soft measures of
+    :func:`soft_intersection_measures`:
+    ``MSE(d_L) + MSE(d_R) + α·(MSE(A_L) + MSE(A_R))``.
+
+    Args:
+        crown_points: ``[B, N, 3]`` predicted crown points in the unit cube of ``psi_context``.
+        crown_normals: ``[B, N, 3]`` their unit normals.
+        psi_context: ``[B, r, r, r]`` precomputed context (neighbour teeth) indicator field.
+        split_axis, split_origin: ``[B, 3]`` (see :func:`soft_intersection_measures`).
+        gt_measures: ``[B, 4]`` the same measures of the ground-truth crown.
+    """
+    _check_cloud(crown_points, "crown_points")
+    if crown_normals.shape != crown_points.shape:
+        raise ValueError("crown_normals must have the shape of crown_points")
+    if gt_measures.dim() != 2 or gt_measures.shape != (crown_points.shape[0], 4):
+        raise ValueError(f"gt_measures must be [B, 4], got {tuple(gt_measures.shape)}")
+    res = psi_context.shape[1]
+    psi_crown = dpsr(crown_points.clamp(0.0, 1.0 - 1e-6), crown_normals, res, sigma)
+    pred = soft_intersection_measures(psi_crown, psi_context, split_axis, split_origin, tau, temperature)
+    se = (pred - gt_measures) ** 2  # [B, 4]
+    return se[:, 0].mean() + se[:, 1].mean() + alpha * (se[:, 2].mean() + se[:, 3].mean())

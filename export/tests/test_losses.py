@@ -1,0 +1,166 @@
+"""Losses against naive loops (values and gradients) and the InfoCD identity."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from crownsmith_train import losses as L
+from crownsmith_train.dpsr import dpsr
+
+
+def cloud(b: int, n: int, seed: int, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(b, n, 3, generator=g, dtype=dtype)
+
+
+def naive_nn(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """[N,3],[M,3] → [N] Euclidean NN distance by a python loop."""
+    out = []
+    for i in range(x.shape[0]):
+        out.append(min(((x[i] - y[j]) ** 2).sum().sqrt() for j in range(y.shape[0])))
+    return torch.stack(out)
+
+
+def naive_cd_l1(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    return torch.stack([0.5 * (naive_nn(a, b).mean() + naive_nn(b, a).mean()) for a, b in zip(x, y)]).mean()
+
+
+def naive_cd_l2(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    return torch.stack([(naive_nn(a, b) ** 2).mean() + (naive_nn(b, a) ** 2).mean() for a, b in zip(x, y)]).mean()
+
+
+def naive_infocd(x: torch.Tensor, y: torch.Tensor, tau: float = 2.0, lam: float = 1e-7) -> torch.Tensor:
+    total = 0
+    for a, b in zip(x, y):
+        for d in (naive_nn(a, b), naive_nn(b, a)):
+            d = torch.sqrt(torch.clamp(d**2, min=1e-9))
+            e = torch.exp(-d / tau)
+            denom = torch.sum(e + 1e-7)
+            total = total + torch.sum(-torch.log(e / denom**lam))
+    return total / 2
+
+
+@pytest.mark.parametrize("fn,ref", [(L.chamfer_l1, naive_cd_l1), (L.chamfer_l2, naive_cd_l2), (L.infocd, naive_infocd)])
+def test_chamfer_family_values_and_gradients(fn, ref) -> None:  # type: ignore[no-untyped-def]
+    x = cloud(2, 9, 0).requires_grad_(True)
+    y = cloud(2, 7, 1).requires_grad_(True)
+    a = fn(x, y)
+    gx, gy = torch.autograd.grad(a, (x, y))
+    b = ref(x, y)
+    rx, ry = torch.autograd.grad(b, (x, y))
+    assert a.item() == pytest.approx(b.item(), rel=1e-10)
+    assert torch.allclose(gx, rx, atol=1e-10) and torch.allclose(gy, ry, atol=1e-10)
+
+
+def test_infocd_is_half_n_cd_l1_with_defaults() -> None:
+    x = cloud(1, 256, 2, torch.float32)
+    y = cloud(1, 256, 3, torch.float32)
+    info = L.infocd(x, y).item()
+    cd = L.chamfer_l1(x, y).item()
+    assert info == pytest.approx(0.5 * 256 * cd, rel=1e-3)
+    assert L.infocd(x, y, reduction="mean").item() == pytest.approx(0.5 * cd, rel=1e-3)
+
+
+def test_chamfer_zero_on_identical_sets() -> None:
+    x = cloud(3, 50, 4)
+    assert L.chamfer_l2(x, x).item() == 0.0
+    assert L.chamfer_l1(x, x).item() < 1e-5
+
+
+def test_margin_line_loss_matches_naive() -> None:
+    pred = cloud(2, 40, 5).requires_grad_(True)
+    margin = cloud(2, 12, 6)
+    k = 10
+    got = L.margin_line_loss(pred, margin, k=k)
+    (g,) = torch.autograd.grad(got, pred)
+    ref = 0
+    for p, m in zip(pred, margin):
+        dist = naive_nn(p, m)
+        sel = p[torch.argsort(dist)[:k]]
+        ref = ref + (naive_nn(m, sel) ** 2).mean() + (naive_nn(sel, m) ** 2).mean()
+    ref = ref / 2
+    (rg,) = torch.autograd.grad(ref, pred)
+    assert got.item() == pytest.approx(ref.item(), rel=1e-10)
+    assert torch.allclose(g, rg, atol=1e-10)
+
+
+def test_dpsr_mse_uses_tanh() -> None:
+    a = torch.randn(2, 4, 4, 4, dtype=torch.float64)
+    b = torch.randn(2, 4, 4, 4, dtype=torch.float64)
+    assert L.dpsr_mse(a, b).item() == pytest.approx(((a.tanh() - b.tanh()) ** 2).mean().item())
+    assert L.dpsr_mse(a, b, use_tanh=False).item() == pytest.approx(((a - b) ** 2).mean().item())
+    with pytest.raises(ValueError, match=r"\[B, r, r, r\]"):
+        L.dpsr_mse(a, b[:, :3])
+
+
+def test_antagonist_loss_matches_naive_and_vanishes_at_gt() -> None:
+    pred = cloud(2, 10, 7).requires_grad_(True)
+    gt = cloud(2, 11, 8)
+    ant = cloud(2, 8, 9) + 0.5
+    got = L.antagonist_loss(pred, gt, ant)
+    ref = torch.stack([(naive_cd_l1(p[None], a[None]) - naive_cd_l1(q[None], a[None])).abs()
+                       for p, q, a in zip(pred, gt, ant)]).mean()
+    assert got.item() == pytest.approx(ref.item(), rel=1e-10)
+    (g,) = torch.autograd.grad(got, pred)
+    (rg,) = torch.autograd.grad(ref, pred)
+    assert torch.allclose(g, rg, atol=1e-10)
+    assert L.antagonist_loss(gt, gt, ant).item() == 0.0
+
+
+def test_shape_errors_name_the_expected_shape() -> None:
+    with pytest.raises(ValueError, match=r"\[B, N, 3\]"):
+        L.chamfer_l1(torch.rand(5, 3), torch.rand(1, 5, 3))
+    with pytest.raises(ValueError, match="batch"):
+        L.chamfer_l2(torch.rand(2, 5, 3), torch.rand(1, 5, 3))
+
+
+def _sphere(c: tuple[float, float, float], r: float, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    nrm = torch.randn(1, n, 3, generator=g)
+    nrm = nrm / nrm.norm(dim=-1, keepdim=True)
+    return torch.tensor(c).view(1, 1, 3) + r * nrm, nrm
+
+
+def test_intersection_measures_hard_limit_and_sides() -> None:
+    res = 32
+    # context: two spheres left and right (x axis); crown in the middle overlapping both
+    pl, nl = _sphere((0.3, 0.5, 0.5), 0.12, 3000, 0)
+    pr, nr = _sphere((0.7, 0.5, 0.5), 0.12, 3000, 1)
+    psi_ctx = torch.minimum(dpsr(pl, nl, res, 0.0), dpsr(pr, nr, res, 0.0))
+    pc, nc = _sphere((0.5, 0.5, 0.5), 0.14, 3000, 2)
+    psi_c = dpsr(pc, nc, res, 0.0)
+    axis = torch.tensor([[1.0, 0.0, 0.0]])
+    origin = torch.tensor([[0.5, 0.5, 0.5]])
+    m = L.soft_intersection_measures(psi_c, psi_ctx, axis, origin, temperature=1e-4)
+    # hard reference: nodes where both ≤ τ, split by x, OBB by PCA extents of a box fit
+    ax = torch.arange(res) / res
+    nodes = torch.stack(torch.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    mask = (psi_c.reshape(-1) <= 0.1) & (psi_ctx.reshape(-1) <= 0.1)
+    for side, sel in enumerate((nodes[:, 0] < 0.5, nodes[:, 0] >= 0.5)):
+        pts = nodes[mask & sel]
+        cov = torch.cov(pts.T, correction=0)
+        ext = 2 * math.sqrt(3) * torch.linalg.eigvalsh(cov).sqrt()
+        assert m[0, side].item() == pytest.approx(ext[0].item(), rel=0.02)
+        assert m[0, 2 + side].item() == pytest.approx((ext[1] * ext[2]).item(), rel=0.02)
+    # symmetric setup → left ≈ right
+    assert m[0, 0].item() == pytest.approx(m[0, 1].item(), rel=0.1)
+
+
+def test_intersection_loss_is_differentiable_and_zero_at_gt() -> None:
+    res = 16
+    pl, nl = _sphere((0.35, 0.5, 0.5), 0.15, 1500, 0)
+    psi_ctx = dpsr(pl, nl, res, 0.0)
+    pc, nc = _sphere((0.55, 0.5, 0.5), 0.15, 1500, 2)
+    axis = torch.tensor([[1.0, 0.0, 0.0]])
+    origin = pc.mean(1)
+    gt = L.soft_intersection_measures(dpsr(pc, nc, res, 2.0), psi_ctx, axis, origin)
+    pts = pc.clone().requires_grad_(True)
+    loss0 = L.intersection_loss(pts, nc, psi_ctx, axis, origin, gt)
+    assert loss0.item() < 1e-10
+    moved = (pc + torch.tensor([0.05, 0.0, 0.0])).requires_grad_(True)
+    loss = L.intersection_loss(moved, nc, psi_ctx, axis, origin, gt)
+    (g,) = torch.autograd.grad(loss, moved)
+    assert loss.item() > 0 and torch.isfinite(g).all() and g.abs().sum() > 0
