@@ -56,14 +56,28 @@ def pairwise_sq_dist(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return (diff * diff).sum(-1)
 
 
+def _gather_points(y: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``y [B, M, 3]``, ``idx [B, N]`` → ``[B, N, 3]``."""
+    return torch.gather(y, 1, idx.unsqueeze(-1).expand(-1, -1, y.shape[-1]))
+
+
 def nn_sq_dist(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Nearest-neighbour squared distances both ways.
 
+    The neighbour indices come from ``torch.cdist`` without gradient (one ``[B, N, M]`` matrix
+    per direction, no ``×3`` difference tensor), then the distances to the chosen neighbours are
+    recomputed exactly, so values and gradients equal a naive loop (up to exact ties).
+
     Returns ``(d_xy [B, N], d_yx [B, M])``: for each point of ``x`` the squared distance to the
-    nearest point of ``y`` and vice versa. Memory ``O(B·N·M)``.
+    nearest point of ``y`` and vice versa.
     """
-    d = pairwise_sq_dist(x, y)  # [B, N, M]
-    return d.min(dim=2).values, d.min(dim=1).values
+    _check_pair(x, y)
+    with torch.no_grad():
+        i_xy = torch.cdist(x, y).argmin(dim=2)  # [B, N]
+        i_yx = torch.cdist(y, x).argmin(dim=2)  # [B, M]
+    d_xy = ((x - _gather_points(y, i_xy)) ** 2).sum(-1)
+    d_yx = ((y - _gather_points(x, i_yx)) ** 2).sum(-1)
+    return d_xy, d_yx
 
 
 def chamfer_l1(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
