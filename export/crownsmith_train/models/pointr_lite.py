@@ -1,0 +1,355 @@
+"""PoinTr/AdaPoinTr-style crown completion network, sized for CPU and exportable to ONNX.
+
+Contract ``crown-completion-v1``: ``context [B, 2048, 6]`` (model frame xyz + one-hot source) and
+``margin [B, 128, 3]`` → ``points [B, 2048, 3]`` and unit ``normals [B, 2048, 3]`` (model frame).
+
+Pipeline (shapes for the default config, ``d = trans_dim``):
+
+1. **Point proxies.** The context rows of each block (master 1280, die 256, antagonist 512) are
+   already in farthest-point-sampling order (contract §2.2, FPS from index 0), so the FPS sample
+   of ``k`` points of a block *is* its first ``k`` rows: proxies are plain slices (128 master +
+   32 die + 64 antagonist = 224), FPS is "computed outside the graph" by the context builder.
+   The margin (equal arc-length resampled) gives 32 proxies by stride 4. → 256 tokens.
+2. **DGCNN-lite grouping.** Per proxy, kNN (pairwise distance + TopK, k = ``group_k``) in its own
+   point set; EdgeConv on ``[p_j − p_i, e_j, e_i]`` (``e`` a per-point embedding) with max pooling;
+   a second EdgeConv over the 256 tokens (kNN k = ``knn_k`` by proxy position) lifts to ``d``.
+   Margin tokens are concatenated with the context tokens; a learned type embedding (master / die
+   / antagonist / margin) and a positional MLP of the proxy xyz are added.
+3. **Geometry-aware transformer encoder** (``enc_depth`` blocks; the first mixes self-attention with
+   a kNN EdgeConv branch, as PoinTr).
+4. **Query generator.** Global max-pooled feature → coarse centres ``[B, Q, 3]``; candidates are the
+   coarse centres plus the margin proxies (AdaPoinTr-style: a scorer ranks them, TopK keeps Q, and
+   the query features are scaled by the score so the scorer gets a gradient).
+5. **Decoder** (``dec_depth`` blocks: self-attention, kNN branch in the first, cross-attention to
+   the encoder memory).
+6. **Folding head.** Each query folds ``fold_points`` 2-D seeds into 3-D offsets around its centre
+   and predicts a normal per point; normals are normalised in the graph. Q × F = 2048.
+
+Only ONNX-friendly ops: MatMul/Linear, Softmax, TopK, Gather (flattened indices), LayerNorm,
+ReduceMax, Sigmoid, Sqrt, Div, Slice, Concat.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+__all__ = ["PointrLiteConfig", "PointrLite", "knn_indices", "gather_rows"]
+
+
+@dataclass
+class PointrLiteConfig:
+    """Hyper-parameters (defaults: ~3.6 M parameters, ≈ 15 MB ONNX)."""
+
+    trans_dim: int = 192
+    num_heads: int = 6
+    enc_depth: int = 4
+    dec_depth: int = 4
+    mlp_ratio: float = 2.0
+    knn_k: int = 8
+    group_k: int = 16
+    embed_dim: int = 32
+    group_dim: int = 128
+    global_dim: int = 512
+    num_queries: int = 64
+    fold_points: int = 32
+    fold_dim: int = 128
+    adaptive_queries: bool = True
+    # (first row, rows, proxies) of the master, die and antagonist blocks of `context`
+    context_blocks: list[list[int]] = field(default_factory=lambda: [[0, 1280, 128], [1280, 256, 32], [1536, 512, 64]])
+    context_points: int = 2048
+    margin_points: int = 128
+    margin_proxies: int = 32
+    offset_scale: float = 0.1  # folding offsets are tanh(·)·offset_scale model units (1 mm)
+
+    @property
+    def output_points(self) -> int:
+        return self.num_queries * self.fold_points
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def knn_indices(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
+    """Indices of the ``k`` nearest ``ref`` points of each query point.
+
+    Args:
+        query: ``[B, Q, 3]``; ref: ``[B, R, 3]``; k ≤ R.
+
+    Returns:
+        ``[B, Q, k]`` int64, nearest first (squared distances by expansion + TopK).
+    """
+    d = (
+        (query * query).sum(-1, keepdim=True)
+        - 2.0 * torch.matmul(query, ref.transpose(1, 2))
+        + (ref * ref).sum(-1).unsqueeze(1)
+    )  # [B, Q, R]
+    return torch.topk(d, k, dim=-1, largest=False, sorted=True).indices
+
+
+def gather_rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``x [B, R, C]``, ``idx [B, Q, k]`` → ``[B, Q, k, C]`` (flattened-index Gather, ONNX-safe)."""
+    b, r, c = x.shape[0], x.shape[1], x.shape[2]
+    q, k = idx.shape[1], idx.shape[2]
+    offset = (torch.arange(b, device=x.device) * r).view(-1, 1, 1)  # [B, 1, 1]
+    flat = (idx + offset).reshape(-1)  # [B·Q·k]
+    return x.reshape(-1, c)[flat].view(b, q, k, c)
+
+
+def _mlp(dims: list[int], final_act: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < len(dims) - 2 or final_act:
+            layers.append(nn.GELU())
+    return nn.Sequential(*layers)
+
+
+class EdgeConv(nn.Module):
+    """``max_k MLP([f_j − f_i, f_i])``: ``center [B, Q, C]``, ``neigh [B, Q, k, C]`` → ``[B, Q, out]``."""
+
+    def __init__(self, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.lin = nn.Linear(2 * in_dim, out_dim)
+        self.norm = nn.LayerNorm(out_dim)
+        self.act = nn.LeakyReLU(0.2)
+
+    def forward(self, center: torch.Tensor, neigh: torch.Tensor) -> torch.Tensor:
+        c = center.unsqueeze(2).expand_as(neigh)
+        h = self.act(self.norm(self.lin(torch.cat([neigh - c, c], dim=-1))))  # [B, Q, k, out]
+        return h.max(dim=2).values
+
+
+class Grouper(nn.Module):
+    """Stage-1 local features of proxies in one point set.
+
+    ``points [B, P, 3]``, ``feats [B, P, F]`` (per-point input channels), ``centers [B, Q, 3]``,
+    centre features ``[B, Q, F]`` → ``[B, Q, group_dim]``. The first edge layer
+    ``W [p_j − p_i, e_j, e_i]`` is evaluated as ``W_r (p_j − p_i) + (W_e e)_j + W_c e_i`` so that
+    the per-point projection is computed once and gathered (no ``[B, Q, k, ·]`` concatenation).
+    """
+
+    def __init__(self, in_feats: int, embed_dim: int, group_dim: int, k: int) -> None:
+        super().__init__()
+        self.k = k
+        self.embed = nn.Sequential(nn.Linear(3 + in_feats, embed_dim), nn.GELU())
+        self.w_rel = nn.Linear(3, 64)
+        self.w_nb = nn.Linear(embed_dim, 64, bias=False)
+        self.w_ctr = nn.Linear(embed_dim, 64, bias=False)
+        self.norm1 = nn.LayerNorm(64)
+        self.edge2 = nn.Sequential(nn.Linear(64, group_dim), nn.LayerNorm(group_dim), nn.LeakyReLU(0.2))
+        self.act = nn.LeakyReLU(0.2)
+
+    def forward(
+        self, points: torch.Tensor, feats: torch.Tensor, centers: torch.Tensor, center_feats: torch.Tensor
+    ) -> torch.Tensor:
+        e = self.embed(torch.cat([points, feats], dim=-1))  # [B, P, E]
+        ec = self.embed(torch.cat([centers, center_feats], dim=-1))  # [B, Q, E]
+        idx = knn_indices(centers, points, self.k)  # [B, Q, k]
+        rel = gather_rows(points, idx) - centers.unsqueeze(2)  # [B, Q, k, 3]
+        h = self.w_rel(rel) + gather_rows(self.w_nb(e), idx) + self.w_ctr(ec).unsqueeze(2)  # [B, Q, k, 64]
+        h = self.edge2(self.act(self.norm1(h)))  # [B, Q, k, G]
+        return h.max(dim=2).values  # [B, Q, G]
+
+
+class Attention(nn.Module):
+    """Multi-head attention written with MatMul + Softmax (exports to plain ONNX ops)."""
+
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.scale = (dim // heads) ** -0.5
+        self.q = nn.Linear(dim, dim)
+        self.kv = nn.Linear(dim, 2 * dim)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor, mem: torch.Tensor) -> torch.Tensor:
+        """``x [B, N, d]`` attends to ``mem [B, M, d]`` → ``[B, N, d]``."""
+        b, n, d = x.shape
+        m = mem.shape[1]
+        h = self.heads
+        q = self.q(x).view(b, n, h, d // h).transpose(1, 2)  # [B, H, N, dh]
+        kv = self.kv(mem).view(b, m, 2, h, d // h).permute(2, 0, 3, 1, 4)  # [2, B, H, M, dh]
+        att = torch.softmax(torch.matmul(q, kv[0].transpose(-1, -2)) * self.scale, dim=-1)  # [B, H, N, M]
+        out = torch.matmul(att, kv[1]).transpose(1, 2).reshape(b, n, d)
+        return self.proj(out)
+
+
+class KnnBranch(nn.Module):
+    """PoinTr's geometry-aware branch: EdgeConv over kNN token features, merged with attention."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.knn_map = nn.Sequential(nn.Linear(2 * dim, dim), nn.LeakyReLU(0.2))
+        self.merge = nn.Linear(2 * dim, dim)
+
+    def forward(self, attn_out: torch.Tensor, normed: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        nb = gather_rows(normed, idx)  # [B, N, k, d]
+        c = normed.unsqueeze(2).expand_as(nb)
+        knn_f = self.knn_map(torch.cat([nb - c, c], dim=-1)).max(dim=2).values  # [B, N, d]
+        return self.merge(torch.cat([attn_out, knn_f], dim=-1))
+
+
+class EncoderBlock(nn.Module):
+    def __init__(self, dim: int, heads: int, mlp_ratio: float, use_knn: bool) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim)
+        self.attn = Attention(dim, heads)
+        self.knn = KnnBranch(dim) if use_knn else None
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = _mlp([dim, int(dim * mlp_ratio), dim])
+
+    def forward(self, x: torch.Tensor, knn_idx: torch.Tensor | None) -> torch.Tensor:
+        h = self.norm1(x)
+        a = self.attn(h, h)
+        if self.knn is not None and knn_idx is not None:
+            a = self.knn(a, h, knn_idx)
+        x = x + a
+        return x + self.mlp(self.norm2(x))
+
+
+class DecoderBlock(nn.Module):
+    def __init__(self, dim: int, heads: int, mlp_ratio: float, use_knn: bool) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim)
+        self.self_attn = Attention(dim, heads)
+        self.knn = KnnBranch(dim) if use_knn else None
+        self.norm_q = nn.LayerNorm(dim)
+        self.norm_m = nn.LayerNorm(dim)
+        self.cross = Attention(dim, heads)
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = _mlp([dim, int(dim * mlp_ratio), dim])
+
+    def forward(self, q: torch.Tensor, mem: torch.Tensor, knn_idx: torch.Tensor | None) -> torch.Tensor:
+        h = self.norm1(q)
+        a = self.self_attn(h, h)
+        if self.knn is not None and knn_idx is not None:
+            a = self.knn(a, h, knn_idx)
+        q = q + a
+        q = q + self.cross(self.norm_q(q), self.norm_m(mem))
+        return q + self.mlp(self.norm2(q))
+
+
+def _fold_seeds(n: int) -> torch.Tensor:
+    """``[n, 2]`` regular 2-D grid in ``[-1, 1]²`` (rows × cols with rows ≤ cols, rows·cols = n)."""
+    rows = int(math.sqrt(n))
+    while n % rows:
+        rows -= 1
+    cols = n // rows
+    ys = torch.linspace(-1.0, 1.0, rows)
+    xs = torch.linspace(-1.0, 1.0, cols)
+    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([gx, gy], dim=-1).reshape(n, 2)
+
+
+class PointrLite(nn.Module):
+    """See the module docstring. ``forward(context, margin)`` → dict with ``points``, ``normals``
+    ``[B, Q·F, 3]`` and ``coarse`` ``[B, Q, 3]`` (query centres, for the coarse loss)."""
+
+    def __init__(self, cfg: PointrLiteConfig | None = None) -> None:
+        super().__init__()
+        cfg = cfg or PointrLiteConfig()
+        self.cfg = cfg
+        d = cfg.trans_dim
+        self.ctx_group = Grouper(3, cfg.embed_dim, cfg.group_dim, cfg.group_k)
+        self.mrg_group = Grouper(0, cfg.embed_dim, cfg.group_dim, min(cfg.group_k, cfg.margin_points))
+        self.lift = EdgeConv(cfg.group_dim, d)
+        self.type_embed = nn.Linear(4, d, bias=False)
+        self.pos_embed = _mlp([3, 128, d])
+        self.encoder = nn.ModuleList(
+            [EncoderBlock(d, cfg.num_heads, cfg.mlp_ratio, use_knn=(i == 0)) for i in range(cfg.enc_depth)]
+        )
+        self.enc_norm = nn.LayerNorm(d)
+        self.global_map = nn.Linear(d, cfg.global_dim)
+        self.coarse_head = _mlp([cfg.global_dim, 512, 3 * cfg.num_queries])
+        self.query_map = _mlp([cfg.global_dim + 3, d, d])
+        self.scorer = _mlp([d, 64, 1])
+        self.decoder = nn.ModuleList(
+            [DecoderBlock(d, cfg.num_heads, cfg.mlp_ratio, use_knn=(i == 0)) for i in range(cfg.dec_depth)]
+        )
+        self.dec_norm = nn.LayerNorm(d)
+        fd = cfg.fold_dim
+        # folding MLPs, first layers split into a per-query and a per-seed part (broadcast add)
+        self.fold1_q = nn.Linear(d, fd)
+        self.fold1_s = nn.Linear(2, fd, bias=False)
+        self.fold1 = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(fd, fd), nn.LeakyReLU(0.2), nn.Linear(fd, 3))
+        self.fold2_q = nn.Linear(d, fd)
+        self.fold2_o = nn.Linear(3, fd, bias=False)
+        self.fold2 = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(fd, fd), nn.LeakyReLU(0.2), nn.Linear(fd, 6))
+        self.register_buffer("seeds", _fold_seeds(cfg.fold_points), persistent=False)
+        n_tok = sum(b[2] for b in cfg.context_blocks) + cfg.margin_proxies
+        types = torch.zeros(n_tok, 4)
+        row = 0
+        for t, blk in enumerate(cfg.context_blocks):
+            types[row : row + blk[2], t] = 1.0
+            row += blk[2]
+        types[row:, 3] = 1.0
+        self.register_buffer("token_types", types, persistent=False)
+
+    # -- stages -----------------------------------------------------------------------------
+    def tokens(self, context: torch.Tensor, margin: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``context [B, 2048, 6]``, ``margin [B, 128, 3]`` → token features ``[B, T, d]`` and
+        token centres ``[B, T, 3]`` (T = 256)."""
+        cfg = self.cfg
+        pts, feats = context[..., :3], context[..., 3:]
+        cen = [context[:, s : s + p] for s, _, p in cfg.context_blocks]  # proxies: FPS prefixes
+        ctx_cen = torch.cat(cen, dim=1)  # [B, 224, 6]
+        f_ctx = self.ctx_group(pts, feats, ctx_cen[..., :3], ctx_cen[..., 3:])  # [B, 224, G]
+        stride = cfg.margin_points // cfg.margin_proxies
+        m_cen = margin[:, ::stride][:, : cfg.margin_proxies]  # [B, 32, 3]
+        empty = margin[..., :0]
+        f_m = self.mrg_group(margin, empty, m_cen, m_cen[..., :0])  # [B, 32, G]
+        centers = torch.cat([ctx_cen[..., :3], m_cen], dim=1)  # [B, T, 3]
+        f = torch.cat([f_ctx, f_m], dim=1)  # [B, T, G]
+        idx = knn_indices(centers, centers, cfg.knn_k)  # [B, T, k]
+        x = self.lift(f, gather_rows(f, idx))  # [B, T, d]
+        x = x + self.pos_embed(centers) + self.type_embed(self.token_types).unsqueeze(0)
+        return x, centers
+
+    def forward(self, context: torch.Tensor, margin: torch.Tensor) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        if not torch.jit.is_tracing():
+            if context.dim() != 3 or tuple(context.shape[1:]) != (cfg.context_points, 6):
+                raise ValueError(f"context must be [B, {cfg.context_points}, 6], got {tuple(context.shape)}")
+            if margin.dim() != 3 or tuple(margin.shape[1:]) != (cfg.margin_points, 3):
+                raise ValueError(f"margin must be [B, {cfg.margin_points}, 3], got {tuple(margin.shape)}")
+        x, centers = self.tokens(context, margin)
+        idx = knn_indices(centers, centers, cfg.knn_k)
+        for blk in self.encoder:
+            x = blk(x, idx)
+        mem = self.enc_norm(x)  # [B, T, d]
+        g = self.global_map(mem).max(dim=1).values  # [B, Gd]
+        coarse = self.coarse_head(g).view(-1, cfg.num_queries, 3)  # [B, Q, 3]
+        qn = cfg.num_queries
+        if cfg.adaptive_queries:
+            cand = torch.cat([coarse, centers[:, -cfg.margin_proxies :]], dim=1)  # [B, Q+Mp, 3]
+        else:
+            cand = coarse
+        gq = g.unsqueeze(1).expand(-1, cand.shape[1], -1)
+        qf = self.query_map(torch.cat([gq, cand], dim=-1))  # [B, C, d]
+        if cfg.adaptive_queries:
+            score = torch.sigmoid(self.scorer(qf))  # [B, C, 1]
+            top = torch.topk(score.squeeze(-1), qn, dim=1).indices  # [B, Q]
+            # keep candidate order (not score order): a float-level swap of two close scores
+            # between torch and onnxruntime must not permute the output points
+            top = torch.sort(top, dim=1).values.unsqueeze(-1)  # [B, Q, 1]
+            qf = gather_rows(qf * score, top).squeeze(2)  # [B, Q, d]
+            qc = gather_rows(cand, top).squeeze(2)  # [B, Q, 3]
+        else:
+            qc = cand
+        qidx = knn_indices(qc, qc, min(cfg.knn_k, qn))
+        q = qf
+        for blk in self.decoder:
+            q = blk(q, mem, qidx)
+        q = self.dec_norm(q)  # [B, Q, d]
+        fq1 = self.fold1_q(q).unsqueeze(2)  # [B, Q, 1, fd]
+        o1 = self.fold1(fq1 + self.fold1_s(self.seeds).view(1, 1, cfg.fold_points, -1))  # [B, Q, F, 3]
+        o2 = self.fold2(self.fold2_q(q).unsqueeze(2) + self.fold2_o(o1))  # [B, Q, F, 6]
+        offset = torch.tanh(o1 + o2[..., :3]) * cfg.offset_scale
+        pts = (qc.unsqueeze(2) + offset).reshape(-1, qn * cfg.fold_points, 3)
+        nrm = o2[..., 3:].reshape(-1, qn * cfg.fold_points, 3)
+        nrm = nrm / torch.sqrt((nrm * nrm).sum(-1, keepdim=True) + 1e-12)
+        return {"points": pts, "normals": nrm, "coarse": qc}

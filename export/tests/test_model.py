@@ -1,0 +1,72 @@
+"""Model shapes, unit normals, kNN/gather helpers against naive references, registry."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from crownsmith_train.export import example_inputs
+from crownsmith_train.models import build_model
+from crownsmith_train.models.pointr_lite import gather_rows, knn_indices
+
+SMALL = {"trans_dim": 48, "num_heads": 4, "enc_depth": 2, "dec_depth": 2, "num_queries": 32,
+         "fold_points": 64, "global_dim": 64, "fold_dim": 32, "group_dim": 32}
+
+
+def test_knn_matches_naive() -> None:
+    g = torch.Generator().manual_seed(0)
+    q = torch.rand(2, 7, 3, generator=g)
+    r = torch.rand(2, 20, 3, generator=g)
+    idx = knn_indices(q, r, 4)
+    for b in range(2):
+        for i in range(7):
+            d = ((r[b] - q[b, i]) ** 2).sum(-1)
+            assert idx[b, i].tolist() == torch.argsort(d)[:4].tolist()
+
+
+def test_gather_rows_matches_indexing() -> None:
+    x = torch.randn(3, 10, 5)
+    idx = torch.randint(0, 10, (3, 4, 2))
+    out = gather_rows(x, idx)
+    for b in range(3):
+        assert torch.equal(out[b], x[b][idx[b]])
+
+
+def test_forward_shapes_unit_normals_and_grad() -> None:
+    torch.manual_seed(0)
+    m = build_model("pointr_lite", SMALL)
+    ctx, mg = example_inputs(2)
+    out = m(ctx, mg)
+    assert out["points"].shape == (2, 2048, 3)
+    assert out["normals"].shape == (2, 2048, 3)
+    assert out["coarse"].shape == (2, 32, 3)
+    assert torch.allclose(out["normals"].norm(dim=-1), torch.ones(2, 2048), atol=1e-5)
+    (out["points"].sum() + out["normals"][..., 2].sum()).backward()
+    grads = [p.grad for p in m.parameters() if p.requires_grad]
+    assert sum(g is not None and bool(g.abs().sum() > 0) for g in grads) > 0.9 * len(grads)
+
+
+def test_batch_items_are_independent() -> None:
+    torch.manual_seed(0)
+    m = build_model("pointr_lite", SMALL).eval()
+    ctx, mg = example_inputs(3, seed=4)
+    with torch.no_grad():
+        both = m(ctx, mg)["points"]
+        one = m(ctx[1:2], mg[1:2])["points"]
+    assert torch.allclose(both[1:2], one, atol=1e-5)
+
+
+def test_default_size_is_cpu_friendly() -> None:
+    m = build_model("pointr_lite")
+    n = sum(p.numel() for p in m.parameters())
+    assert n * 4 < 25e6  # ONNX ≤ 25 MB
+
+
+def test_rejects_bad_inputs_and_unknown_params() -> None:
+    m = build_model("pointr_lite", SMALL)
+    with pytest.raises(ValueError, match=r"\[B, 2048, 6\]"):
+        m(torch.zeros(1, 100, 6), torch.zeros(1, 128, 3))
+    with pytest.raises(TypeError, match="unknown params"):
+        build_model("pointr_lite", {"nope": 1})
+    with pytest.raises(KeyError, match="registered"):
+        build_model("nope")
