@@ -1,0 +1,252 @@
+//! The `crownsmith.v1.Crownsmith` handlers: admission, deadline, convert, call the pipeline,
+//! map errors, record metrics.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use tokio::time::Instant;
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status};
+
+use crate::AppState;
+use crate::admission::Refused;
+use crate::proto;
+
+pub(crate) struct CrownsmithService {
+    pub(crate) state: Arc<AppState>,
+}
+
+/// Parses a `grpc-timeout` header value (`<digits><unit>`, unit one of H M S m u n).
+pub(crate) fn parse_grpc_timeout(v: &str) -> Option<Duration> {
+    if v.len() < 2 || v.len() > 9 {
+        return None;
+    }
+    let (num, unit) = v.split_at(v.len() - 1);
+    let n: u64 = num.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n.saturating_mul(3600)),
+        "M" => Duration::from_secs(n.saturating_mul(60)),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
+}
+
+impl CrownsmithService {
+    /// The request's deadline: the client's `grpc-timeout` (minus a small margin so that our
+    /// DEADLINE_EXCEEDED answers before the transport cancels), capped by `request_timeout_s`.
+    fn deadline<T>(&self, req: &Request<T>) -> Instant {
+        let cap = Duration::from_secs_f64(self.state.config.request_timeout_s);
+        let client = req
+            .metadata()
+            .get("grpc-timeout")
+            .and_then(|v| v.to_str().ok())
+            .and_then(parse_grpc_timeout)
+            .map(|d| d.saturating_sub((d / 50).min(Duration::from_millis(20))));
+        Instant::now() + client.map_or(cap, |d| d.min(cap))
+    }
+
+    fn model_labels(&self) -> (String, String) {
+        match self.state.model.get() {
+            Some(m) => (m.manifest().name.clone(), m.manifest().version.clone()),
+            None => ("none".into(), "none".into()),
+        }
+    }
+
+    fn count(&self, method: &str, code: tonic::Code) {
+        let (name, version) = self.model_labels();
+        self.state
+            .metrics
+            .requests
+            .with_label_values(&[method, &format!("{code:?}"), &name, &version])
+            .inc();
+    }
+}
+
+/// Runs one generation under admission control and the deadline.
+pub(crate) async fn generate_guarded(
+    state: &Arc<AppState>,
+    req: proto::GenerateCrownRequest,
+    deadline: Instant,
+) -> Result<proto::GenerateCrownResponse, Status> {
+    if state.draining.load(Ordering::Acquire) {
+        return Err(Status::unavailable(
+            "server is draining (shutting down); retry on another replica",
+        ));
+    }
+    let Some(model) = state.model.get().cloned() else {
+        return Err(Status::unavailable(
+            "model not loaded yet; wait until grpc.health.v1 reports SERVING",
+        ));
+    };
+    let queued_at = std::time::Instant::now();
+    let slot = state.admission.acquire(deadline).await.map_err(|r| match r {
+        Refused::Full { running, queued } => Status::resource_exhausted(format!(
+            "server busy: {running} requests running and {queued} queued (the limit); retry with backoff"
+        )),
+        Refused::Deadline => Status::deadline_exceeded("deadline passed while queued for a processing slot"),
+    })?;
+    let queue_wait = queued_at.elapsed();
+    let st = Arc::clone(state);
+    let work = tokio::task::spawn_blocking(move || {
+        let _slot = slot;
+        crate::convert::generate(&st, &model, req, deadline.into_std(), queue_wait)
+    });
+    match tokio::time::timeout_at(deadline, work).await {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => Err(Status::internal(format!("generation task failed: {e}"))),
+        Err(_) => Err(Status::deadline_exceeded(
+            "deadline passed while generating the crown",
+        )),
+    }
+}
+
+type BatchStream = Pin<Box<dyn Stream<Item = Result<proto::BatchItemResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl proto::crownsmith_server::Crownsmith for CrownsmithService {
+    async fn generate_crown(
+        &self,
+        request: Request<proto::GenerateCrownRequest>,
+    ) -> Result<Response<proto::GenerateCrownResponse>, Status> {
+        let deadline = self.deadline(&request);
+        let req = request.into_inner();
+        let id = req.request_id.clone();
+        let span = tracing::info_span!("GenerateCrown", request_id = %id);
+        let _e = span.enter();
+        drop(_e);
+        let r = generate_guarded(&self.state, req, deadline).await;
+        let code = r.as_ref().map_or_else(|s| s.code(), |_| tonic::Code::Ok);
+        self.count("GenerateCrown", code);
+        match &r {
+            Ok(resp) => tracing::info!(
+                request_id = %id,
+                total_ms = resp.timings.as_ref().map_or(0.0, |t| t.total_ms),
+                "crown generated"
+            ),
+            Err(s) => {
+                tracing::warn!(request_id = %id, code = ?s.code(), message = s.message(), "request failed")
+            }
+        }
+        r.map(Response::new)
+    }
+
+    type GenerateCrownBatchStream = BatchStream;
+
+    async fn generate_crown_batch(
+        &self,
+        request: Request<tonic::Streaming<proto::BatchItemRequest>>,
+    ) -> Result<Response<Self::GenerateCrownBatchStream>, Status> {
+        let deadline = self.deadline(&request);
+        let mut incoming = request.into_inner();
+        let state = Arc::clone(&self.state);
+        let (tx, rx) = tokio::sync::mpsc::channel::<Result<proto::BatchItemResponse, Status>>(4);
+        tokio::spawn(async move {
+            // Items run one at a time per stream (the server's concurrency limit applies across
+            // streams); responses go out as they complete.
+            while let Some(item) = incoming.next().await {
+                let item = match item {
+                    Ok(i) => i,
+                    Err(s) => {
+                        let _ = tx.send(Err(s)).await;
+                        break;
+                    }
+                };
+                let id = item.request_id.clone();
+                let result = match item.request {
+                    None => Err(Status::invalid_argument(format!(
+                        "batch item `{id}`: field `request` is missing"
+                    ))),
+                    Some(r) => generate_guarded(&state, r, deadline).await,
+                };
+                let code = result
+                    .as_ref()
+                    .map_or_else(|s| s.code(), |_| tonic::Code::Ok);
+                let (name, version) = match state.model.get() {
+                    Some(m) => (m.manifest().name.clone(), m.manifest().version.clone()),
+                    None => ("none".into(), "none".into()),
+                };
+                state
+                    .metrics
+                    .requests
+                    .with_label_values(&[
+                        "GenerateCrownBatch",
+                        &format!("{code:?}"),
+                        &name,
+                        &version,
+                    ])
+                    .inc();
+                let out = proto::BatchItemResponse {
+                    request_id: id,
+                    result: Some(match result {
+                        Ok(r) => proto::batch_item_response::Result::Response(r),
+                        Err(s) => proto::batch_item_response::Result::Error(proto::ItemError {
+                            code: s.code() as i32,
+                            message: s.message().to_string(),
+                        }),
+                    }),
+                };
+                if tx.send(Ok(out)).await.is_err() {
+                    break; // client went away
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(rx),
+        )))
+    }
+
+    async fn get_model_info(
+        &self,
+        _request: Request<proto::GetModelInfoRequest>,
+    ) -> Result<Response<proto::ModelInfo>, Status> {
+        let Some(model) = self.state.model.get() else {
+            self.count("GetModelInfo", tonic::Code::Unavailable);
+            return Err(Status::unavailable(
+                "model not loaded yet; wait until grpc.health.v1 reports SERVING",
+            ));
+        };
+        let m = model.manifest();
+        let tensors = |ts: &[crownsmith_model::TensorInfo]| {
+            ts.iter()
+                .map(|t| proto::TensorInfo {
+                    name: t.name.clone(),
+                    dtype: t.dtype.clone(),
+                    shape: t.shape.clone(),
+                })
+                .collect()
+        };
+        let info = proto::ModelInfo {
+            model: Some(crate::convert::model_ref(model)),
+            contract: m.contract.clone(),
+            created: m.created.clone(),
+            opset: m.onnx.opset,
+            inputs: tensors(model.inputs()),
+            outputs: tensors(model.outputs()),
+            manifest_json: serde_json::to_string(m).unwrap_or_default(),
+            sessions: model.sessions() as u32,
+            intra_threads: model.intra_threads() as u32,
+        };
+        self.count("GetModelInfo", tonic::Code::Ok);
+        Ok(Response::new(info))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grpc_timeout_units() {
+        assert_eq!(parse_grpc_timeout("5S"), Some(Duration::from_secs(5)));
+        assert_eq!(parse_grpc_timeout("250m"), Some(Duration::from_millis(250)));
+        assert_eq!(parse_grpc_timeout("2H"), Some(Duration::from_secs(7200)));
+        assert_eq!(parse_grpc_timeout("x"), None);
+        assert_eq!(parse_grpc_timeout("12q"), None);
+        assert_eq!(parse_grpc_timeout("1234567890S"), None);
+    }
+}
