@@ -260,7 +260,7 @@ def arch_curve_from_teeth(teeth: list[Tooth], step: float = 0.5, extend_mm: floa
 # ----------------------------------------------------------------------------------------------- the bite
 
 
-def _occlusal_samples(teeth: list[Tooth], n_theta: int = 96, n_phi: int = 40) -> tuple[F64, NDArray[np.int64]]:
+def occlusal_samples(teeth: list[Tooth], n_theta: int = 96, n_phi: int = 40) -> tuple[F64, NDArray[np.int64]]:
     theta = np.arange(n_theta) * (2 * np.pi / n_theta)
     phi = np.linspace(0.0, 0.62 * np.pi, n_phi)
     pts, owner = [], []
@@ -271,15 +271,16 @@ def _occlusal_samples(teeth: list[Tooth], n_theta: int = 96, n_phi: int = 40) ->
     return np.concatenate(pts), np.concatenate(owner)
 
 
-def bite_offset(upper: list[Tooth], lower: list[Tooth], gap_mm: float = 0.075) -> float:
+def bite_offset(upper: list[Tooth], lower: list[Tooth], gap_mm: float = 0.075,
+                lower_samples: tuple[F64, NDArray[np.int64]] | None = None) -> float:
     """Vertical translation ``dy`` (mm, along +y) of the upper teeth that puts the two arches in a bite.
 
     After moving the upper teeth by ``dy * y`` the smallest distance between upper and lower tooth
     surfaces is ``gap_mm`` (within ~0.01 mm, measured on dense surface samples) and no sample of one
-    arch lies inside a tooth of the other.
+    arch lies inside a tooth of the other. ``lower_samples`` caches ``occlusal_samples(lower)``.
     """
-    up_pts, up_own = _occlusal_samples(upper)
-    lo_pts, lo_own = _occlusal_samples(lower)
+    up_pts, up_own = occlusal_samples(upper)
+    lo_pts, lo_own = occlusal_samples(lower) if lower_samples is None else lower_samples
     # coarse: vertical clearance per 0.25 mm column of the horizontal plane
     cell = 0.25
     key_up = np.floor(up_pts[:, [0, 2]] / cell).astype(np.int64)
@@ -340,6 +341,22 @@ def bite_offset(upper: list[Tooth], lower: list[Tooth], gap_mm: float = 0.075) -
         else:
             lo_dy = mid
     return hi_dy
+
+
+def settle_teeth(upper: list[Tooth], lower: list[Tooth], gap_mm: float, max_move_mm: float = 1.5) -> list[Tooth]:
+    """Move each upper tooth on its own toward the lower jaw (at most ``max_move_mm``) until its own
+    first contact is ``gap_mm`` away: every tooth with an antagonist ends up in contact, like a real
+    intercuspidation. Returns the moved upper teeth."""
+    lower_samples = occlusal_samples(lower)
+    out = []
+    for t in upper:
+        try:
+            dy = bite_offset([t], lower, gap_mm, lower_samples)
+        except ValueError:
+            dy = 0.0
+        dy = float(np.clip(dy, -max_move_mm, 0.0))
+        out.append(t.translated(np.array([0.0, dy, 0.0])))
+    return out
 
 
 def arch_surface_mesh(teeth: list[Tooth], curve: ArchCurve, n_theta: int = 48, n_phi: int = 32,

@@ -19,6 +19,7 @@ from crownsmith_train.data.dentition import (
     is_upper,
     keep_faces,
     merge_meshes,
+    settle_teeth,
 )
 from crownsmith_train.data.prep import PrepParams, prepare
 
@@ -43,6 +44,7 @@ def assemble_case(
     gap_mm: float | None = None,
     crop_mm: float = 0.0,
     tooth_grid: tuple[int, int] = (48, 32),
+    scan_noise_mm: float = 0.01,
 ) -> Case:
     """Build a :class:`Case` with the tooth ``fdi`` prepared.
 
@@ -53,10 +55,13 @@ def assemble_case(
         gap_mm: distance of the first contacts (default: uniform 0.05–0.1 mm).
         crop_mm: when > 0, keep only the scan faces within this radius of the margin centroid.
         tooth_grid: (n_theta, n_phi) of the tooth meshes of the arches.
+        scan_noise_mm: std of Gaussian noise added to the scan vertices (master, antagonist, die; the
+            die shares the master's noisy vertices), not to the ground truth.
     """
     gap = float(rng.uniform(0.05, 0.1)) if gap_mm is None else gap_mm
     dy = bite_offset(upper, lower, gap)
     upper = [t.translated(np.array([0.0, dy, 0.0])) for t in upper]
+    upper = settle_teeth(upper, lower, gap)
     cu = arch_curve_from_teeth(upper)
     cl = arch_curve_from_teeth(lower)
     master_teeth, antag_teeth = (upper, lower) if is_upper(fdi) else (lower, upper)
@@ -69,7 +74,12 @@ def assemble_case(
     band_a, teeth_a = arch_surface_mesh(antag_teeth, antag_curve, *tooth_grid)
     master = merge_meshes([band_m, teeth_m, prep.die])
     antagonist = merge_meshes([band_a, teeth_a])
-    die = Mesh(prep.die.vertices, prep.die.faces, prep.die.normals)
+    if scan_noise_mm > 0:  # scanner noise; also breaks the exact symmetries of the synthetic shapes
+        for m in (master, antagonist):
+            m.vertices = m.vertices + rng.normal(0.0, scan_noise_mm, m.vertices.shape)
+    n_die = prep.die.vertices.shape[0]
+    die_start = master.vertices.shape[0] - n_die  # the die is the last part of the master arch
+    die = Mesh(master.vertices[die_start:].copy(), prep.die.faces, prep.die.normals)
     if crop_mm > 0:
         c = prep.margin.mean(axis=0)
         master = crop_mesh(master, c, crop_mm)

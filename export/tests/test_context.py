@@ -1,0 +1,138 @@
+"""Tests of crownsmith_train.context (contract crown-completion-v1 §1–2) on procedural cases."""
+
+import numpy as np
+import pytest
+
+from crownsmith_train.context import ContextError, ContextSpec, Frame, build_context, compute_frame
+from crownsmith_train.data.case_io import Case, Mesh
+from crownsmith_train.data.procedural import generate_case
+from crownsmith_train.data.synth import crop_mesh
+from crownsmith_train.geometry import resample_closed_polyline, rotation_matrix, signed_area_xy
+
+
+@pytest.fixture(scope="module")
+def case() -> Case:
+    return generate_case(36, seed=11)
+
+
+@pytest.fixture(scope="module")
+def upper_case() -> Case:
+    return generate_case(14, seed=12)
+
+
+def test_shapes_counts_and_one_hot(case: Case):
+    spec = ContextSpec()
+    mi = build_context(case, spec)
+    assert mi.context.shape == (2048, 6) and mi.context.dtype == np.float32
+    assert mi.margin.shape == (128, 3) and mi.margin.dtype == np.float32
+    onehot = mi.context[:, 3:]
+    assert np.all(onehot.sum(axis=1) == 1.0)
+    assert np.all(onehot[:1280, 0] == 1) and np.all(onehot[1280:1536, 1] == 1) and np.all(onehot[1536:, 2] == 1)
+    for name, count in (("master", 1280), ("die", 256), ("antagonist", 512)):
+        assert mi.indices[name].shape == (count,)
+        assert len(np.unique(mi.indices[name])) == count  # enough vertices: no repeats
+    # every context point is within the crop radius of the origin (model units: 1.4)
+    assert np.linalg.norm(mi.context[:, :3], axis=1).max() <= 1.4 + 1e-6
+    # the chosen vertices, mapped, are the context rows
+    q = mi.frame.to_model(case.master.vertices[mi.indices["master"]])
+    np.testing.assert_allclose(mi.context[:1280, :3], q, atol=1e-6)
+
+
+@pytest.mark.parametrize("which", ["case", "upper_case"])
+def test_frame_orthonormal_right_handed_z_to_antagonist(which, request):
+    c: Case = request.getfixturevalue(which)
+    mi = build_context(c)
+    r = mi.frame.rotation
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(np.cross(r[0], r[1]), r[2], atol=1e-12)
+    antag = mi.context[1536:, :3]
+    assert np.mean(antag[:, 2]) > 0.2  # antagonist lies above the margin (> 2 mm)
+    # y points lingually: toward the centroid of the arch
+    g = mi.frame.to_model(c.master.vertices.mean(axis=0)[None])[0]
+    assert g[1] > 0 and abs(g[2]) < 3.0
+    # origin is the margin centroid, margin is counter-clockwise from +z and starts at the first point
+    assert np.linalg.norm(mi.margin.mean(axis=0)) < 1e-6
+    assert signed_area_xy(mi.margin.astype(np.float64)) > 0
+    np.testing.assert_allclose(mi.margin_mm[0], c.margin[0], atol=1e-12)
+
+
+def test_margin_resampled_on_the_closed_curve(case: Case):
+    mi = build_context(case)
+    ref = resample_closed_polyline(case.margin, 128)
+    # same point set (the order may be reversed after point 0)
+    assert np.allclose(np.sort(ref, axis=0), np.sort(mi.margin_mm, axis=0))
+
+
+def test_rigid_motion_leaves_model_input_unchanged(case: Case):
+    mi = build_context(case)
+    rot = rotation_matrix([0.4, -1.1, 2.3])
+    moved = case.transformed(rot, np.array([31.0, -7.5, 120.0]))
+    mj = build_context(moved)
+    np.testing.assert_allclose(mj.context, mi.context, atol=1e-5)
+    np.testing.assert_allclose(mj.margin, mi.margin, atol=1e-5)
+    for name in mi.indices:
+        assert np.array_equal(mi.indices[name], mj.indices[name])
+    np.testing.assert_allclose(mj.frame.rotation, mi.frame.rotation @ rot.T, atol=1e-9)
+
+
+def test_reversed_margin_gives_same_frame_and_ccw_margin(case: Case):
+    rev = Case(**{**case.__dict__, "margin": np.concatenate([case.margin[:1], case.margin[1:][::-1]])})
+    a, b = build_context(case), build_context(rev)
+    np.testing.assert_allclose(a.frame.rotation, b.frame.rotation, atol=1e-9)
+    np.testing.assert_allclose(a.margin, b.margin, atol=1e-5)
+
+
+def test_fallback_lingual_axis_on_symmetric_crop(case: Case):
+    c = case.margin.mean(axis=0)
+    cropped = Case(**{**case.__dict__, "master": crop_mesh(case.master, c, 6.0)})
+    fr, _ = compute_frame(cropped)
+    g = cropped.master.vertices.mean(axis=0)
+    h = (g - fr.origin) - np.dot(g - fr.origin, fr.rotation[2]) * fr.rotation[2]
+    if np.linalg.norm(h) >= 1.0:
+        pytest.skip("crop not symmetric enough to exercise the fallback")
+    r = fr.rotation
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    mi = build_context(cropped)
+    rot = rotation_matrix([0.1, 0.2, -0.3])
+    mj = build_context(cropped.transformed(rot, np.array([1.0, 2.0, 3.0])))
+    # the fallback x sign depends on scanner components, so only |x| agrees in general; here the
+    # rotation is small enough to keep the sign
+    np.testing.assert_allclose(mj.context, mi.context, atol=1e-5)
+
+
+def test_empty_crop_is_an_error(case: Case):
+    far = Mesh(case.antagonist.vertices + np.array([0.0, 500.0, 0.0]), case.antagonist.faces)
+    bad = Case(**{**case.__dict__, "antagonist": far})
+    with pytest.raises(ContextError, match="antagonist: no vertex within 14 mm"):
+        build_context(bad)
+    bad_die = Case(**{**case.__dict__, "die": Mesh(case.die.vertices + 100.0, case.die.faces)})
+    with pytest.raises(ContextError, match="die"):
+        build_context(bad_die)
+
+
+def test_few_vertices_repeat_cyclically(case: Case):
+    tiny_die = Mesh(case.die.vertices[::60].copy(), None)
+    mi = build_context(Case(**{**case.__dict__, "die": tiny_die}))
+    idx = mi.indices["die"]
+    n = len(np.unique(idx))
+    assert n < 256
+    assert np.array_equal(idx, idx[np.arange(256) % n])
+
+
+def test_frame_round_trip():
+    fr = Frame(origin=np.array([1.0, 2.0, 3.0]), rotation=rotation_matrix([0.3, 0.1, -0.7]), scale=0.1)
+    p = np.random.default_rng(0).normal(size=(10, 3)) * 10
+    np.testing.assert_allclose(fr.to_mm(fr.to_model(p)), p, atol=1e-12)
+    d = p / np.linalg.norm(p, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.linalg.norm(fr.dirs_to_model(d), axis=1), 1.0)
+    np.testing.assert_allclose(fr.dirs_to_mm(fr.dirs_to_model(d)), d, atol=1e-12)
+    assert np.linalg.norm(fr.to_model(p[:1] + 0) - fr.to_model(p[1:2])) == pytest.approx(
+        0.1 * np.linalg.norm(p[0] - p[1]))
+
+
+def test_spec_from_manifest_round_trip():
+    spec = ContextSpec(crop_radius_mm=12.0, master_points=1000)
+    again = ContextSpec.from_manifest(spec.to_manifest())
+    assert again == spec and again.context_points == 1000 + 256 + 512

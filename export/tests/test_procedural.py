@@ -1,0 +1,116 @@
+"""Tests of the procedural generator (and the shared dentition / preparation code)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from crownsmith_train.context import build_context
+from crownsmith_train.data.case_io import Case, read_case, write_case
+from crownsmith_train.data.dentition import bite_offset, occlusal_samples
+from crownsmith_train.data.procedural import generate_case, make_dentition
+from crownsmith_train.geometry import polyline_segment_lengths
+
+
+def boundary_vertices(faces: np.ndarray) -> np.ndarray:
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(e, axis=0, return_counts=True)
+    return np.unique(uniq[count == 1])
+
+
+def distance_to_polyline(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("pij,ij->pi", points[:, None] - a[None], ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    proj = a[None] + t[..., None] * ab[None]
+    return np.min(np.linalg.norm(points[:, None] - proj, axis=2), axis=1)
+
+
+FDIS = [36, 46, 11, 23, 14, 27, 32, 45]
+
+
+@pytest.fixture(scope="module")
+def cases() -> dict[int, Case]:
+    return {f: generate_case(f, seed=5 + f) for f in FDIS}
+
+
+def test_deterministic():
+    a, b = generate_case(36, seed=3), generate_case(36, seed=3)
+    assert np.array_equal(a.master.vertices, b.master.vertices)
+    assert np.array_equal(a.margin, b.margin)
+    c = generate_case(36, seed=4)
+    assert not np.array_equal(a.margin.shape, c.margin.shape) or not np.allclose(a.margin, c.margin)
+
+
+@pytest.mark.parametrize("fdi", FDIS)
+def test_margin_line(cases, fdi):
+    m = cases[fdi].margin
+    assert m.shape[0] >= 16
+    seg = polyline_segment_lengths(m, closed=True)
+    assert 0.2 <= seg.min() and seg.max() <= 0.5
+    assert seg.std() < 0.05  # equal spacing, closed
+
+
+@pytest.mark.parametrize("fdi", FDIS)
+def test_crown_gt_is_open_shell_bounded_by_margin(cases, fdi):
+    c = cases[fdi]
+    gt = c.crown_gt
+    b = boundary_vertices(gt.faces)
+    assert len(b) == 128  # one boundary loop: the margin row
+    assert distance_to_polyline(gt.vertices[b], c.margin).max() < 0.05
+    # outward: normals point away from the crown's centre above the margin
+    centre = gt.vertices.mean(axis=0)
+    out = np.einsum("ij,ij->i", gt.normals, gt.vertices - centre)
+    assert np.mean(out > 0) > 0.95
+    # the crown rises from the margin toward the antagonist (several mm)
+    assert 4.0 < np.ptp(gt.vertices, axis=0).max() < 14.0
+
+
+@pytest.mark.parametrize("fdi", FDIS)
+def test_die_is_a_reduced_stump_carrying_the_margin(cases, fdi):
+    c = cases[fdi]
+    die = c.die.vertices
+    tree = cKDTree(die)
+    d, _ = tree.query(c.margin)
+    assert d.max() < 0.2  # the margin lies on the die
+    # reduction: the die top is 1.3–2.5 mm below the crown's outer surface, the die is inside it
+    mi = build_context(c)
+    gz = mi.frame.to_model(c.crown_gt.vertices)[:, 2] / 0.1
+    dz = mi.frame.to_model(die)[:, 2] / 0.1
+    assert 1.2 < gz.max() - dz.max() < 3.5
+    dgt, _ = cKDTree(c.crown_gt.vertices).query(die[dz > dz.max() - 1.0])
+    assert np.median(dgt) > 0.8
+
+
+def test_bite_gap_and_no_penetration():
+    upper, lower = make_dentition(seed=21)
+    gap = 0.07
+    dy = bite_offset(upper, lower, gap)
+    moved = [t.translated(np.array([0.0, dy, 0.0])) for t in upper]
+    up, _ = occlusal_samples(moved, n_theta=160, n_phi=80)
+    lo, lo_own = occlusal_samples(lower, n_theta=160, n_phi=80)
+    d, j = cKDTree(lo).query(up)
+    assert gap - 0.02 < d.min() < gap + 0.02
+    for k, t in enumerate(lower):
+        assert not np.any(t.inside(up[d < 1.0], margin_mm=0.005))
+
+
+def test_case_round_trips_through_case_io(cases, tmp_path: Path):
+    c = cases[36]
+    write_case(c, tmp_path / "c")
+    back = read_case(tmp_path / "c")
+    assert back.tooth_fdi == 36 and "procedural" in back.provenance
+    np.testing.assert_allclose(back.margin, c.margin)
+    mi = build_context(back)
+    assert mi.context.shape == (2048, 6) and np.all(np.isfinite(mi.context))
+
+
+@pytest.mark.parametrize("fdi", FDIS)
+def test_master_contains_die_and_antagonist_is_other_jaw(cases, fdi):
+    c = cases[fdi]
+    n = c.die.vertices.shape[0]
+    assert np.array_equal(c.master.vertices[-n:], c.die.vertices)
+    mi = build_context(c)
+    antag_z = mi.frame.to_model(c.antagonist.vertices)[:, 2]
+    assert np.median(antag_z) > 0  # the antagonist jaw is on the occlusal side
