@@ -334,7 +334,7 @@ def bite_offset(upper: list[Tooth], lower: list[Tooth], gap_mm: float = 0.075,
         hi_dy += 1.0
     while signed_gap(lo_dy) > gap_mm:
         lo_dy -= 0.5
-    for _ in range(16):
+    for _ in range(11):
         mid = 0.5 * (lo_dy + hi_dy)
         if signed_gap(mid) > gap_mm:
             hi_dy = mid
@@ -347,11 +347,12 @@ def settle_teeth(upper: list[Tooth], lower: list[Tooth], gap_mm: float, max_move
     """Move each upper tooth on its own toward the lower jaw (at most ``max_move_mm``) until its own
     first contact is ``gap_mm`` away: every tooth with an antagonist ends up in contact, like a real
     intercuspidation. Returns the moved upper teeth."""
-    lower_samples = occlusal_samples(lower)
+    lo_pts, lo_own = occlusal_samples(lower)
     out = []
     for t in upper:
+        near = np.hypot(lo_pts[:, 0] - t.origin[0], lo_pts[:, 2] - t.origin[2]) < 12.0
         try:
-            dy = bite_offset([t], lower, gap_mm, lower_samples)
+            dy = bite_offset([t], lower, gap_mm, (lo_pts[near], lo_own[near]))
         except ValueError:
             dy = 0.0
         dy = float(np.clip(dy, -max_move_mm, 0.0))
