@@ -1,0 +1,344 @@
+//! The spectral Poisson solve: rasterised normals → indicator ψ.
+//!
+//! # Layout of the spectrum
+//! The real grid (x slowest, z fastest) is transformed by a real-to-complex FFT along z
+//! (`h = r/2 + 1` bins), then complex FFTs along y and x. The complex spectrum is kept in the
+//! order `(kz, ky, kx)` with kx fastest, so that every 1-D pass runs on contiguous lines; the two
+//! reorderings happen per slab/plane inside the parallel passes (no global transpose).
+//!
+//! # Memory
+//! For resolution `r`: one real grid (`4 r³` bytes) plus three complex buffers of `8 r² h` bytes
+//! (work, transposed work, accumulated spectrum): at 256³ about 64 + 3 × 68 MB ≈ 270 MB, at 128³
+//! about 34 MB, at 384³ about 0.9 GB. The ψ grid returned reuses the real buffer.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use rayon::prelude::*;
+use realfft::num_complex::Complex32;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::{Fft, FftPlanner};
+
+use crate::rasterize::{corners, scatter};
+use crate::{DpsrError, Grid3, MAX_RESOLUTION, MIN_RESOLUTION};
+
+/// Time spent in each step of one solve.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DpsrTimings {
+    /// Rasterising the three normal components.
+    pub rasterize: Duration,
+    /// The three forward 3-D transforms.
+    pub forward_fft: Duration,
+    /// The spectral Poisson filter (Gaussian σ, divergence, inverse Laplacian).
+    pub spectral: Duration,
+    /// The inverse 3-D transform.
+    pub inverse_fft: Duration,
+    /// Interpolation at the points and the shift/scale normalisation.
+    pub normalize: Duration,
+}
+
+impl DpsrTimings {
+    /// Sum of all steps.
+    pub fn total(&self) -> Duration {
+        self.rasterize + self.forward_fft + self.spectral + self.inverse_fft + self.normalize
+    }
+}
+
+/// A DPSR solver for one resolution and σ (FFT plans and filters are built once and reused;
+/// the solver is `Send + Sync` and can serve concurrent requests).
+pub struct Dpsr {
+    res: usize,
+    sigma: f64,
+    r2c: Arc<dyn RealToComplex<f32>>,
+    c2r: Arc<dyn ComplexToReal<f32>>,
+    fwd: Arc<dyn Fft<f32>>,
+    inv: Arc<dyn Fft<f32>>,
+    /// ω = 2π k per index along x and y (fftfreq · r).
+    omega_full: Vec<f64>,
+    /// ω along z (rfftfreq · r).
+    omega_half: Vec<f64>,
+    /// Per-axis Gaussian factors exp(−2σ²k²/r²); the product over axes is G(k).
+    gauss_full: Vec<f64>,
+    gauss_half: Vec<f64>,
+}
+
+impl std::fmt::Debug for Dpsr {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Dpsr").field("res", &self.res).field("sigma", &self.sigma).finish()
+    }
+}
+
+impl Dpsr {
+    /// Plan a solver. `res` must be even, within [`MIN_RESOLUTION`]..=[`MAX_RESOLUTION`];
+    /// `sigma` ≥ 0 in SAP units (σ = 2 ≈ a spatial Gaussian of 0.64 voxel).
+    ///
+    /// # Errors
+    /// [`DpsrError::Resolution`], [`DpsrError::Sigma`].
+    pub fn new(res: usize, sigma: f64) -> Result<Dpsr, DpsrError> {
+        if !(MIN_RESOLUTION..=MAX_RESOLUTION).contains(&res) || res % 2 != 0 {
+            return Err(DpsrError::Resolution(res));
+        }
+        if !(sigma.is_finite() && sigma >= 0.0) {
+            return Err(DpsrError::Sigma(sigma));
+        }
+        let mut rp = RealFftPlanner::<f32>::new();
+        let mut cp = FftPlanner::<f32>::new();
+        let h = res / 2 + 1;
+        let r = res as f64;
+        let k_full: Vec<f64> = (0..res).map(|i| if i < res / 2 { i as f64 } else { i as f64 - r }).collect();
+        let k_half: Vec<f64> = (0..h).map(|i| i as f64).collect();
+        let gauss = |k: &f64| (-2.0 * sigma * sigma * k * k / (r * r)).exp();
+        Ok(Dpsr {
+            res,
+            sigma,
+            r2c: rp.plan_fft_forward(res),
+            c2r: rp.plan_fft_inverse(res),
+            fwd: cp.plan_fft_forward(res),
+            inv: cp.plan_fft_inverse(res),
+            omega_full: k_full.iter().map(|k| 2.0 * std::f64::consts::PI * k).collect(),
+            omega_half: k_half.iter().map(|k| 2.0 * std::f64::consts::PI * k).collect(),
+            gauss_full: k_full.iter().map(gauss).collect(),
+            gauss_half: k_half.iter().map(gauss).collect(),
+        })
+    }
+
+    /// Resolution.
+    pub fn res(&self) -> usize {
+        self.res
+    }
+
+    /// σ (SAP units).
+    pub fn sigma(&self) -> f64 {
+        self.sigma
+    }
+
+    /// ψ for oriented points in the unit cube (see the crate docs for the conventions).
+    ///
+    /// # Errors
+    /// [`DpsrError::NoPoints`], [`DpsrError::LengthMismatch`], [`DpsrError::OutsideCube`],
+    /// [`DpsrError::BadNormal`], [`DpsrError::Degenerate`].
+    pub fn solve(&self, points: &[[f32; 3]], normals: &[[f32; 3]]) -> Result<Grid3, DpsrError> {
+        self.solve_timed(points, normals).map(|(g, _)| g)
+    }
+
+    /// [`Dpsr::solve`], also returning the time of each step.
+    ///
+    /// # Errors
+    /// As [`Dpsr::solve`].
+    pub fn solve_timed(&self, points: &[[f32; 3]], normals: &[[f32; 3]]) -> Result<(Grid3, DpsrTimings), DpsrError> {
+        let _span = tracing::debug_span!("dpsr", res = self.res, sigma = self.sigma, points = points.len()).entered();
+        validate(points, normals)?;
+        let r = self.res;
+        let h = r / 2 + 1;
+        let mut t = DpsrTimings::default();
+
+        let start = Instant::now();
+        let corners_of: Vec<_> = points.iter().map(|p| corners(*p, r)).collect();
+        let mut real = vec![0f32; r * r * r];
+        t.rasterize += start.elapsed();
+
+        let mut work = vec![Complex32::new(0.0, 0.0); r * r * h];
+        let mut work_t = vec![Complex32::new(0.0, 0.0); r * r * h];
+        let mut acc = vec![Complex32::new(0.0, 0.0); r * r * h];
+        for d in 0..3 {
+            let s = Instant::now();
+            if d > 0 {
+                real.par_iter_mut().for_each(|v| *v = 0.0);
+            }
+            scatter(&mut real, r, &corners_of, |n| normals[n][d]);
+            t.rasterize += s.elapsed();
+
+            let s = Instant::now();
+            self.forward(&mut real, &mut work, &mut work_t)?;
+            t.forward_fft += s.elapsed();
+
+            // Accumulate Σ_d ω_d (b_d − i a_d) where V̂_d = a_d + i b_d (i.e. −i ω_d V̂_d).
+            let s = Instant::now();
+            let om_full = &self.omega_full;
+            let om_half = &self.omega_half;
+            acc.par_chunks_mut(r * r).zip(work.par_chunks(r * r)).enumerate().for_each(|(kz, (a_plane, v_plane))| {
+                for j in 0..r {
+                    let row = j * r;
+                    for i in 0..r {
+                        let w = match d {
+                            0 => om_full[i],
+                            1 => om_full[j],
+                            _ => om_half[kz],
+                        } as f32;
+                        let v = v_plane[row + i];
+                        let a = &mut a_plane[row + i];
+                        a.re += w * v.im;
+                        a.im -= w * v.re;
+                    }
+                }
+            });
+            t.spectral += s.elapsed();
+        }
+        drop(work_t);
+
+        // Multiply by G(k) / (−|ω|² + 1e−6) (f64), zero the DC term.
+        let s = Instant::now();
+        acc.par_chunks_mut(r * r).enumerate().for_each(|(kz, plane)| {
+            let (oz, gz) = (self.omega_half[kz], self.gauss_half[kz]);
+            for j in 0..r {
+                let (oy, gy) = (self.omega_full[j], self.gauss_full[j]);
+                for i in 0..r {
+                    let (ox, gx) = (self.omega_full[i], self.gauss_full[i]);
+                    let lap = -(ox * ox + oy * oy + oz * oz) + 1e-6;
+                    let w = (gx * gy * gz / lap) as f32;
+                    plane[j * r + i] *= w;
+                }
+            }
+            if kz == 0 {
+                plane[0] = Complex32::new(0.0, 0.0);
+            }
+        });
+        t.spectral += s.elapsed();
+
+        let s = Instant::now();
+        self.inverse(&mut acc, &mut work, &mut real)?;
+        t.inverse_fft += s.elapsed();
+        drop(acc);
+        drop(work);
+
+        // Normalise: ψ = −0.5 (φ − m) / |φ[0,0,0] − m|, m = mean φ at the points. The inverse
+        // FFT's 1/r³ is left out: ψ does not depend on the scale of φ.
+        let s = Instant::now();
+        let mut grid = Grid3::from_vec(r, real).ok_or_else(|| DpsrError::Fft("grid size".into()))?;
+        let m = corners_of
+            .par_iter()
+            .map(|(idx, w)| (0..8).map(|c| f64::from(w[c]) * f64::from(grid.data()[idx[c]])).sum::<f64>())
+            .sum::<f64>()
+            / points.len() as f64;
+        let denom = (f64::from(grid.data()[0]) - m).abs();
+        if !(denom > 1e-30) || !denom.is_finite() {
+            return Err(DpsrError::Degenerate(denom));
+        }
+        let scale = (-0.5 / denom) as f32;
+        let m32 = m as f32;
+        grid.data_mut().par_iter_mut().for_each(|v| *v = (*v - m32) * scale);
+        t.normalize += s.elapsed();
+        Ok((grid, t))
+    }
+
+    /// Real grid (x, y, z) → spectrum in `(kz, ky, kx)` order in `out`. `real` is used as scratch.
+    fn forward(&self, real: &mut [f32], out: &mut [Complex32], tmp: &mut [Complex32]) -> Result<(), DpsrError> {
+        let r = self.res;
+        let h = r / 2 + 1;
+        // 1. r2c along z, per x-slab: out[(i, j, kz)].
+        real.par_chunks_mut(r * r).zip(out.par_chunks_mut(r * h)).try_for_each_init(
+            || self.r2c.make_scratch_vec(),
+            |scratch, (slab, spec)| -> Result<(), DpsrError> {
+                for (line, sline) in slab.chunks_mut(r).zip(spec.chunks_mut(h)) {
+                    self.r2c.process_with_scratch(line, sline, scratch).map_err(|e| DpsrError::Fft(e.to_string()))?;
+                }
+                Ok(())
+            },
+        )?;
+        // 2. per x-slab: transpose (j, kz) → (kz, j) into tmp, FFT along y on contiguous lines.
+        out.par_chunks(r * h).zip(tmp.par_chunks_mut(r * h)).for_each_init(
+            || vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
+            |scratch, (src, dst)| {
+                for j in 0..r {
+                    for kz in 0..h {
+                        dst[kz * r + j] = src[j * h + kz];
+                    }
+                }
+                self.fwd.process_with_scratch(dst, scratch);
+            },
+        );
+        // 3. per kz-plane: gather (i, j) → (j, i) into out, FFT along x.
+        let src: &[Complex32] = tmp;
+        out.par_chunks_mut(r * r).enumerate().for_each_init(
+            || vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
+            |scratch, (kz, plane)| {
+                for i in 0..r {
+                    let row = &src[(i * h + kz) * r..(i * h + kz) * r + r];
+                    for (j, v) in row.iter().enumerate() {
+                        plane[j * r + i] = *v;
+                    }
+                }
+                self.fwd.process_with_scratch(plane, scratch);
+            },
+        );
+        Ok(())
+    }
+
+    /// Spectrum in `(kz, ky, kx)` order → real grid (x, y, z) in `real`. `spec` is destroyed.
+    fn inverse(&self, spec: &mut [Complex32], tmp: &mut [Complex32], real: &mut [f32]) -> Result<(), DpsrError> {
+        let r = self.res;
+        let h = r / 2 + 1;
+        // 1. inverse FFT along x in each kz-plane.
+        spec.par_chunks_mut(r * r).for_each_init(
+            || vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
+            |scratch, plane| self.inv.process_with_scratch(plane, scratch),
+        );
+        // 2. per x-slab i: gather (kz, j) lines from the planes, inverse FFT along y,
+        //    transpose to (j, kz), zero the imaginary DC/Nyquist parts, c2r along z.
+        let spec: &[Complex32] = spec;
+        tmp.par_chunks_mut(r * h).zip(real.par_chunks_mut(r * r)).enumerate().try_for_each_init(
+            || {
+                (
+                    vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
+                    self.c2r.make_scratch_vec(),
+                    vec![Complex32::new(0.0, 0.0); r * h],
+                )
+            },
+            |(scratch, scratch_r, lines), (i, (slab_kzj, out))| -> Result<(), DpsrError> {
+                for kz in 0..h {
+                    for j in 0..r {
+                        slab_kzj[kz * r + j] = spec[(kz * r + j) * r + i];
+                    }
+                }
+                self.inv.process_with_scratch(slab_kzj, scratch);
+                for j in 0..r {
+                    for kz in 0..h {
+                        lines[j * h + kz] = slab_kzj[kz * r + j];
+                    }
+                }
+                for (j, line) in lines.chunks_mut(h).enumerate() {
+                    line[0].im = 0.0;
+                    line[h - 1].im = 0.0;
+                    self.c2r
+                        .process_with_scratch(line, &mut out[j * r..(j + 1) * r], scratch_r)
+                        .map_err(|e| DpsrError::Fft(e.to_string()))?;
+                }
+                Ok(())
+            },
+        )
+    }
+}
+
+fn validate(points: &[[f32; 3]], normals: &[[f32; 3]]) -> Result<(), DpsrError> {
+    if points.is_empty() {
+        return Err(DpsrError::NoPoints);
+    }
+    if points.len() != normals.len() {
+        return Err(DpsrError::LengthMismatch { points: points.len(), normals: normals.len() });
+    }
+    for (index, p) in points.iter().enumerate() {
+        if !p.iter().all(|v| v.is_finite() && *v >= 0.0 && *v < 1.0) {
+            return Err(DpsrError::OutsideCube { index, position: *p });
+        }
+    }
+    for (index, n) in normals.iter().enumerate() {
+        if !n.iter().all(|v| v.is_finite()) {
+            return Err(DpsrError::BadNormal { index, normal: *n });
+        }
+    }
+    Ok(())
+}
+
+/// Run only the four 3-D FFTs of one solve (3 forward + 1 inverse) on an arbitrary grid: the
+/// floor that a solve is compared against in the benchmarks.
+#[doc(hidden)]
+pub fn fft_floor(dpsr: &Dpsr, real: &mut [f32]) -> Result<(), DpsrError> {
+    let r = dpsr.res;
+    let h = r / 2 + 1;
+    let mut work = vec![Complex32::new(0.0, 0.0); r * r * h];
+    let mut tmp = vec![Complex32::new(0.0, 0.0); r * r * h];
+    for _ in 0..3 {
+        dpsr.forward(real, &mut work, &mut tmp)?;
+    }
+    dpsr.inverse(&mut work, &mut tmp, real)
+}
