@@ -26,6 +26,7 @@ __all__ = [
     "chamfer_l2",
     "infocd",
     "margin_line_loss",
+    "normal_loss",
     "dpsr_mse",
     "antagonist_loss",
     "soft_intersection_measures",
@@ -154,6 +155,24 @@ def margin_line_loss(pred: torch.Tensor, gt_margin: torch.Tensor, k: int = 300) 
     idx = torch.topk(to_margin, k, dim=1, largest=False).indices  # [B, k]
     d_sel = torch.gather(d, 1, idx.unsqueeze(-1).expand(-1, -1, d.shape[2]))  # [B, k, M]
     return (d_sel.min(dim=2).values.mean(-1) + d_sel.min(dim=1).values.mean(-1)).mean()
+
+
+def normal_loss(
+    pred: torch.Tensor, pred_normals: torch.Tensor, gt: torch.Tensor, gt_normals: torch.Tensor
+) -> torch.Tensor:
+    """Oriented normal loss: batch mean of ``1 − n_pred · n_gt(nearest GT point)``.
+
+    Args:
+        pred, pred_normals: ``[B, N, 3]``; gt, gt_normals: ``[B, M, 3]`` (unit normals).
+    The nearest-neighbour assignment carries no gradient; the loss acts on the normals only.
+    """
+    _check_pair(pred, gt, "pred", "gt")
+    if pred_normals.shape != pred.shape or gt_normals.shape != gt.shape:
+        raise ValueError("normals must have the shapes of their points ([B, N, 3] / [B, M, 3])")
+    with torch.no_grad():
+        idx = torch.cdist(pred, gt).argmin(dim=2)  # [B, N]
+    target = _gather_points(gt_normals, idx)  # [B, N, 3]
+    return (1.0 - (pred_normals * target).sum(-1)).mean()
 
 
 def dpsr_mse(psi_pred: torch.Tensor, psi_gt: torch.Tensor, use_tanh: bool = True) -> torch.Tensor:

@@ -164,3 +164,22 @@ def test_intersection_loss_is_differentiable_and_zero_at_gt() -> None:
     loss = L.intersection_loss(moved, nc, psi_ctx, axis, origin, gt)
     (g,) = torch.autograd.grad(loss, moved)
     assert loss.item() > 0 and torch.isfinite(g).all() and g.abs().sum() > 0
+
+
+def test_normal_loss_matches_naive() -> None:
+    pred = cloud(2, 9, 10)
+    gt = cloud(2, 13, 11)
+    pn = torch.nn.functional.normalize(torch.randn(2, 9, 3, dtype=torch.float64), dim=-1).requires_grad_(True)
+    gn = torch.nn.functional.normalize(torch.randn(2, 13, 3, dtype=torch.float64), dim=-1)
+    got = L.normal_loss(pred, pn, gt, gn)
+    ref = 0
+    for b in range(2):
+        for i in range(9):
+            j = int(torch.argmin(((gt[b] - pred[b, i]) ** 2).sum(-1)))
+            ref = ref + 1 - (pn[b, i] * gn[b, j]).sum()
+    ref = ref / 18
+    assert got.item() == pytest.approx(ref.item(), rel=1e-10)
+    (g,) = torch.autograd.grad(got, pn)
+    (rg,) = torch.autograd.grad(ref, pn)
+    assert torch.allclose(g, rg, atol=1e-12)
+    assert L.normal_loss(gt, gn, gt, gn).item() == pytest.approx(0.0, abs=1e-12)

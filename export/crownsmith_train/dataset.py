@@ -1,0 +1,221 @@
+"""Training / evaluation tensors of case folders, cached to ``.npz``.
+
+For every case folder under ``root`` (``*/case.json``, sorted by folder name) :func:`prepare_case`
+computes, in the **model frame** of the contract (0.1 units per mm):
+
+==================  ==================  ==========================================================
+key                 shape, dtype        meaning
+==================  ==================  ==========================================================
+context             (2048, 6) f32       model input (``build_context``)
+margin              (128, 3) f32        model input; also the GT margin line
+gt_points           (G, 3) f32          area-weighted samples of ``crown_gt`` (G = 2048)
+gt_normals          (G, 3) f32          their unit outward normals
+gt_psi              (r, r, r) f32       GT DPSR grid, σ = 0, from D dense samples, manifest cube
+antagonist          (K, 3) f32          FPS sample of the cropped antagonist (= first K context rows
+                                        of the antagonist block, which are FPS-ordered)
+ant_points          (A, 3) f32          dense antagonist surface samples near the crown (evaluation)
+ant_normals         (A, 3) f32          their normals
+fdi                 () i64              tooth FDI number (0 unknown)
+==================  ==================  ==========================================================
+
+The cache file name holds a hash of the settings, so changing ``gt_points`` or the grid
+resolution recomputes it. Augmented copies (``augment_copies`` > 0) are extra cached entries made
+from a random similarity of the whole case (thesis ranges: ±0.2 mm, ×0.8–1.2, ±0.35 rad).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .context import ContextSpec, build_context
+from .data.case_io import Case, Mesh, read_case
+from .dpsr import dpsr
+from .geometry import rotation_matrix, sample_surface
+from .manifest import DpsrCube
+
+__all__ = ["DataSettings", "list_cases", "prepare_case", "load_cached", "CrownDataset", "collate"]
+
+CACHE_VERSION = 2
+
+
+@dataclass(frozen=True)
+class DataSettings:
+    """What :func:`prepare_case` computes (part of the cache key)."""
+
+    gt_points: int = 2048
+    dense_gt_points: int = 20000
+    antagonist_points: int = 512
+    ant_dense_points: int = 6000
+    dpsr_resolution: int = 32
+    seed: int = 0
+
+    def key(self) -> str:
+        blob = json.dumps({**asdict(self), "v": CACHE_VERSION}, sort_keys=True).encode()
+        return hashlib.sha1(blob).hexdigest()[:10]
+
+
+def list_cases(root: str | Path) -> list[Path]:
+    """Case folders under ``root`` (those holding a ``case.json``), sorted by path."""
+    root = Path(root)
+    if (root / "case.json").exists():
+        return [root]
+    return sorted(p.parent for p in root.glob("*/case.json"))
+
+
+def _surface_samples(mesh: Mesh, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` samples (mm) with unit normals of a mesh (area-weighted) or an oriented point set."""
+    if not mesh.is_point_cloud:
+        pts, nrm, _ = sample_surface(mesh.vertices, mesh.faces, count, seed)
+        return pts, nrm
+    if mesh.normals is None:
+        raise ValueError("a point-set ground truth needs per-vertex normals")
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(mesh.vertices.shape[0], size=count, replace=mesh.vertices.shape[0] < count)
+    return mesh.vertices[idx], mesh.normals[idx]
+
+
+def prepare_case(
+    case: Case,
+    settings: DataSettings = DataSettings(),
+    spec: ContextSpec = ContextSpec(),
+    cube: DpsrCube = DpsrCube(),
+) -> dict[str, np.ndarray]:
+    """All tensors of one case (see the module table). Raises ``ValueError`` without ``crown_gt``."""
+    if case.crown_gt is None:
+        raise ValueError(f"case {case.case_id}: no crown_gt (needed for training / evaluation)")
+    mi = build_context(case, spec)
+    fr = mi.frame
+    gp, gn = _surface_samples(case.crown_gt, settings.gt_points, settings.seed)
+    dp, dn = _surface_samples(case.crown_gt, settings.dense_gt_points, settings.seed + 1)
+    dq = fr.to_model(dp).astype(np.float32)
+    dnq = fr.dirs_to_model(dn).astype(np.float32)
+    u = np.clip(cube.to_unit(dq), 0.0, 1.0 - 1e-6)
+    with torch.no_grad():
+        psi = dpsr(torch.from_numpy(u)[None], torch.from_numpy(dnq)[None], settings.dpsr_resolution, 0.0)[0]
+    a0 = spec.master_points + spec.die_points
+    ant = mi.context[a0 : a0 + min(settings.antagonist_points, spec.antagonist_points), :3]
+    # dense antagonist surface near the crown, for the signed distance / penetration measures
+    am = case.antagonist
+    near = np.linalg.norm(am.vertices - fr.origin, axis=1) <= spec.crop_radius_mm
+    if not am.is_point_cloud:
+        keep = near[am.faces].all(axis=1)
+        sub = Mesh(am.vertices, am.faces[keep]) if keep.any() else am
+        ap, an = _surface_samples(sub, settings.ant_dense_points, settings.seed + 2)
+    else:
+        ap = am.vertices[near]
+        an = am.normals[near] if am.normals is not None else np.zeros_like(ap)
+    return {
+        "context": mi.context.astype(np.float32),
+        "margin": mi.margin.astype(np.float32),
+        "gt_points": fr.to_model(gp).astype(np.float32),
+        "gt_normals": fr.dirs_to_model(gn).astype(np.float32),
+        "gt_psi": psi.numpy().astype(np.float32),
+        "antagonist": ant.astype(np.float32),
+        "ant_points": fr.to_model(ap).astype(np.float32),
+        "ant_normals": fr.dirs_to_model(an).astype(np.float32),
+        "fdi": np.asarray(case.tooth_fdi, dtype=np.int64),
+    }
+
+
+def random_similarity(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    """Thesis augmentation: rotation ±0.35 rad per axis, translation ±0.2 mm, scale 0.8–1.2."""
+    rot = np.eye(3)
+    for axis in range(3):
+        v = np.zeros(3)
+        v[axis] = rng.uniform(-0.35, 0.35)
+        rot = rotation_matrix(v) @ rot
+    return rot, rng.uniform(-0.2, 0.2, size=3), float(rng.uniform(0.8, 1.2))
+
+
+def load_cached(
+    folder: Path,
+    settings: DataSettings,
+    cache_dir: Path | None = None,
+    copy: int = 0,
+) -> dict[str, np.ndarray]:
+    """Tensors of one case folder (``copy`` > 0: an augmented copy), cached as ``.npz``."""
+    cache_dir = cache_dir or folder.parent / ".cache"
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"{folder.name}__{settings.key()}__{copy}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    case = read_case(folder)
+    if copy > 0:
+        rng = np.random.default_rng([settings.seed, copy, int(hashlib.sha1(folder.name.encode()).hexdigest()[:8], 16)])
+        rot, t, s = random_similarity(rng)
+        case = case.transformed(rot, t, s)
+    item = prepare_case(case, settings)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **item)
+    tmp.replace(path)
+    return item
+
+
+def _split_of(name: str, val_fraction: float) -> str:
+    h = int(hashlib.sha1(name.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF
+    return "val" if h < val_fraction else "train"
+
+
+class CrownDataset(torch.utils.data.Dataset):
+    """In-memory dataset of case folders.
+
+    Args:
+        root: folder of case folders.
+        settings: what to compute per case.
+        split: ``"all"``, ``"train"`` or ``"val"`` (deterministic hash split of folder names).
+        val_fraction: share of folders in ``"val"``.
+        augment_copies: extra augmented copies per case (train split only).
+        cache_dir: where ``.npz`` files go (default ``root/.cache``).
+        log: print progress while preparing.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        settings: DataSettings = DataSettings(),
+        split: str = "all",
+        val_fraction: float = 0.1,
+        augment_copies: int = 0,
+        cache_dir: str | Path | None = None,
+        log: bool = False,
+    ) -> None:
+        folders = list_cases(root)
+        if not folders:
+            raise FileNotFoundError(f"no case folders (*/case.json) under {root}; generate some with "
+                                    "`crownsmith-train generate-data`")
+        if split != "all":
+            folders = [f for f in folders if _split_of(f.name, val_fraction) == split]
+        self.folders = folders
+        self.items: list[dict[str, np.ndarray]] = []
+        copies = augment_copies if split in ("train", "all") else 0
+        cdir = Path(cache_dir) if cache_dir else None
+        for i, f in enumerate(folders):
+            for c in range(copies + 1):
+                self.items.append(load_cached(f, settings, cdir, c))
+            if log and (i + 1) % 25 == 0:
+                print(f"  prepared {i + 1}/{len(folders)} cases", flush=True)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(np.asarray(v)) for k, v in self.items[i].items()}
+
+
+def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, Any]:
+    """Stack the fixed-size keys; ``ant_points``/``ant_normals`` (variable size) stay lists."""
+    out: dict[str, Any] = {}
+    for k in batch[0]:
+        if k in ("ant_points", "ant_normals"):
+            out[k] = [b[k] for b in batch]
+        else:
+            out[k] = torch.stack([b[k] for b in batch])
+    return out

@@ -1,0 +1,268 @@
+"""Held-out evaluation of a model (checkpoint or ONNX) next to the template baseline.
+
+CLI::
+
+    crownsmith-train evaluate --model RUN/checkpoint.pt|models/NAME/model.onnx --data HELDOUT \
+        --train-data TRAIN [--templates ssm|train] [--out report.json]
+
+Metrics per case (millimetres; the model frame is 0.1 unit per mm, distances are divided by 0.1):
+
+* **CD-L1** ``½ (mean_p d(p, G) + mean_g d(g, P))``, **CD-L2** ``mean d² + mean d²`` (mm²),
+  Euclidean nearest-neighbour distances between predicted points P and GT samples G.
+* **F-score@0.3 mm**: ``2 PR / (P + R)`` with P = share of P within 0.3 mm of G, R = share of G
+  within 0.3 mm of P.
+* **Margin fit** (max / min / mean / std / median): the predicted crown's *margin region* is the
+  set of predicted points whose height above the margin is at most 0.5 mm — height measured as
+  ``z_p − z_m`` with ``m`` the margin point nearest to ``p`` in the (x, y) projection (the margin
+  is scalloped, so one flat plane would cut it badly); when fewer than 16 points qualify the 64
+  predicted points nearest to the margin are used. The distances are the bidirectional nearest
+  distances between that region and the given margin line (128 points), pooled.
+* **Occlusal**: signed distance of every crown point to the antagonist surface (nearest dense
+  antagonist sample, sign by its outward normal; points farther than 2 mm count as clear).
+  ``penetration`` = the crown has a point inside (signed distance < 0); the rate over cases is
+  reported with the GT crown's own rate for reference; ``heavy_penetration`` uses < −0.02 mm.
+  ``min_clearance_mm`` is the smallest signed distance; ``contact_area`` the share of crown
+  points within 0.5 mm.
+
+Aggregates are means over cases (rates for the penetration flags).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .baseline import SSM_DIR, TemplateLibrary
+
+__all__ = ["crown_metrics", "aggregate", "predictor_from_path", "evaluate_dir", "main"]
+
+SCALE = 0.1  # model units per mm (crown-completion-v1)
+F_THRESHOLD_MM = 0.3
+MARGIN_BAND_MM = 0.5
+
+
+def margin_region(pred: np.ndarray, margin: np.ndarray, band_mm: float = MARGIN_BAND_MM) -> np.ndarray:
+    """Predicted points ``(N, 3)`` forming the crown's margin region (see the module docstring)."""
+    _, j = cKDTree(margin[:, :2]).query(pred[:, :2])
+    h = pred[:, 2] - margin[j, 2]
+    sel = pred[h <= band_mm * SCALE]
+    if sel.shape[0] < 16:
+        d, _ = cKDTree(margin).query(pred)
+        sel = pred[np.argsort(d)[:64]]
+    return sel
+
+
+def signed_distance(points: np.ndarray, surf: np.ndarray, surf_n: np.ndarray, far: float) -> np.ndarray:
+    """Signed distance (model units) of points to an oriented sample set; beyond ``far``: +far."""
+    d, i = cKDTree(surf).query(points)
+    sign = np.sign(((points - surf[i]) * surf_n[i]).sum(-1))
+    sign[sign == 0] = 1.0
+    out = d * sign
+    out[d > far] = far
+    return out
+
+
+def crown_metrics(pred: np.ndarray, item: dict[str, np.ndarray]) -> dict[str, float]:
+    """All per-case metrics (mm) of predicted points ``(N, 3)`` (model frame) against a dataset item."""
+    gt = np.asarray(item["gt_points"], np.float64)
+    pred = np.asarray(pred, np.float64)
+    d_pg, _ = cKDTree(gt).query(pred)
+    d_gp, _ = cKDTree(pred).query(gt)
+    d_pg, d_gp = d_pg / SCALE, d_gp / SCALE
+    prec = float((d_pg <= F_THRESHOLD_MM).mean())
+    rec = float((d_gp <= F_THRESHOLD_MM).mean())
+    margin = np.asarray(item["margin"], np.float64)
+    reg = margin_region(pred, margin)
+    d1, _ = cKDTree(margin).query(reg)
+    d2, _ = cKDTree(reg).query(margin)
+    md = np.concatenate([d1, d2]) / SCALE
+    out = {
+        "cd_l1_mm": 0.5 * float(d_pg.mean() + d_gp.mean()),
+        "cd_l2_mm2": float((d_pg**2).mean() + (d_gp**2).mean()),
+        "fscore_0.3mm": 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec),
+        "margin_max_mm": float(md.max()),
+        "margin_min_mm": float(md.min()),
+        "margin_mean_mm": float(md.mean()),
+        "margin_std_mm": float(md.std()),
+        "margin_median_mm": float(np.median(md)),
+    }
+    if "ant_points" in item and len(item["ant_points"]):
+        sd = signed_distance(pred, np.asarray(item["ant_points"], np.float64),
+                             np.asarray(item["ant_normals"], np.float64), 2.0 * SCALE) / SCALE
+        out["min_clearance_mm"] = float(sd.min())
+        out["penetration"] = float(sd.min() < 0.0)
+        out["heavy_penetration"] = float(sd.min() < -0.02)
+        out["contact_area"] = float((np.abs(sd) <= 0.5).mean())
+    return out
+
+
+def aggregate(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Mean over cases of every metric (penetration flags become rates)."""
+    if not rows:
+        return {}
+    keys = rows[0].keys()
+    agg = {k: float(np.mean([r[k] for r in rows if k in r])) for k in keys}
+    for k in ("penetration", "heavy_penetration"):
+        if k in agg:
+            agg[k.replace("penetration", "penetration_rate")] = agg.pop(k)
+    agg["n_cases"] = len(rows)
+    return agg
+
+
+Predictor = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def predictor_from_path(path: str | Path, threads: int = 2) -> tuple[Predictor, str]:
+    """Batch predictor ``(context [B,2048,6], margin [B,128,3]) → (points, normals)`` of a
+    ``.onnx`` file (onnxruntime) or a training checkpoint (torch)."""
+    path = Path(path)
+    if path.suffix == ".onnx":
+        from .export import onnx_session
+
+        sess = onnx_session(path, threads)
+
+        def run(ctx: np.ndarray, mg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            p, n = sess.run(["points", "normals"], {"context": ctx.astype(np.float32), "margin": mg.astype(np.float32)})
+            return p, n
+
+        return run, f"onnx:{path}"
+    import torch
+
+    from .export import load_checkpoint
+
+    torch.set_num_threads(threads)
+    model, _ = load_checkpoint(path)
+    return torch_predictor(model), f"checkpoint:{path}"
+
+
+def torch_predictor(model: Any) -> Predictor:
+    import torch
+
+    model.eval()
+
+    def run(ctx: np.ndarray, mg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.no_grad():
+            out = model(torch.from_numpy(np.asarray(ctx, np.float32)), torch.from_numpy(np.asarray(mg, np.float32)))
+        return out["points"].numpy(), out["normals"].numpy()
+
+    return run
+
+
+def build_library(templates: str, train_items: list[dict[str, np.ndarray]] | None) -> TemplateLibrary:
+    """``"train"``: training-set means (needs ``train_items``); ``"ssm"``: the SSM means;
+    ``"auto"``: training set when given, else the SSM."""
+    if templates == "ssm" or (templates == "auto" and not train_items):
+        return TemplateLibrary.from_ssm(SSM_DIR)
+    if not train_items:
+        raise ValueError("template source 'train' needs --train-data")
+    return TemplateLibrary.from_training(train_items)
+
+
+def evaluate_dir(
+    model: Any,
+    data: str | Path,
+    train_data: str | Path | None = None,
+    templates: str = "auto",
+    library: TemplateLibrary | None = None,
+    batch_size: int = 8,
+    log: bool = False,
+) -> dict[str, Any]:
+    """Evaluate a model (torch module, path, or predictor) and the template baseline on ``data``.
+
+    Returns ``{"model": aggregate, "baseline": aggregate, "gt_reference": …, "per_case": […]}``.
+    """
+    from .dataset import CrownDataset, DataSettings
+
+    if isinstance(model, (str, Path)):
+        predict, desc = predictor_from_path(model)
+    elif callable(model) and not hasattr(model, "state_dict"):
+        predict, desc = model, "callable"
+    else:
+        predict, desc = torch_predictor(model), "torch module"
+    settings = DataSettings()
+    ds = CrownDataset(data, settings, "all")
+    if library is None:
+        train_items = CrownDataset(train_data, settings, "all").items if train_data else None
+        library = build_library(templates, train_items)
+    rows_m, rows_b, rows_g, per_case = [], [], [], []
+    t_model = 0.0
+    for i in range(0, len(ds), batch_size):
+        items = ds.items[i : i + batch_size]
+        ctx = np.stack([it["context"] for it in items])
+        mg = np.stack([it["margin"] for it in items])
+        t0 = time.perf_counter()
+        pts, _ = predict(ctx, mg)
+        t_model += time.perf_counter() - t0
+        for k, it in enumerate(items):
+            m = crown_metrics(pts[k], it)
+            bp, _, info = library.predict(it["margin"], int(it["fdi"]))
+            b = crown_metrics(bp, it)
+            g = crown_metrics(it["gt_points"], it)
+            rows_m.append(m)
+            rows_b.append(b)
+            rows_g.append(g)
+            per_case.append({"case": ds.folders[i + k].name, "fdi": int(it["fdi"]), "model": m, "baseline": b,
+                             "baseline_template_fdi": info["fdi"]})
+    gt_ref = aggregate(rows_g)
+    report = {
+        "data": str(Path(data).resolve()),
+        "model_source": desc,
+        "template_source": library.source,
+        "model": aggregate(rows_m),
+        "baseline": aggregate(rows_b),
+        "gt_reference": {k: gt_ref[k] for k in gt_ref if "penetration" in k or "clearance" in k or "contact" in k},
+        "model_seconds_per_case": t_model / max(len(ds), 1),
+        "per_case": per_case,
+    }
+    return report
+
+
+def format_table(report: dict[str, Any]) -> str:
+    keys = ["cd_l1_mm", "cd_l2_mm2", "fscore_0.3mm", "margin_mean_mm", "margin_max_mm", "margin_median_mm",
+            "margin_std_mm", "margin_min_mm", "penetration_rate", "heavy_penetration_rate", "min_clearance_mm",
+            "contact_area"]
+    lines = [f"{'metric':<24}{'model':>12}{'baseline':>12}{'GT':>10}"]
+    for k in keys:
+        if k in report["model"]:
+            g = report["gt_reference"].get(k)
+            lines.append(f"{k:<24}{report['model'][k]:>12.4f}{report['baseline'][k]:>12.4f}"
+                         f"{'' if g is None else f'{g:.4f}':>10}")
+    lines.append(f"n_cases {report['model'].get('n_cases')}; templates: {report['template_source']}")
+    return "\n".join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="crownsmith-train evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", type=Path, required=True, help="checkpoint (.pt) or model.onnx")
+    p.add_argument("--data", type=Path, required=True, help="held-out case folders")
+    p.add_argument("--train-data", type=Path, default=None, help="training cases (for the 'train' template library)")
+    p.add_argument("--templates", choices=["auto", "train", "ssm"], default="auto",
+                   help="template library of the baseline (auto: training set when --train-data, else SSM)")
+    p.add_argument("--out", type=Path, default=None, help="write the JSON report here")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        report = evaluate_dir(args.model, args.data, args.train_data, args.templates)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(report))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
