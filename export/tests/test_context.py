@@ -1,10 +1,13 @@
 """Tests of crownsmith_train.context (contract crown-completion-v1 §1–2) on procedural cases."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from crownsmith_train.context import ContextError, ContextSpec, Frame, build_context, compute_frame
-from crownsmith_train.data.case_io import Case, Mesh
+from crownsmith_train.data.case_io import Case, Mesh, read_case
 from crownsmith_train.data.procedural import generate_case
 from crownsmith_train.data.synth import crop_mesh
 from crownsmith_train.geometry import resample_closed_polyline, rotation_matrix, signed_area_xy
@@ -136,3 +139,23 @@ def test_spec_from_manifest_round_trip():
     spec = ContextSpec(crop_radius_mm=12.0, master_points=1000)
     again = ContextSpec.from_manifest(spec.to_manifest())
     assert again == spec and again.context_points == 1000 + 256 + 512
+
+
+FIXTURE = Path(__file__).resolve().parents[2] / "tests" / "data" / "context_fixture"
+
+
+@pytest.mark.skipif(not (FIXTURE / "expected.json").is_file(), reason="tests/data/context_fixture is absent")
+def test_cross_language_fixture_is_reproduced():
+    exp = json.loads((FIXTURE / "expected.json").read_text())
+    case = read_case(FIXTURE)
+    spec = ContextSpec.from_manifest(exp["spec"])
+    mi = build_context(case, spec)
+    for name in ("master", "die", "antagonist"):
+        assert mi.indices[name].tolist() == exp["indices"][name]
+    np.testing.assert_allclose(mi.frame.origin, exp["frame"]["origin_mm"], atol=1e-9)
+    np.testing.assert_allclose(mi.frame.rotation, exp["frame"]["rotation_rows_xyz"], atol=1e-9)
+    np.testing.assert_allclose(mi.context, np.array(exp["context"], dtype=np.float32), atol=1e-6)
+    np.testing.assert_allclose(mi.margin, np.array(exp["margin"], dtype=np.float32), atol=1e-6)
+    # the JSON numbers round-trip to the float32 values exactly
+    assert np.array_equal(np.array(exp["context"], dtype=np.float64).astype(np.float32), mi.context)
+    assert exp["robustness"]["lingual_projection_mm"] > 1.5

@@ -1,0 +1,134 @@
+"""Write the cross-language context fixture ``tests/data/context_fixture/``.
+
+The folder holds a small procedural case (``crownsmith-case/1``, arches cropped around the die, all
+three scans written as PLY point clouds — vertices only — to keep it small; no ground truth) and
+``expected.json``: the model frame, the chosen vertex indices per block (into the original vertex
+arrays of ``master_arch.ply``, ``die.ply`` and ``antagonist_arch.ply``), and the full ``context``
+(2048 × 6) and ``margin`` (128 × 3) float32 arrays as nested lists (each value is the float32 number
+written as the shortest decimal that reads back to the same float64, so it round-trips exactly).
+The Rust context builder must reproduce the indices exactly and the coordinates within 1e-6.
+
+The case is chosen so that the test is not decided by rounding: no vertex lies within 1e-6 mm of the
+crop sphere, the lingual projection is far from its 1 mm threshold, and every FPS step wins by a
+relative margin above 1e-9 (these are checked and written to ``expected.json`` under ``robustness``).
+
+Regenerate (from the repository root)::
+
+    export/.venv/bin/python -m crownsmith_train.data.fixture --out tests/data/context_fixture
+    # or: .venv/bin/python -m crownsmith_train.data.fixture
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from crownsmith_train.context import BLOCKS, ContextSpec, build_context, crop_indices
+from crownsmith_train.data.case_io import read_case, write_case
+from crownsmith_train.geometry import squared_distances_to
+
+DEFAULT_OUT = Path(__file__).resolve().parents[3] / "tests" / "data" / "context_fixture"
+FIXTURE_FDI = 46
+FIXTURE_SEED = 7
+CROP_MM = 22.0
+
+
+def _fps_margins(points: np.ndarray, count: int) -> float:
+    """Smallest relative gap between the winner and the runner-up over the FPS steps."""
+    n = points.shape[0]
+    running = np.full(n, np.inf)
+    current = 0
+    worst = np.inf
+    for i in range(min(n, count) - 1):
+        running = np.minimum(running, squared_distances_to(points, points[current]))
+        running[current] = -1.0
+        order = np.argsort(-running, kind="stable")
+        best, second = running[order[0]], running[order[1]] if n > 1 else -1.0
+        if second >= 0:
+            worst = min(worst, (best - second) / max(best, 1e-300))
+        current = int(order[0])
+    return float(worst)
+
+
+def robustness(case, spec: ContextSpec) -> dict:
+    """Distances from the decision thresholds of the contract for this case."""
+    mi = build_context(case, spec)
+    c = mi.frame.origin
+    out = {}
+    for name, mesh in (("master", case.master), ("die", case.die), ("antagonist", case.antagonist)):
+        d = np.sqrt(squared_distances_to(mesh.vertices, c))
+        out[f"{name}_min_distance_to_crop_sphere_mm"] = float(np.min(np.abs(d - spec.crop_radius_mm)))
+        idx = crop_indices(mesh.vertices, c, spec.crop_radius_mm)
+        count = {"master": spec.master_points, "die": spec.die_points, "antagonist": spec.antagonist_points}[name]
+        out[f"{name}_cropped_vertices"] = int(idx.size)
+        out[f"{name}_fps_min_relative_win"] = _fps_margins(mesh.vertices[idx], count)
+    g = case.master.vertices.mean(axis=0)
+    z = mi.frame.rotation[2]
+    h = (g - c) - np.dot(g - c, z) * z
+    out["lingual_projection_mm"] = float(np.linalg.norm(h))
+    return out
+
+
+def write_fixture(out: Path, fdi: int = FIXTURE_FDI, seed: int = FIXTURE_SEED) -> dict:
+    """Generate the case, write it and ``expected.json`` to ``out`` (replaced); return the expectation."""
+    from crownsmith_train.data.procedural import generate_case
+
+    spec = ContextSpec()
+    case = generate_case(fdi, seed, case_id="context-fixture", crop_mm=CROP_MM)
+    case.provenance = (f"crownsmith procedural generator v1 (seed {seed}, tooth {fdi}), arches cropped to "
+                       f"{CROP_MM:g} mm around the margin centroid; cross-language context fixture")
+    # point clouds keep the folder small; the context uses vertices only
+    for m in (case.master, case.antagonist, case.die):
+        m.faces = None
+        m.normals = None
+    case.crown_gt = None
+    if out.exists():
+        shutil.rmtree(out)
+    write_case(case, out)
+    case = read_case(out)  # what the Rust side reads: float32 vertices, float64 margin
+    mi = build_context(case, spec)
+    rob = robustness(case, spec)
+    if rob["lingual_projection_mm"] < spec.min_lingual_projection_mm + 0.5:
+        raise RuntimeError("fixture too close to the lingual-axis fallback threshold; pick another seed")
+    for name in BLOCKS:
+        if rob[f"{name}_min_distance_to_crop_sphere_mm"] < 1e-6 or rob[f"{name}_fps_min_relative_win"] < 1e-9:
+            raise RuntimeError(f"fixture {name} block too close to a tie; pick another seed")
+    expected = {
+        "contract": "crown-completion-v1",
+        "case": ".",
+        "spec": {**spec.to_manifest()},
+        "frame": {
+            "origin_mm": [float(v) for v in mi.frame.origin],
+            "rotation_rows_xyz": [[float(v) for v in row] for row in mi.frame.rotation],
+            "scale_per_mm": mi.frame.scale,
+        },
+        "indices": {name: mi.indices[name].tolist() for name in BLOCKS},
+        "margin_mm": [[float(v) for v in row] for row in mi.margin_mm],
+        "context": [[float(v) for v in row] for row in mi.context],
+        "margin": [[float(v) for v in row] for row in mi.margin],
+        "tolerance": {"indices": "exact", "context": 1e-6, "margin": 1e-6, "frame": 1e-9},
+        "robustness": rob,
+        "regenerate": "python -m crownsmith_train.data.fixture --out tests/data/context_fixture",
+    }
+    (out / "expected.json").write_text(json.dumps(expected) + "\n")
+    return expected
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m crownsmith_train.data.fixture", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help=f"output folder (default {DEFAULT_OUT})")
+    ap.add_argument("--seed", type=int, default=FIXTURE_SEED)
+    ap.add_argument("--fdi", type=int, default=FIXTURE_FDI)
+    args = ap.parse_args(argv)
+    exp = write_fixture(Path(args.out), args.fdi, args.seed)
+    size = sum(p.stat().st_size for p in Path(args.out).iterdir())
+    print(f"wrote {args.out} ({size / 1024:.0f} KiB); robustness: {json.dumps(exp['robustness'])}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
