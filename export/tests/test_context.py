@@ -159,3 +159,87 @@ def test_cross_language_fixture_is_reproduced():
     # the JSON numbers round-trip to the float32 values exactly
     assert np.array_equal(np.array(exp["context"], dtype=np.float64).astype(np.float32), mi.context)
     assert exp["robustness"]["lingual_projection_mm"] > 1.5
+
+
+SCHEMA = Path(__file__).resolve().parents[2] / "models-spec" / "manifest.schema.json"
+
+
+def sample_manifest() -> dict:
+    spec = ContextSpec()
+    fc = spec.to_manifest()
+    return {
+        "schema": "crownsmith-model-manifest/1",
+        "contract": "crown-completion-v1",
+        "name": "default",
+        "version": "1.0.0",
+        "created": "2026-12-13T08:00:00Z",
+        "onnx": {"file": "model.onnx", "sha256": "ab" * 32, "opset": 17},
+        "inputs": [
+            {"name": "context", "dtype": "float32", "shape": ["batch", 2048, 6]},
+            {"name": "margin", "dtype": "float32", "shape": ["batch", 128, 3]},
+        ],
+        "outputs": [
+            {"name": "points", "dtype": "float32", "shape": ["batch", 2048, 3]},
+            {"name": "normals", "dtype": "float32", "shape": ["batch", 2048, 3]},
+        ],
+        "frame": fc["frame"],
+        "context": fc["context"],
+        "dpsr": {"cube_side_mm": 22.0, "cube_center_model": [0.0, 0.0, 0.3], "resolution": 128, "sigma": 2.0},
+        "training": {"data_source": "ssm", "steps": 1000, "seed": 0, "config": {}},
+        "metrics": {"cd_l1_mm": 0.3},
+        "baseline_metrics": {"cd_l1_mm": 0.5},
+    }
+
+
+def _validator():
+    import jsonschema
+
+    schema = json.loads(SCHEMA.read_text())
+    jsonschema.Draft202012Validator.check_schema(schema)
+    return jsonschema.Draft202012Validator(schema, format_checker=jsonschema.FormatChecker())
+
+
+def test_manifest_schema_accepts_a_valid_manifest():
+    v = _validator()
+    errors = list(v.iter_errors(sample_manifest()))
+    assert errors == []
+    assert ContextSpec.from_manifest(sample_manifest()) == ContextSpec()
+
+
+def _broken(path: list, value) -> dict:
+    m = sample_manifest()
+    obj = m
+    for key in path[:-1]:
+        obj = obj[key]
+    if value is KeyError:
+        del obj[path[-1]]
+    else:
+        obj[path[-1]] = value
+    return m
+
+
+@pytest.mark.parametrize(
+    "path,value",
+    [
+        (["frame", "scale_per_mm"], KeyError),  # a contract number missing
+        (["context", "crop_mm"], 14.0),  # unknown field in a closed object
+        (["inputs", 0, "name"], "ctx"),  # wrong tensor name
+        (["inputs", 1, "shape"], ["batch", 128, 4]),  # wrong last dimension
+        (["outputs", 0, "dtype"], "float16"),
+        (["onnx", "sha256"], "XYZ"),
+        (["created"], "yesterday"),
+        (["contract"], "crown-completion-v2"),
+        (["training"], {"steps": 3}),
+        (["metrics"], KeyError),
+    ],
+)
+def test_manifest_schema_rejects_a_wrong_manifest(path, value):
+    assert list(_validator().iter_errors(_broken(path, value)))
+
+
+def test_committed_default_manifest_is_valid_if_present():
+    p = Path(__file__).resolve().parents[2] / "models" / "default" / "manifest.json"
+    if not p.is_file():
+        pytest.skip("models/default/manifest.json is absent")
+    errors = [e.message for e in _validator().iter_errors(json.loads(p.read_text()))]
+    assert errors == []
