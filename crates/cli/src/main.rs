@@ -1,1 +1,71 @@
-fn main(){}
+//! `crownsmith`: the command line of crownsmith (one module per subcommand under `cmd/`).
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// Dental crown generation: reconstruct surfaces, generate crowns, run batches, serve gRPC.
+#[derive(Debug, Parser)]
+#[command(name = "crownsmith", version, about, long_about = None)]
+struct Cli {
+    /// Log filter (e.g. `info`, `crownsmith=debug`); the `RUST_LOG` variable overrides it.
+    #[arg(long, global = true, default_value = "warn")]
+    log: String,
+    /// Log as JSON lines instead of text.
+    #[arg(long, global = true)]
+    log_json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Oriented points (PLY with normals) → watertight mesh via DPSR and marching cubes.
+    Reconstruct(cmd::reconstruct::Args),
+}
+
+fn init_logging(filter: &str, json: bool) {
+    let env = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(filter));
+    let builder = tracing_subscriber::fmt().with_env_filter(env).with_writer(std::io::stderr);
+    if json {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    init_logging(&cli.log, cli.log_json);
+    let result = match cli.command {
+        Command::Reconstruct(args) => cmd::reconstruct::run(&args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_definition_is_valid() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn reconstruct_flags_parse() {
+        let cli = Cli::try_parse_from(["crownsmith", "reconstruct", "--points", "a.ply", "--res", "64", "--sigma", "0", "-o", "b.stl"]).unwrap();
+        let Command::Reconstruct(a) = cli.command;
+        assert_eq!(a.res, 64);
+        assert_eq!(a.sigma, 0.0);
+        assert!(Cli::try_parse_from(["crownsmith", "reconstruct", "--points", "a.ply"]).is_err(), "-o is required");
+    }
+}
