@@ -114,3 +114,64 @@ def test_master_contains_die_and_antagonist_is_other_jaw(cases, fdi):
     mi = build_context(c)
     antag_z = mi.frame.to_model(c.antagonist.vertices)[:, 2]
     assert np.median(antag_z) > 0  # the antagonist jaw is on the occlusal side
+
+
+def test_augmentation_ranges_and_similarity(cases):
+    from crownsmith_train.data.augment import augment_case
+
+    c = cases[46]
+    a = augment_case(c, seed=9)
+    b = augment_case(c, seed=9)
+    assert np.array_equal(a.master.vertices, b.master.vertices)
+    info = a.extra["augmentation"]
+    assert all(abs(t) <= 0.2 for t in info["translation_mm"])
+    assert 0.8 <= info["scale"] <= 1.2
+    assert all(abs(r) <= 0.35 for r in info["euler_xyz_rad"])
+    s = info["scale"]
+    # a similarity: distances scale by s, the margin centroid moves by the translation only
+    i, j = 10, 4000
+    d0 = np.linalg.norm(c.master.vertices[i] - c.master.vertices[j])
+    d1 = np.linalg.norm(a.master.vertices[i] - a.master.vertices[j])
+    assert d1 == pytest.approx(s * d0, rel=1e-9)
+    np.testing.assert_allclose(a.margin.mean(0) - c.margin.mean(0), info["translation_mm"], atol=1e-9)
+    # normals stay unit and rotate with the setup
+    assert np.allclose(np.linalg.norm(a.crown_gt.normals, axis=1), 1.0)
+    # the model-frame margin is the original one scaled by s (frame is similarity-invariant)
+    np.testing.assert_allclose(build_context(a).margin, s * build_context(c).margin, atol=2e-5)
+    # different seeds differ
+    assert not np.allclose(augment_case(c, seed=10).margin, a.margin)
+
+
+def test_generate_data_command(tmp_path: Path):
+    import json
+
+    from crownsmith_train.data.generate import main
+
+    out = tmp_path / "gen"
+    rc = main(["--source", "procedural", "--n", "2", "--seed", "5", "--fdi", "36,11", "--out", str(out),
+               "--augment", "1", "--quiet"])
+    assert rc == 0
+    index = json.loads((out / "index.json").read_text())
+    ids = [e["case_id"] for e in index["cases"]]
+    assert ids == ["procedural-36-5", "procedural-36-5-aug0", "procedural-11-6", "procedural-11-6-aug0"]
+    for cid in ids:
+        assert read_case(out / cid).crown_gt is not None
+
+
+def test_generate_data_rejects_bad_fdi_and_missing_ssm(tmp_path: Path, capsys):
+    from crownsmith_train.data.generate import main
+
+    with pytest.raises(SystemExit):
+        main(["--source", "procedural", "--n", "1", "--fdi", "18", "--out", str(tmp_path)])
+    rc = main(["--source", "ssm", "--n", "1", "--out", str(tmp_path / "x"), "--ssm-dir", str(tmp_path / "nope")])
+    assert rc == 1
+    assert "--ssm-dir" in capsys.readouterr().err
+
+
+def test_render_writes_png(cases, tmp_path: Path):
+    from crownsmith_train.data.render import main
+
+    write_case(cases[11], tmp_path / "c")
+    out = tmp_path / "c.png"
+    assert main(["--case", str(tmp_path / "c"), "-o", str(out), "--max-faces", "3000"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20000
