@@ -14,8 +14,8 @@ relative margin above 1e-9 (these are checked and written to ``expected.json`` u
 
 Regenerate (from the repository root)::
 
-    export/.venv/bin/python -m crownsmith_train.data.fixture --out tests/data/context_fixture
-    # or: .venv/bin/python -m crownsmith_train.data.fixture
+    .venv/bin/python -m crownsmith_train.data.fixture               # the context fixture
+    .venv/bin/python -m crownsmith_train.data.fixture --sample-case # tests/data/sample_case (needs the SSM)
 """
 
 from __future__ import annotations
@@ -118,12 +118,48 @@ def write_fixture(out: Path, fdi: int = FIXTURE_FDI, seed: int = FIXTURE_SEED) -
     return expected
 
 
+SAMPLE_OUT = Path(__file__).resolve().parents[3] / "tests" / "data" / "sample_case"
+SAMPLE_FDI = 36
+SAMPLE_SEED = 2026
+SAMPLE_TOOTH_GRID = (32, 24)
+
+
+def write_sample_case(out: Path = SAMPLE_OUT, seed: int = SAMPLE_SEED) -> Path:
+    """The README demo case: an SSM-generated lower first molar (FDI 36), whole arches.
+
+    The arches are not cropped: the contract's lingual axis (§1.4) uses the centroid of the whole
+    master scan, and a 25 mm crop around a molar turns the model frame by ~40° about z compared with the
+    whole arch the model is trained on. The folder is kept under 2 MB by meshing the other teeth on a
+    coarser 32 × 24 polar grid instead.
+    """
+    from crownsmith_train.data import ssm
+
+    case = ssm.generate_case(SAMPLE_FDI, seed, case_id=f"sample-ssm-{SAMPLE_FDI}", tooth_grid=SAMPLE_TOOTH_GRID)
+    case.provenance = (
+        f"synthetic: crownsmith SSM generator v1 (seed {seed}, tooth {SAMPLE_FDI}) from the teeth SSM of "
+        "'3D Teeth Reconstruction from Five Intra-oral Images' (CHEN Yizhou 2023, MIT; built from ~130 "
+        "orthodontic patients); synthetic bite, gingiva band and preparation; whole arches, other teeth meshed "
+        f"on a {SAMPLE_TOOTH_GRID[0]}x{SAMPLE_TOOTH_GRID[1]} polar grid. Regenerate: python -m crownsmith_train.data.fixture --sample-case"
+    )
+    if out.exists():
+        shutil.rmtree(out)
+    write_case(case, out)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m crownsmith_train.data.fixture", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(DEFAULT_OUT), help=f"output folder (default {DEFAULT_OUT})")
     ap.add_argument("--seed", type=int, default=FIXTURE_SEED)
     ap.add_argument("--fdi", type=int, default=FIXTURE_FDI)
+    ap.add_argument("--sample-case", action="store_true",
+                    help=f"write the README sample case (SSM, FDI 36) to {SAMPLE_OUT} instead")
     args = ap.parse_args(argv)
+    if args.sample_case:
+        out = write_sample_case()
+        size = sum(p.stat().st_size for p in out.iterdir())
+        print(f"wrote {out} ({size / 1024:.0f} KiB)")
+        return 0
     exp = write_fixture(Path(args.out), args.fdi, args.seed)
     size = sum(p.stat().st_size for p in Path(args.out).iterdir())
     print(f"wrote {args.out} ({size / 1024:.0f} KiB); robustness: {json.dumps(exp['robustness'])}")

@@ -239,7 +239,8 @@ def make_dentition(seed: int, ssm_dir: str | Path | None = None, pose_scale: flo
 
 
 def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_id: str | None = None,
-                  crop_mm: float = 0.0, pose_scale: float = 0.35) -> Case:
+                  crop_mm: float = 0.0, pose_scale: float = 0.35,
+                  tooth_grid: tuple[int, int] = (48, 32)) -> Case:
     """A complete SSM-based case with tooth ``fdi`` prepared (deterministic in ``seed``).
 
     Raises:
@@ -252,4 +253,4 @@ def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_i
     cid = case_id or f"ssm-{fdi}-{seed}"
     prov = (f"crownsmith SSM generator v1 (seed {seed}, tooth {fdi}) from teeth-ssm (CHEN Yizhou 2023, MIT; "
             "statistical shape model of ~130 orthodontic patients); synthetic bite, gingiva and preparation")
-    return assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm)
+    return assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=tooth_grid)
