@@ -125,7 +125,7 @@ impl SurfaceIndex {
             let t = f.map(|i| mesh.positions[i as usize].map(f64::from));
             let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
             let l = norm(n);
-            if !(l > 1e-12) {
+            if l.is_nan() || l <= 1e-12 {
                 continue;
             }
             tris.push(t);

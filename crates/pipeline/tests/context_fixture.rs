@@ -1,0 +1,111 @@
+//! The Rust context builder reproduces the Python one (`tests/data/context_fixture/`, written by
+//! `python -m crownsmith_train.data.fixture`): same indices, coordinates to 1e−6, frame to 1e−9.
+
+use std::path::{Path, PathBuf};
+
+use crownsmith_mesh::ReadLimits;
+use crownsmith_model::Manifest;
+use crownsmith_pipeline::{context, load_case};
+
+fn fixture_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/context_fixture")
+}
+
+fn manifest_with(spec: &serde_json::Value) -> Manifest {
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/tests/data/manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(base).expect("manifest")).expect("json");
+    m["frame"] = spec["frame"].clone();
+    m["context"] = spec["context"].clone();
+    serde_json::from_value(m).expect("manifest")
+}
+
+fn rows(v: &serde_json::Value) -> Vec<Vec<f64>> {
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .expect("row")
+                .iter()
+                .map(|x| x.as_f64().expect("number"))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn rust_context_equals_python_fixture() {
+    let dir = fixture_dir();
+    let expected: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("expected.json")).expect("expected.json"),
+    )
+    .expect("json");
+    let manifest = manifest_with(&expected["spec"]);
+    let case = load_case(&dir, &ReadLimits::default()).expect("fixture case");
+    let ctx = context::build_context(&case, &manifest).expect("context");
+
+    // Frame to 1e-9.
+    let origin: Vec<f64> = expected["frame"]["origin_mm"]
+        .as_array()
+        .expect("origin")
+        .iter()
+        .map(|x| x.as_f64().expect("f"))
+        .collect();
+    for k in 0..3 {
+        assert!(
+            (ctx.frame.origin[k] - origin[k]).abs() < 1e-9,
+            "origin {:?} vs {origin:?}",
+            ctx.frame.origin
+        );
+    }
+    let rot = rows(&expected["frame"]["rotation_rows_xyz"]);
+    for i in 0..3 {
+        for j in 0..3 {
+            assert!(
+                (ctx.frame.rotation[i][j] - rot[i][j]).abs() < 1e-9,
+                "rotation row {i}: {:?} vs {:?}",
+                ctx.frame.rotation[i],
+                rot[i]
+            );
+        }
+    }
+
+    // Indices exactly.
+    for (b, name) in ["master", "die", "antagonist"].iter().enumerate() {
+        let want: Vec<usize> = expected["indices"][name]
+            .as_array()
+            .expect("indices")
+            .iter()
+            .map(|x| x.as_u64().expect("index") as usize)
+            .collect();
+        assert_eq!(ctx.indices[b].len(), want.len(), "{name} count");
+        let first_diff = ctx.indices[b].iter().zip(&want).position(|(a, b)| a != b);
+        assert_eq!(first_diff, None, "{name}: first differing FPS index");
+    }
+
+    // Margin (mm and model) and context to 1e-6.
+    let margin_mm = rows(&expected["margin_mm"]);
+    assert_eq!(ctx.margin_mm.len(), margin_mm.len());
+    for (a, b) in ctx.margin_mm.iter().zip(&margin_mm) {
+        for k in 0..3 {
+            assert!((a[k] - b[k]).abs() < 1e-6, "margin_mm {a:?} vs {b:?}");
+        }
+    }
+    let margin = rows(&expected["margin"]);
+    for (i, b) in margin.iter().enumerate() {
+        for k in 0..3 {
+            let a = f64::from(ctx.margin[i * 3 + k]);
+            assert!((a - b[k]).abs() < 1e-6, "margin row {i}: {a} vs {}", b[k]);
+        }
+    }
+    let context = rows(&expected["context"]);
+    assert_eq!(ctx.context.len(), context.len() * 6);
+    let mut worst = 0.0f64;
+    for (i, b) in context.iter().enumerate() {
+        for k in 0..6 {
+            worst = worst.max((f64::from(ctx.context[i * 6 + k]) - b[k]).abs());
+        }
+    }
+    assert!(worst < 1e-6, "context max abs difference {worst}");
+}
