@@ -27,7 +27,9 @@ enum Command {
 fn init_logging(filter: &str, json: bool) {
     let env = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(filter));
-    let builder = tracing_subscriber::fmt().with_env_filter(env).with_writer(std::io::stderr);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(env)
+        .with_writer(std::io::stderr);
     if json {
         builder.json().init();
     } else {
@@ -62,10 +64,25 @@ mod tests {
 
     #[test]
     fn reconstruct_flags_parse() {
-        let cli = Cli::try_parse_from(["crownsmith", "reconstruct", "--points", "a.ply", "--res", "64", "--sigma", "0", "-o", "b.stl"]).unwrap();
+        let cli = Cli::try_parse_from([
+            "crownsmith",
+            "reconstruct",
+            "--points",
+            "a.ply",
+            "--res",
+            "64",
+            "--sigma",
+            "0",
+            "-o",
+            "b.stl",
+        ])
+        .unwrap();
         let Command::Reconstruct(a) = cli.command;
         assert_eq!(a.res, 64);
         assert_eq!(a.sigma, 0.0);
-        assert!(Cli::try_parse_from(["crownsmith", "reconstruct", "--points", "a.ply"]).is_err(), "-o is required");
+        assert!(
+            Cli::try_parse_from(["crownsmith", "reconstruct", "--points", "a.ply"]).is_err(),
+            "-o is required"
+        );
     }
 }

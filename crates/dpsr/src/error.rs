@@ -8,7 +8,9 @@ pub enum DpsrError {
     #[error("DPSR resolution {0} is not supported: use an even resolution between {min} and {max} (64–384 in practice)", min = crate::MIN_RESOLUTION, max = crate::MAX_RESOLUTION)]
     Resolution(usize),
     /// σ negative or not finite.
-    #[error("DPSR sigma {0} is invalid: use a finite σ ≥ 0 (SAP units; 2 for predictions, 0 for dense ground truth)")]
+    #[error(
+        "DPSR sigma {0} is invalid: use a finite σ ≥ 0 (SAP units; 2 for predictions, 0 for dense ground truth)"
+    )]
     Sigma(f64),
     /// Points and normals differ in length.
     #[error("{points} points but {normals} normals: give one normal per point")]
@@ -22,7 +24,9 @@ pub enum DpsrError {
     #[error("no oriented points: DPSR needs at least one point with a normal")]
     NoPoints,
     /// A point lies outside the unit cube [0, 1)³ or is not finite.
-    #[error("point {index} at {position:?} is outside the unit cube [0, 1)³; map the points with `UnitCube::to_unit` and drop or clamp the ones outside")]
+    #[error(
+        "point {index} at {position:?} is outside the unit cube [0, 1)³; map the points with `UnitCube::to_unit` and drop or clamp the ones outside"
+    )]
     OutsideCube {
         /// Point index.
         index: usize,
@@ -38,7 +42,9 @@ pub enum DpsrError {
         normal: [f32; 3],
     },
     /// The field is flat (e.g. all normals zero or cancelling): no surface can be normalised.
-    #[error("the indicator field is degenerate (|φ(corner) − mean φ(points)| = {0:e}); the normals are zero or cancel out")]
+    #[error(
+        "the indicator field is degenerate (|φ(corner) − mean φ(points)| = {0:e}); the normals are zero or cancel out"
+    )]
     Degenerate(f64),
     /// A grid value is not finite.
     #[error("grid value at node {index} is not finite; marching cubes needs a finite field")]

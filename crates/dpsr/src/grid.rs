@@ -14,7 +14,10 @@ pub struct Grid3 {
 impl Grid3 {
     /// A grid filled with `value`.
     pub fn filled(res: usize, value: f32) -> Grid3 {
-        Grid3 { res, data: vec![value; res * res * res] }
+        Grid3 {
+            res,
+            data: vec![value; res * res * res],
+        }
     }
 
     /// Wrap existing data; `None` when `data.len() != res³`.
@@ -88,10 +91,6 @@ impl UnitCube {
     /// Map fractional grid-node coordinates (node units, `0..r`) of a grid of resolution `res` to mm.
     pub fn node_to_mm(&self, node: [f64; 3], res: usize) -> [f64; 3] {
         let r = res as f64;
-        self.to_unit_inverse_nodes(node, r)
-    }
-
-    fn to_unit_inverse_nodes(&self, node: [f64; 3], r: f64) -> [f64; 3] {
         self.to_mm([node[0] / r, node[1] / r, node[2] / r])
     }
 
@@ -122,7 +121,10 @@ mod tests {
 
     #[test]
     fn unit_cube_round_trip() {
-        let c = UnitCube { center: [10.0, -3.0, 2.5], side: 22.0 };
+        let c = UnitCube {
+            center: [10.0, -3.0, 2.5],
+            side: 22.0,
+        };
         let p = [12.0, -1.0, 0.0];
         let u = c.to_unit(p);
         let back = c.to_mm(u);

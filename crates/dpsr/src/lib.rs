@@ -44,6 +44,8 @@
 //! ```
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+// Index loops over x, y, z read better than iterator chains in geometry code.
+#![allow(clippy::needless_range_loop)]
 
 mod error;
 mod grid;
@@ -73,9 +75,20 @@ pub fn reconstruct_mm(
     cube: &UnitCube,
     points_mm: &[[f32; 3]],
     normals: &[[f32; 3]],
-) -> Result<(crownsmith_mesh::TriMesh, usize, DpsrTimings, std::time::Duration), DpsrError> {
+) -> Result<
+    (
+        crownsmith_mesh::TriMesh,
+        usize,
+        DpsrTimings,
+        std::time::Duration,
+    ),
+    DpsrError,
+> {
     if points_mm.len() != normals.len() {
-        return Err(DpsrError::LengthMismatch { points: points_mm.len(), normals: normals.len() });
+        return Err(DpsrError::LengthMismatch {
+            points: points_mm.len(),
+            normals: normals.len(),
+        });
     }
     let margin = 1.0 / dpsr.res() as f64;
     let (unit, kept) = cube.points_to_unit(points_mm, margin);

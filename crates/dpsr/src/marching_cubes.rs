@@ -48,7 +48,13 @@ pub fn marching_cubes_with(
         .chunks(r)
         .map(|row| {
             let s = row.iter().map(|&b| u32::from(b)).sum::<u32>();
-            if s == 0 { 0 } else if s == r as u32 { 1 } else { 2 }
+            if s == 0 {
+                0
+            } else if s == r as u32 {
+                1
+            } else {
+                2
+            }
         })
         .collect();
     let tbl = table();
@@ -63,7 +69,12 @@ pub fn marching_cubes_with(
     for i in 0..r - 1 {
         x_cache.fill(none);
         for j in 0..r - 1 {
-            let rows = [row_state[i * r + j], row_state[i * r + j + 1], row_state[(i + 1) * r + j], row_state[(i + 1) * r + j + 1]];
+            let rows = [
+                row_state[i * r + j],
+                row_state[i * r + j + 1],
+                row_state[(i + 1) * r + j],
+                row_state[(i + 1) * r + j + 1],
+            ];
             if rows.iter().all(|&s| s == 0) || rows.iter().all(|&s| s == 1) {
                 continue;
             }
@@ -85,12 +96,28 @@ pub fn marching_cubes_with(
                         let slot = nj * r + nk;
                         let cache = match axis {
                             0 => &mut x_cache[slot],
-                            1 => if o[0] == 0 { &mut lo.0[slot] } else { &mut hi.0[slot] },
-                            _ => if o[0] == 0 { &mut lo.1[slot] } else { &mut hi.1[slot] },
+                            1 => {
+                                if o[0] == 0 {
+                                    &mut lo.0[slot]
+                                } else {
+                                    &mut hi.0[slot]
+                                }
+                            }
+                            _ => {
+                                if o[0] == 0 {
+                                    &mut lo.1[slot]
+                                } else {
+                                    &mut hi.1[slot]
+                                }
+                            }
                         };
                         if *cache == none {
                             let a = node(ni, nj, nk);
-                            let step = [usize::from(axis == 0), usize::from(axis == 1), usize::from(axis == 2)];
+                            let step = [
+                                usize::from(axis == 0),
+                                usize::from(axis == 1),
+                                usize::from(axis == 2),
+                            ];
                             let b = node(ni + step[0], nj + step[1], nk + step[2]);
                             let (v0, v1) = (f64::from(data[a]), f64::from(data[b]));
                             let t = ((f64::from(level) - v0) / (v1 - v0)).clamp(0.0, 1.0);
@@ -115,7 +142,11 @@ pub fn marching_cubes_with(
                         mesh.positions.push(centre.map(|v| v as f32));
                     }
                     for t in &poly.triangles {
-                        mesh.faces.push([ids[t[0] as usize], ids[t[1] as usize], ids[t[2] as usize]]);
+                        mesh.faces.push([
+                            ids[t[0] as usize],
+                            ids[t[1] as usize],
+                            ids[t[2] as usize],
+                        ]);
                     }
                 }
             }
@@ -155,7 +186,9 @@ mod tests {
 
     #[test]
     fn sphere_is_closed_and_outward() {
-        let g = field(40, |x, y, z| (((x - 19.3).powi(2) + (y - 20.1).powi(2) + (z - 18.7).powi(2)).sqrt() - 12.0) as f32);
+        let g = field(40, |x, y, z| {
+            (((x - 19.3).powi(2) + (y - 20.1).powi(2) + (z - 18.7).powi(2)).sqrt() - 12.0) as f32
+        });
         let m = marching_cubes(&g, 0.0).unwrap();
         let rep = MeshReport::of(&m);
         assert!(rep.watertight && rep.closed_oriented, "{rep:?}");
@@ -185,7 +218,9 @@ mod tests {
     #[test]
     fn exact_zeros_at_nodes() {
         // Integer-valued field with many nodes exactly at the level.
-        let g = field(20, |x, y, z| ((x as i64 % 3) - 1 + (y as i64 % 2) - (z as i64 % 2)) as f32);
+        let g = field(20, |x, y, z| {
+            ((x as i64 % 3) - 1 + (y as i64 % 2) - (z as i64 % 2)) as f32
+        });
         let m = marching_cubes(&g, 0.0).unwrap();
         let rep = MeshReport::of(&m);
         assert_eq!(rep.non_manifold_edges, 0);
@@ -197,6 +232,9 @@ mod tests {
     fn nan_is_an_error() {
         let mut g = Grid3::filled(8, 1.0);
         g.data_mut()[17] = f32::NAN;
-        assert!(matches!(marching_cubes(&g, 0.0), Err(DpsrError::NonFiniteGrid { index: 17 })));
+        assert!(matches!(
+            marching_cubes(&g, 0.0),
+            Err(DpsrError::NonFiniteGrid { index: 17 })
+        ));
     }
 }

@@ -81,7 +81,11 @@ fn faces() -> [[u8; 4]; 6] {
             let corner = |ub: usize, uc: usize| ((side << a) | (ub << b) | (uc << c)) as u8;
             let cyc = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)];
             // (b, c, a) is right-handed, so this cycle is CCW seen from +a; reverse for the −a side.
-            out[n] = if side == 1 { cyc } else { [cyc[0], cyc[3], cyc[2], cyc[1]] };
+            out[n] = if side == 1 {
+                cyc
+            } else {
+                [cyc[0], cyc[3], cyc[2], cyc[1]]
+            };
             n += 1;
         }
     }
@@ -151,12 +155,22 @@ fn triangulate(lp: Vec<u8>, share_face: &impl Fn(u8, u8) -> bool) -> Polygon {
     for apex in 0..k {
         let ok = (2..k - 1).all(|s| !share_face(lp[apex], lp[(apex + s) % k]));
         if ok {
-            let triangles = (1..k - 1).map(|s| [lp[apex], lp[(apex + s) % k], lp[(apex + s + 1) % k]]).collect();
-            return Polygon { edges: lp, triangles, center: false };
+            let triangles = (1..k - 1)
+                .map(|s| [lp[apex], lp[(apex + s) % k], lp[(apex + s + 1) % k]])
+                .collect();
+            return Polygon {
+                edges: lp,
+                triangles,
+                center: false,
+            };
         }
     }
     let triangles = (0..k).map(|s| [12, lp[s], lp[(s + 1) % k]]).collect();
-    Polygon { edges: lp, triangles, center: true }
+    Polygon {
+        edges: lp,
+        triangles,
+        center: true,
+    }
 }
 
 #[cfg(test)]
@@ -173,7 +187,10 @@ mod tests {
                 .filter(|&&(a, b, _)| ((cfg >> a) & 1) != ((cfg >> b) & 1))
                 .count();
             let used: usize = polys.iter().map(|p| p.edges.len()).sum();
-            assert_eq!(crossed, used, "configuration {cfg}: every crossed edge in exactly one loop");
+            assert_eq!(
+                crossed, used,
+                "configuration {cfg}: every crossed edge in exactly one loop"
+            );
             for p in polys {
                 assert!(p.edges.len() >= 3, "configuration {cfg}");
             }

@@ -35,7 +35,12 @@ pub fn corners(p: [f32; 3], res: usize) -> ([usize; 8], [f32; 8]) {
 }
 
 /// Scatter-add `values[n]` at `points[n]` into `grid` (flat `res³`, zeroed by the caller).
-pub fn scatter(grid: &mut [f32], res: usize, corners_of: &[([usize; 8], [f32; 8])], values: impl Fn(usize) -> f32) {
+pub fn scatter(
+    grid: &mut [f32],
+    res: usize,
+    corners_of: &[([usize; 8], [f32; 8])],
+    values: impl Fn(usize) -> f32,
+) {
     debug_assert_eq!(grid.len(), res * res * res);
     for (n, (idx, w)) in corners_of.iter().enumerate() {
         let v = values(n);

@@ -64,7 +64,10 @@ pub struct Dpsr {
 
 impl std::fmt::Debug for Dpsr {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Dpsr").field("res", &self.res).field("sigma", &self.sigma).finish()
+        f.debug_struct("Dpsr")
+            .field("res", &self.res)
+            .field("sigma", &self.sigma)
+            .finish()
     }
 }
 
@@ -85,7 +88,9 @@ impl Dpsr {
         let mut cp = FftPlanner::<f32>::new();
         let h = res / 2 + 1;
         let r = res as f64;
-        let k_full: Vec<f64> = (0..res).map(|i| if i < res / 2 { i as f64 } else { i as f64 - r }).collect();
+        let k_full: Vec<f64> = (0..res)
+            .map(|i| if i < res / 2 { i as f64 } else { i as f64 - r })
+            .collect();
         let k_half: Vec<f64> = (0..h).map(|i| i as f64).collect();
         let gauss = |k: &f64| (-2.0 * sigma * sigma * k * k / (r * r)).exp();
         Ok(Dpsr {
@@ -95,8 +100,14 @@ impl Dpsr {
             c2r: rp.plan_fft_inverse(res),
             fwd: cp.plan_fft_forward(res),
             inv: cp.plan_fft_inverse(res),
-            omega_full: k_full.iter().map(|k| 2.0 * std::f64::consts::PI * k).collect(),
-            omega_half: k_half.iter().map(|k| 2.0 * std::f64::consts::PI * k).collect(),
+            omega_full: k_full
+                .iter()
+                .map(|k| 2.0 * std::f64::consts::PI * k)
+                .collect(),
+            omega_half: k_half
+                .iter()
+                .map(|k| 2.0 * std::f64::consts::PI * k)
+                .collect(),
             gauss_full: k_full.iter().map(gauss).collect(),
             gauss_half: k_half.iter().map(gauss).collect(),
         })
@@ -125,8 +136,18 @@ impl Dpsr {
     ///
     /// # Errors
     /// As [`Dpsr::solve`].
-    pub fn solve_timed(&self, points: &[[f32; 3]], normals: &[[f32; 3]]) -> Result<(Grid3, DpsrTimings), DpsrError> {
-        let _span = tracing::debug_span!("dpsr", res = self.res, sigma = self.sigma, points = points.len()).entered();
+    pub fn solve_timed(
+        &self,
+        points: &[[f32; 3]],
+        normals: &[[f32; 3]],
+    ) -> Result<(Grid3, DpsrTimings), DpsrError> {
+        let _span = tracing::debug_span!(
+            "dpsr",
+            res = self.res,
+            sigma = self.sigma,
+            points = points.len()
+        )
+        .entered();
         validate(points, normals)?;
         let r = self.res;
         let h = r / 2 + 1;
@@ -156,43 +177,48 @@ impl Dpsr {
             let s = Instant::now();
             let om_full = &self.omega_full;
             let om_half = &self.omega_half;
-            acc.par_chunks_mut(r * r).zip(work.par_chunks(r * r)).enumerate().for_each(|(kz, (a_plane, v_plane))| {
-                for j in 0..r {
-                    let row = j * r;
-                    for i in 0..r {
-                        let w = match d {
-                            0 => om_full[i],
-                            1 => om_full[j],
-                            _ => om_half[kz],
-                        } as f32;
-                        let v = v_plane[row + i];
-                        let a = &mut a_plane[row + i];
-                        a.re += w * v.im;
-                        a.im -= w * v.re;
+            acc.par_chunks_mut(r * r)
+                .zip(work.par_chunks(r * r))
+                .enumerate()
+                .for_each(|(kz, (a_plane, v_plane))| {
+                    for j in 0..r {
+                        let row = j * r;
+                        for i in 0..r {
+                            let w = match d {
+                                0 => om_full[i],
+                                1 => om_full[j],
+                                _ => om_half[kz],
+                            } as f32;
+                            let v = v_plane[row + i];
+                            let a = &mut a_plane[row + i];
+                            a.re += w * v.im;
+                            a.im -= w * v.re;
+                        }
                     }
-                }
-            });
+                });
             t.spectral += s.elapsed();
         }
         drop(work_t);
 
         // Multiply by G(k) / (−|ω|² + 1e−6) (f64), zero the DC term.
         let s = Instant::now();
-        acc.par_chunks_mut(r * r).enumerate().for_each(|(kz, plane)| {
-            let (oz, gz) = (self.omega_half[kz], self.gauss_half[kz]);
-            for j in 0..r {
-                let (oy, gy) = (self.omega_full[j], self.gauss_full[j]);
-                for i in 0..r {
-                    let (ox, gx) = (self.omega_full[i], self.gauss_full[i]);
-                    let lap = -(ox * ox + oy * oy + oz * oz) + 1e-6;
-                    let w = (gx * gy * gz / lap) as f32;
-                    plane[j * r + i] *= w;
+        acc.par_chunks_mut(r * r)
+            .enumerate()
+            .for_each(|(kz, plane)| {
+                let (oz, gz) = (self.omega_half[kz], self.gauss_half[kz]);
+                for j in 0..r {
+                    let (oy, gy) = (self.omega_full[j], self.gauss_full[j]);
+                    for i in 0..r {
+                        let (ox, gx) = (self.omega_full[i], self.gauss_full[i]);
+                        let lap = -(ox * ox + oy * oy + oz * oz) + 1e-6;
+                        let w = (gx * gy * gz / lap) as f32;
+                        plane[j * r + i] *= w;
+                    }
                 }
-            }
-            if kz == 0 {
-                plane[0] = Complex32::new(0.0, 0.0);
-            }
-        });
+                if kz == 0 {
+                    plane[0] = Complex32::new(0.0, 0.0);
+                }
+            });
         t.spectral += s.elapsed();
 
         let s = Instant::now();
@@ -204,60 +230,82 @@ impl Dpsr {
         // Normalise: ψ = −0.5 (φ − m) / |φ[0,0,0] − m|, m = mean φ at the points. The inverse
         // FFT's 1/r³ is left out: ψ does not depend on the scale of φ.
         let s = Instant::now();
-        let mut grid = Grid3::from_vec(r, real).ok_or_else(|| DpsrError::Fft("grid size".into()))?;
+        let mut grid =
+            Grid3::from_vec(r, real).ok_or_else(|| DpsrError::Fft("grid size".into()))?;
         let m = corners_of
             .par_iter()
-            .map(|(idx, w)| (0..8).map(|c| f64::from(w[c]) * f64::from(grid.data()[idx[c]])).sum::<f64>())
+            .map(|(idx, w)| {
+                (0..8)
+                    .map(|c| f64::from(w[c]) * f64::from(grid.data()[idx[c]]))
+                    .sum::<f64>()
+            })
             .sum::<f64>()
             / points.len() as f64;
         let denom = (f64::from(grid.data()[0]) - m).abs();
-        if !(denom > 1e-30) || !denom.is_finite() {
+        if denom.is_nan() || denom <= 1e-30 || !denom.is_finite() {
             return Err(DpsrError::Degenerate(denom));
         }
         let scale = (-0.5 / denom) as f32;
         let m32 = m as f32;
-        grid.data_mut().par_iter_mut().for_each(|v| *v = (*v - m32) * scale);
+        grid.data_mut()
+            .par_iter_mut()
+            .for_each(|v| *v = (*v - m32) * scale);
         t.normalize += s.elapsed();
         Ok((grid, t))
     }
 
     /// Real grid (x, y, z) → spectrum in `(kz, ky, kx)` order in `out`. `real` is used as scratch.
-    fn forward(&self, real: &mut [f32], out: &mut [Complex32], tmp: &mut [Complex32]) -> Result<(), DpsrError> {
+    fn forward(
+        &self,
+        real: &mut [f32],
+        out: &mut [Complex32],
+        tmp: &mut [Complex32],
+    ) -> Result<(), DpsrError> {
         let r = self.res;
         let h = r / 2 + 1;
         // 1. r2c along z, per x-slab: out[(i, j, kz)].
-        real.par_chunks_mut(r * r).zip(out.par_chunks_mut(r * h)).try_for_each_init(
-            || self.r2c.make_scratch_vec(),
-            |scratch, (slab, spec)| -> Result<(), DpsrError> {
-                for (line, sline) in slab.chunks_mut(r).zip(spec.chunks_mut(h)) {
-                    self.r2c.process_with_scratch(line, sline, scratch).map_err(|e| DpsrError::Fft(e.to_string()))?;
-                }
-                Ok(())
-            },
-        )?;
-        // 2. per x-slab: transpose (j, kz) → (kz, j) into tmp, FFT along y on contiguous lines.
-        out.par_chunks(r * h).zip(tmp.par_chunks_mut(r * h)).for_each_init(
-            || vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
-            |scratch, (src, dst)| {
-                for j in 0..r {
-                    for kz in 0..h {
-                        dst[kz * r + j] = src[j * h + kz];
+        real.par_chunks_mut(r * r)
+            .zip(out.par_chunks_mut(r * h))
+            .try_for_each_init(
+                || self.r2c.make_scratch_vec(),
+                |scratch, (slab, spec)| -> Result<(), DpsrError> {
+                    for (line, sline) in slab.chunks_mut(r).zip(spec.chunks_mut(h)) {
+                        self.r2c
+                            .process_with_scratch(line, sline, scratch)
+                            .map_err(|e| DpsrError::Fft(e.to_string()))?;
                     }
-                }
-                self.fwd.process_with_scratch(dst, scratch);
-            },
-        );
+                    Ok(())
+                },
+            )?;
+        // 2. per x-slab: transpose (j, kz) → (kz, j) into tmp, FFT along y on contiguous lines.
+        out.par_chunks(r * h)
+            .zip(tmp.par_chunks_mut(r * h))
+            .for_each_init(
+                || vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
+                |scratch, (src, dst)| {
+                    for j in 0..r {
+                        for kz in 0..h {
+                            dst[kz * r + j] = src[j * h + kz];
+                        }
+                    }
+                    self.fwd.process_with_scratch(dst, scratch);
+                },
+            );
         // 3. per kz-plane: gather (i, j) → (j, i) into out, FFT along x.
         let src: &[Complex32] = tmp;
         out.par_chunks_mut(r * r).enumerate().for_each_init(
-            || vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
-            |scratch, (kz, plane)| {
+            || {
+                (
+                    vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
+                    vec![Complex32::new(0.0, 0.0); r * r],
+                )
+            },
+            |(scratch, rows), (kz, plane)| {
                 for i in 0..r {
-                    let row = &src[(i * h + kz) * r..(i * h + kz) * r + r];
-                    for (j, v) in row.iter().enumerate() {
-                        plane[j * r + i] = *v;
-                    }
+                    let row = (i * h + kz) * r;
+                    rows[i * r..(i + 1) * r].copy_from_slice(&src[row..row + r]);
                 }
+                transpose(rows, plane, r);
                 self.fwd.process_with_scratch(plane, scratch);
             },
         );
@@ -265,18 +313,27 @@ impl Dpsr {
     }
 
     /// Spectrum in `(kz, ky, kx)` order → real grid (x, y, z) in `real`. `spec` is destroyed.
-    fn inverse(&self, spec: &mut [Complex32], tmp: &mut [Complex32], real: &mut [f32]) -> Result<(), DpsrError> {
+    fn inverse(
+        &self,
+        spec: &mut [Complex32],
+        tmp: &mut [Complex32],
+        real: &mut [f32],
+    ) -> Result<(), DpsrError> {
         let r = self.res;
         let h = r / 2 + 1;
-        // 1. inverse FFT along x in each kz-plane.
-        spec.par_chunks_mut(r * r).for_each_init(
+        // 1. per kz-plane: inverse FFT along x on contiguous lines, then transpose the plane
+        //    (ky, kx) → (x, ky) into tmp so that step 2 reads contiguous rows.
+        spec.par_chunks_mut(r * r).zip(tmp.par_chunks_mut(r * r)).for_each_init(
             || vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
-            |scratch, plane| self.inv.process_with_scratch(plane, scratch),
+            |scratch, (plane, out)| {
+                self.inv.process_with_scratch(plane, scratch);
+                transpose(plane, out, r);
+            },
         );
-        // 2. per x-slab i: gather (kz, j) lines from the planes, inverse FFT along y,
-        //    transpose to (j, kz), zero the imaginary DC/Nyquist parts, c2r along z.
-        let spec: &[Complex32] = spec;
-        tmp.par_chunks_mut(r * h).zip(real.par_chunks_mut(r * r)).enumerate().try_for_each_init(
+        // 2. per x-slab i: gather the (kz, j) lines, inverse FFT along y, transpose to (j, kz),
+        //    zero the imaginary DC/Nyquist parts, c2r along z.
+        let planes: &[Complex32] = tmp;
+        spec.par_chunks_mut(r * h).zip(real.par_chunks_mut(r * r)).enumerate().try_for_each_init(
             || {
                 (
                     vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
@@ -286,16 +343,11 @@ impl Dpsr {
             },
             |(scratch, scratch_r, lines), (i, (slab_kzj, out))| -> Result<(), DpsrError> {
                 for kz in 0..h {
-                    for j in 0..r {
-                        slab_kzj[kz * r + j] = spec[(kz * r + j) * r + i];
-                    }
+                    let row = (kz * r + i) * r;
+                    slab_kzj[kz * r..(kz + 1) * r].copy_from_slice(&planes[row..row + r]);
                 }
                 self.inv.process_with_scratch(slab_kzj, scratch);
-                for j in 0..r {
-                    for kz in 0..h {
-                        lines[j * h + kz] = slab_kzj[kz * r + j];
-                    }
-                }
+                transpose_rect(slab_kzj, lines, h, r);
                 for (j, line) in lines.chunks_mut(h).enumerate() {
                     line[0].im = 0.0;
                     line[h - 1].im = 0.0;
@@ -309,16 +361,41 @@ impl Dpsr {
     }
 }
 
+/// Square transpose of an `n × n` row-major block.
+fn transpose(src: &[Complex32], dst: &mut [Complex32], n: usize) {
+    transpose_rect(src, dst, n, n);
+}
+
+/// Transpose a `rows × cols` row-major block: `dst[c][r] = src[r][c]`, in cache tiles.
+fn transpose_rect(src: &[Complex32], dst: &mut [Complex32], rows: usize, cols: usize) {
+    const T: usize = 16;
+    for rb in (0..rows).step_by(T) {
+        for cb in (0..cols).step_by(T) {
+            for r in rb..(rb + T).min(rows) {
+                for c in cb..(cb + T).min(cols) {
+                    dst[c * rows + r] = src[r * cols + c];
+                }
+            }
+        }
+    }
+}
+
 fn validate(points: &[[f32; 3]], normals: &[[f32; 3]]) -> Result<(), DpsrError> {
     if points.is_empty() {
         return Err(DpsrError::NoPoints);
     }
     if points.len() != normals.len() {
-        return Err(DpsrError::LengthMismatch { points: points.len(), normals: normals.len() });
+        return Err(DpsrError::LengthMismatch {
+            points: points.len(),
+            normals: normals.len(),
+        });
     }
     for (index, p) in points.iter().enumerate() {
         if !p.iter().all(|v| v.is_finite() && *v >= 0.0 && *v < 1.0) {
-            return Err(DpsrError::OutsideCube { index, position: *p });
+            return Err(DpsrError::OutsideCube {
+                index,
+                position: *p,
+            });
         }
     }
     for (index, n) in normals.iter().enumerate() {

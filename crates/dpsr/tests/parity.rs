@@ -12,12 +12,22 @@ fn check(res: usize, sigma: f64) {
     let (_, n) = read_npy_f32(&dir.join("normals.npy"));
     let (shape, golden) = read_npy_f32(&dir.join(format!("psi_r{res}_s{}.npy", sigma as i64)));
     assert_eq!(shape, vec![res, res, res]);
-    let psi = Dpsr::new(res, sigma).unwrap().solve(&rows3(&p), &rows3(&n)).unwrap();
+    let psi = Dpsr::new(res, sigma)
+        .unwrap()
+        .solve(&rows3(&p), &rows3(&n))
+        .unwrap();
     let max_abs = golden.iter().fold(0f32, |m, v| m.max(v.abs()));
-    let max_err = psi.data().iter().zip(&golden).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    let max_err = psi
+        .data()
+        .iter()
+        .zip(&golden)
+        .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
     let rel = max_err / max_abs;
     println!("r={res} sigma={sigma}: max |Δψ| / max |ψ| = {rel:.2e}");
-    assert!(rel <= 1e-4, "r={res} σ={sigma}: relative error {rel:e} > 1e-4");
+    assert!(
+        rel <= 1e-4,
+        "r={res} σ={sigma}: relative error {rel:e} > 1e-4"
+    );
     assert!((psi.at(0, 0, 0) - 0.5).abs() < 1e-6);
 }
 

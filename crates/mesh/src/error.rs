@@ -17,7 +17,9 @@ pub enum MeshError {
         error: std::io::Error,
     },
     /// The content is not a valid file of the stated format.
-    #[error("{source_name}: not a valid {format} file: {detail}; re-export the mesh from the scanning or CAD software")]
+    #[error(
+        "{source_name}: not a valid {format} file: {detail}; re-export the mesh from the scanning or CAD software"
+    )]
     Parse {
         /// File path or field name.
         source_name: String,
@@ -27,7 +29,9 @@ pub enum MeshError {
         detail: String,
     },
     /// The file ends before the data its header announces.
-    #[error("{source_name}: truncated {format} file: {detail}; the file was cut short (incomplete upload or copy), send it again")]
+    #[error(
+        "{source_name}: truncated {format} file: {detail}; the file was cut short (incomplete upload or copy), send it again"
+    )]
     Truncated {
         /// File path or field name.
         source_name: String,
@@ -37,7 +41,9 @@ pub enum MeshError {
         detail: String,
     },
     /// More vertices, faces or bytes than the configured limit.
-    #[error("{source_name}: {what} {count} exceeds the limit of {limit}; decimate the mesh or raise the limit if the file is genuine")]
+    #[error(
+        "{source_name}: {what} {count} exceeds the limit of {limit}; decimate the mesh or raise the limit if the file is genuine"
+    )]
     TooLarge {
         /// File path or field name.
         source_name: String,
@@ -49,7 +55,9 @@ pub enum MeshError {
         limit: u64,
     },
     /// A face refers to a vertex that does not exist.
-    #[error("{source_name}: face {face} refers to vertex {index} but there are only {vertex_count} vertices; the file is corrupt, re-export it")]
+    #[error(
+        "{source_name}: face {face} refers to vertex {index} but there are only {vertex_count} vertices; the file is corrupt, re-export it"
+    )]
     IndexOutOfRange {
         /// File path or field name.
         source_name: String,
@@ -61,7 +69,9 @@ pub enum MeshError {
         vertex_count: usize,
     },
     /// A coordinate is NaN or infinite.
-    #[error("{source_name}: vertex {vertex} has a non-finite coordinate ({value}); the scan is corrupt, re-export it")]
+    #[error(
+        "{source_name}: vertex {vertex} has a non-finite coordinate ({value}); the scan is corrupt, re-export it"
+    )]
     NonFinite {
         /// File path or field name.
         source_name: String,

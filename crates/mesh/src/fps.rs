@@ -66,7 +66,9 @@ mod tests {
                     .iter()
                     .map(|&c| {
                         let q = pts[c];
-                        (0..3).map(|k| (f64::from(p[k]) - f64::from(q[k])).powi(2)).sum::<f64>()
+                        (0..3)
+                            .map(|k| (f64::from(p[k]) - f64::from(q[k])).powi(2))
+                            .sum::<f64>()
                     })
                     .fold(f64::INFINITY, f64::min);
                 if d > best.0 {

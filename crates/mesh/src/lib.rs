@@ -23,6 +23,8 @@
 //! Features: none; everything is always built.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+// Index loops over x, y, z read better than iterator chains in geometry code.
+#![allow(clippy::needless_range_loop)]
 
 mod error;
 pub mod fps;

@@ -62,8 +62,11 @@ pub fn sample_surface(mesh: &TriMesh, n: usize, seed: u64) -> PointCloud {
         total += a;
         cdf.push(total);
     }
-    if !(total > 0.0) || n == 0 {
-        return PointCloud { positions: Vec::new(), normals: Some(Vec::new()) };
+    if total.is_nan() || total <= 0.0 || n == 0 {
+        return PointCloud {
+            positions: Vec::new(),
+            normals: Some(Vec::new()),
+        };
     }
     let normals = face_normals(mesh);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -83,7 +86,10 @@ pub fn sample_surface(mesh: &TriMesh, n: usize, seed: u64) -> PointCloud {
         ]);
         nrm.push(normals[f].unwrap_or([0.0; 3]));
     }
-    PointCloud { positions: pos, normals: Some(nrm) }
+    PointCloud {
+        positions: pos,
+        normals: Some(nrm),
+    }
 }
 
 #[cfg(test)]
@@ -92,7 +98,12 @@ mod tests {
 
     fn square() -> TriMesh {
         TriMesh {
-            positions: vec![[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [2.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [2.0, 0.0, 0.0],
+                [2.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0],
+            ],
             faces: vec![[0, 1, 2], [0, 2, 3]],
         }
     }
@@ -115,7 +126,14 @@ mod tests {
     fn sampling_follows_area() {
         // Two triangles of area 1 and 3: about a quarter of the points on the first.
         let m = TriMesh {
-            positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [10.0, 0.0, 0.0], [13.0, 0.0, 0.0], [10.0, 2.0, 0.0]],
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, 2.0, 0.0],
+                [10.0, 0.0, 0.0],
+                [13.0, 0.0, 0.0],
+                [10.0, 2.0, 0.0],
+            ],
             faces: vec![[0, 1, 2], [3, 4, 5]],
         };
         let s = sample_surface(&m, 20_000, 1);

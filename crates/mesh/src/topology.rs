@@ -69,7 +69,11 @@ impl MeshReport {
                 _ => nonman += 1,
             }
         }
-        let degenerate = mesh.faces.iter().filter(|f| f[0] == f[1] || f[1] == f[2] || f[0] == f[2]).count();
+        let degenerate = mesh
+            .faces
+            .iter()
+            .filter(|f| f[0] == f[1] || f[1] == f[2] || f[0] == f[2])
+            .count();
         let watertight = !mesh.faces.is_empty() && boundary == 0 && nonman == 0;
         MeshReport {
             vertices: mesh.positions.len(),
@@ -151,7 +155,13 @@ fn component_count(mesh: &TriMesh) -> usize {
 pub fn submesh(mesh: &TriMesh, keep: &[bool]) -> TriMesh {
     let mut out = TriMesh {
         positions: mesh.positions.clone(),
-        faces: mesh.faces.iter().zip(keep).filter(|(_, k)| **k).map(|(f, _)| *f).collect(),
+        faces: mesh
+            .faces
+            .iter()
+            .zip(keep)
+            .filter(|(_, k)| **k)
+            .map(|(f, _)| *f)
+            .collect(),
     };
     out.remove_unreferenced_vertices();
     out
@@ -169,7 +179,9 @@ pub fn largest_component(mesh: &TriMesh) -> TriMesh {
     for &l in &labels {
         counts[l as usize] += 1;
     }
-    let best = (0..n).max_by_key(|&i| (counts[i], std::cmp::Reverse(i))).unwrap_or(0) as u32;
+    let best = (0..n)
+        .max_by_key(|&i| (counts[i], std::cmp::Reverse(i)))
+        .unwrap_or(0) as u32;
     let keep: Vec<bool> = labels.iter().map(|&l| l == best).collect();
     submesh(mesh, &keep)
 }
@@ -196,16 +208,12 @@ pub fn boundary_loops(mesh: &TriMesh) -> Vec<Vec<u32>> {
         while next.get(&s).is_some_and(|v| !v.is_empty()) {
             let mut lp = vec![s];
             let mut cur = s;
-            loop {
-                let Some(n) = next.get_mut(&cur).and_then(|v| v.pop()) else { break };
-                if n == s {
+            while let Some(n) = next.get_mut(&cur).and_then(|v| v.pop()) {
+                if n == s || lp.len() > mesh.positions.len() {
                     break;
                 }
                 lp.push(n);
                 cur = n;
-                if lp.len() > mesh.positions.len() {
-                    break;
-                }
             }
             loops.push(lp);
         }
@@ -219,15 +227,27 @@ mod tests {
     use super::*;
 
     fn cube() -> TriMesh {
-        let p = (0..8).map(|i| [(i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32]).collect();
+        let p = (0..8)
+            .map(|i| [(i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32])
+            .collect();
         // outward CCW faces of the unit cube
-        let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+        let quads = [
+            [0, 2, 3, 1],
+            [4, 5, 7, 6],
+            [0, 1, 5, 4],
+            [2, 6, 7, 3],
+            [0, 4, 6, 2],
+            [1, 3, 7, 5],
+        ];
         let mut faces = Vec::new();
         for q in quads {
             faces.push([q[0], q[1], q[2]]);
             faces.push([q[0], q[2], q[3]]);
         }
-        TriMesh { positions: p, faces }
+        TriMesh {
+            positions: p,
+            faces,
+        }
     }
 
     #[test]
@@ -255,7 +275,11 @@ mod tests {
         let lp = &loops[0];
         for k in 0..lp.len() {
             let (a, b) = (lp[k], lp[(k + 1) % lp.len()]);
-            assert!(m.faces.iter().any(|f| (0..3).any(|j| f[j] == a && f[(j + 1) % 3] == b)));
+            assert!(
+                m.faces
+                    .iter()
+                    .any(|f| (0..3).any(|j| f[j] == a && f[(j + 1) % 3] == b))
+            );
         }
     }
 
@@ -266,8 +290,10 @@ mod tests {
         assert_eq!(MeshReport::of(&m).inconsistent_edges, 3);
         let mut two = cube();
         let off = two.positions.len() as u32;
-        two.positions.extend(cube().positions.iter().map(|p| [p[0] + 3.0, p[1], p[2]]));
-        two.faces.extend(cube().faces.iter().take(6).map(|f| f.map(|i| i + off)));
+        two.positions
+            .extend(cube().positions.iter().map(|p| [p[0] + 3.0, p[1], p[2]]));
+        two.faces
+            .extend(cube().faces.iter().take(6).map(|f| f.map(|i| i + off)));
         assert_eq!(MeshReport::of(&two).components, 2);
         let big = largest_component(&two);
         assert_eq!(big.faces.len(), 12);

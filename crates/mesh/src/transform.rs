@@ -18,13 +18,19 @@ impl Default for RigidTransform {
 
 impl RigidTransform {
     /// The identity.
-    pub const IDENTITY: RigidTransform =
-        RigidTransform { rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], translation: [0.0; 3] };
+    pub const IDENTITY: RigidTransform = RigidTransform {
+        rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        translation: [0.0; 3],
+    };
 
     /// Rotation about a unit `axis` by `angle` radians (Rodrigues), then translation.
     pub fn from_axis_angle(axis: [f64; 3], angle: f64, translation: [f64; 3]) -> RigidTransform {
         let l = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
-        let [x, y, z] = if l > 0.0 { [axis[0] / l, axis[1] / l, axis[2] / l] } else { [0.0, 0.0, 1.0] };
+        let [x, y, z] = if l > 0.0 {
+            [axis[0] / l, axis[1] / l, axis[2] / l]
+        } else {
+            [0.0, 0.0, 1.0]
+        };
         let (s, c) = angle.sin_cos();
         let t = 1.0 - c;
         RigidTransform {
@@ -75,10 +81,20 @@ impl RigidTransform {
     /// The inverse transform (`Rᵀ`, `−Rᵀ t`).
     pub fn inverse(&self) -> RigidTransform {
         let r = &self.rotation;
-        let rt = [[r[0][0], r[1][0], r[2][0]], [r[0][1], r[1][1], r[2][1]], [r[0][2], r[1][2], r[2][2]]];
-        let inv = RigidTransform { rotation: rt, translation: [0.0; 3] };
+        let rt = [
+            [r[0][0], r[1][0], r[2][0]],
+            [r[0][1], r[1][1], r[2][1]],
+            [r[0][2], r[1][2], r[2][2]],
+        ];
+        let inv = RigidTransform {
+            rotation: rt,
+            translation: [0.0; 3],
+        };
         let t = inv.direction(self.translation);
-        RigidTransform { rotation: rt, translation: [-t[0], -t[1], -t[2]] }
+        RigidTransform {
+            rotation: rt,
+            translation: [-t[0], -t[1], -t[2]],
+        }
     }
 
     /// `self ∘ other` (apply `other` first).
@@ -86,10 +102,15 @@ impl RigidTransform {
         let mut rot = [[0.0; 3]; 3];
         for (i, row) in rot.iter_mut().enumerate() {
             for (j, v) in row.iter_mut().enumerate() {
-                *v = (0..3).map(|k| self.rotation[i][k] * other.rotation[k][j]).sum();
+                *v = (0..3)
+                    .map(|k| self.rotation[i][k] * other.rotation[k][j])
+                    .sum();
             }
         }
-        RigidTransform { rotation: rot, translation: self.point(other.translation) }
+        RigidTransform {
+            rotation: rot,
+            translation: self.point(other.translation),
+        }
     }
 
     /// True when the rotation is orthonormal with determinant +1 (to `tol`).
@@ -103,7 +124,8 @@ impl RigidTransform {
                 }
             }
         }
-        let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+        let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+            - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
             + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
         (det - 1.0).abs() <= tol
     }

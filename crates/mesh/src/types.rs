@@ -142,7 +142,10 @@ impl Aabb {
     /// Box of a set of points (`None` when empty).
     pub fn from_points(points: &[[f32; 3]]) -> Option<Aabb> {
         let first = to_f64(*points.first()?);
-        let mut b = Aabb { min: first, max: first };
+        let mut b = Aabb {
+            min: first,
+            max: first,
+        };
         for p in points {
             for d in 0..3 {
                 let v = f64::from(p[d]);
@@ -155,7 +158,11 @@ impl Aabb {
 
     /// Side lengths.
     pub fn extent(&self) -> [f64; 3] {
-        [self.max[0] - self.min[0], self.max[1] - self.min[1], self.max[2] - self.min[2]]
+        [
+            self.max[0] - self.min[0],
+            self.max[1] - self.min[1],
+            self.max[2] - self.min[2],
+        ]
     }
 
     /// Length of the diagonal.
@@ -197,7 +204,11 @@ pub(crate) mod v3 {
         [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
     }
     pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
     }
     pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
         a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

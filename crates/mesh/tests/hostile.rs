@@ -6,7 +6,12 @@ use crownsmith_mesh::{MeshError, ReadLimits, TriMesh};
 
 fn tetra() -> TriMesh {
     TriMesh {
-        positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        positions: vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+        ],
         faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
     }
 }
@@ -26,15 +31,32 @@ fn empty_input() {
 fn truncated_binary_stl() {
     let mut b = write_bytes(&tetra(), None, MeshFormat::StlBinary);
     b.truncate(b.len() - 30);
-    assert!(matches!(read(&b), Err(MeshError::Truncated { .. })), "{:?}", read(&b));
+    assert!(
+        matches!(read(&b), Err(MeshError::Truncated { .. })),
+        "{:?}",
+        read(&b)
+    );
 }
 
 #[test]
 fn stl_header_claiming_1e8_triangles_is_refused_before_allocation() {
     let mut b = vec![0u8; 84 + 50];
     b[80..84].copy_from_slice(&100_000_000u32.to_le_bytes());
-    assert!(matches!(read(&b), Err(MeshError::TooLarge { count: 100_000_000, .. })), "{:?}", read(&b));
-    let lim = ReadLimits { max_faces: u64::MAX, ..ReadLimits::default() };
+    assert!(
+        matches!(
+            read(&b),
+            Err(MeshError::TooLarge {
+                count: 100_000_000,
+                ..
+            })
+        ),
+        "{:?}",
+        read(&b)
+    );
+    let lim = ReadLimits {
+        max_faces: u64::MAX,
+        ..ReadLimits::default()
+    };
     let r = read_bytes(&b, None, "x", &lim);
     assert!(matches!(r, Err(MeshError::Truncated { .. })), "{r:?}");
 }
@@ -42,7 +64,10 @@ fn stl_header_claiming_1e8_triangles_is_refused_before_allocation() {
 #[test]
 fn stl_with_zero_triangles() {
     let b = vec![0u8; 84];
-    assert!(matches!(read_bytes(&b, Some(MeshFormat::StlBinary), "x", &ReadLimits::default()), Err(MeshError::Empty { .. })));
+    assert!(matches!(
+        read_bytes(&b, Some(MeshFormat::StlBinary), "x", &ReadLimits::default()),
+        Err(MeshError::Empty { .. })
+    ));
 }
 
 #[test]
@@ -52,72 +77,145 @@ fn ply_header_lying_about_faces() {
     let pos = text.find("element face 4").unwrap();
     let fake = b"element face 100000000";
     b.splice(pos..pos + "element face 4".len(), fake.iter().copied());
-    assert!(matches!(read(&b), Err(MeshError::TooLarge { count: 100_000_000, .. })), "{:?}", read(&b));
+    assert!(
+        matches!(
+            read(&b),
+            Err(MeshError::TooLarge {
+                count: 100_000_000,
+                ..
+            })
+        ),
+        "{:?}",
+        read(&b)
+    );
     // Within the limits but beyond the bytes present: truncated.
     let mut b = write_bytes(&tetra(), None, MeshFormat::PlyBinary);
     let pos = String::from_utf8_lossy(&b).find("element face 4").unwrap();
     b.splice(pos..pos + 14, b"element face 9000000".iter().copied());
-    assert!(matches!(read(&b), Err(MeshError::Truncated { .. })), "{:?}", read(&b));
+    assert!(
+        matches!(read(&b), Err(MeshError::Truncated { .. })),
+        "{:?}",
+        read(&b)
+    );
 }
 
 #[test]
 fn truncated_ply_payload() {
     let mut b = write_bytes(&tetra(), None, MeshFormat::PlyBinary);
     b.truncate(b.len() - 7);
-    assert!(matches!(read(&b), Err(MeshError::Truncated { .. })), "{:?}", read(&b));
+    assert!(
+        matches!(read(&b), Err(MeshError::Truncated { .. })),
+        "{:?}",
+        read(&b)
+    );
     let mut a = write_bytes(&tetra(), None, MeshFormat::PlyAscii);
     a.truncate(a.len() - 12);
     let r = read(&a);
-    assert!(matches!(r, Err(MeshError::Truncated { .. }) | Err(MeshError::Parse { .. })), "{r:?}");
+    assert!(
+        matches!(
+            r,
+            Err(MeshError::Truncated { .. }) | Err(MeshError::Parse { .. })
+        ),
+        "{r:?}"
+    );
 }
 
 #[test]
 fn non_finite_coordinates() {
     let ply = b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 nan 0\n0 1 0\n";
     // ply-rs-bw's ascii grammar has no `nan`: a parse error naming the line.
-    assert!(matches!(read(ply), Err(MeshError::Parse { .. })), "{:?}", read(ply));
+    assert!(
+        matches!(read(ply), Err(MeshError::Parse { .. })),
+        "{:?}",
+        read(ply)
+    );
     let mut bin = write_bytes(&tetra(), None, MeshFormat::PlyBinary);
     let start = String::from_utf8_lossy(&bin).find("end_header\n").unwrap() + 11;
     bin[start + 12 + 4..start + 12 + 8].copy_from_slice(&f32::INFINITY.to_le_bytes());
-    assert!(matches!(read(&bin), Err(MeshError::NonFinite { vertex: 1, .. })), "{:?}", read(&bin));
+    assert!(
+        matches!(read(&bin), Err(MeshError::NonFinite { vertex: 1, .. })),
+        "{:?}",
+        read(&bin)
+    );
     let obj = b"v 0 0 0\nv 1 0 inf\nv 0 1 0\nf 1 2 3\n";
-    assert!(matches!(read(obj), Err(MeshError::NonFinite { vertex: 1, .. })), "{:?}", read(obj));
+    assert!(
+        matches!(read(obj), Err(MeshError::NonFinite { vertex: 1, .. })),
+        "{:?}",
+        read(obj)
+    );
     let mut stl = write_bytes(&tetra(), None, MeshFormat::StlBinary);
     stl[84 + 12..84 + 16].copy_from_slice(&f32::NAN.to_le_bytes());
-    assert!(matches!(read(&stl), Err(MeshError::NonFinite { .. })), "{:?}", read(&stl));
+    assert!(
+        matches!(read(&stl), Err(MeshError::NonFinite { .. })),
+        "{:?}",
+        read(&stl)
+    );
 }
 
 #[test]
 fn face_index_out_of_range() {
     let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n";
-    assert!(matches!(read(obj), Err(MeshError::IndexOutOfRange { index: 4, .. })), "{:?}", read(obj));
+    assert!(
+        matches!(read(obj), Err(MeshError::IndexOutOfRange { index: 4, .. })),
+        "{:?}",
+        read(obj)
+    );
     let ply = b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n";
-    assert!(matches!(read(ply), Err(MeshError::IndexOutOfRange { index: 7, .. })), "{:?}", read(ply));
+    assert!(
+        matches!(read(ply), Err(MeshError::IndexOutOfRange { index: 7, .. })),
+        "{:?}",
+        read(ply)
+    );
     let neg = b"v 0 0 0\nf -1 -2 -3\n";
     assert!(matches!(read(neg), Err(MeshError::IndexOutOfRange { .. })));
 }
 
 #[test]
 fn garbage_and_unknown_format() {
-    assert!(matches!(read(b"hello world, not a mesh"), Err(MeshError::UnknownFormat { .. })));
+    assert!(matches!(
+        read(b"hello world, not a mesh"),
+        Err(MeshError::UnknownFormat { .. })
+    ));
     let r = read(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n");
     assert!(matches!(r, Err(MeshError::Unsupported { .. })), "{r:?}");
-    assert!(matches!(read(b"ply\nthis is no header"), Err(MeshError::Parse { .. })));
-    assert!(matches!(read(b"solid x\nfacet normal 0 0 1\n outer loop\n vertex 0 0\n"), Err(MeshError::Parse { .. })));
+    assert!(matches!(
+        read(b"ply\nthis is no header"),
+        Err(MeshError::Parse { .. })
+    ));
+    assert!(matches!(
+        read(b"solid x\nfacet normal 0 0 1\n outer loop\n vertex 0 0\n"),
+        Err(MeshError::Parse { .. })
+    ));
 }
 
 #[test]
 fn vertex_limit_is_configurable() {
     let b = write_bytes(&tetra(), None, MeshFormat::PlyBinary);
-    let lim = ReadLimits { max_vertices: 3, ..ReadLimits::default() };
-    assert!(matches!(read_bytes(&b, None, "x", &lim), Err(MeshError::TooLarge { what: "declared vertex count", .. })));
+    let lim = ReadLimits {
+        max_vertices: 3,
+        ..ReadLimits::default()
+    };
+    assert!(matches!(
+        read_bytes(&b, None, "x", &lim),
+        Err(MeshError::TooLarge {
+            what: "declared vertex count",
+            ..
+        })
+    ));
     let obj = write_bytes(&tetra(), None, MeshFormat::Obj);
-    assert!(matches!(read_bytes(&obj, None, "x", &lim), Err(MeshError::TooLarge { .. })));
+    assert!(matches!(
+        read_bytes(&obj, None, "x", &lim),
+        Err(MeshError::TooLarge { .. })
+    ));
 }
 
 #[test]
 fn missing_file_names_the_path() {
-    let e = read_mesh(std::path::Path::new("/nonexistent/die.stl"), &ReadLimits::default()).unwrap_err();
+    let e = read_mesh(
+        std::path::Path::new("/nonexistent/die.stl"),
+        &ReadLimits::default(),
+    )
+    .unwrap_err();
     assert!(matches!(e, MeshError::Io { .. }));
     assert!(e.to_string().contains("/nonexistent/die.stl"));
 }
@@ -131,6 +229,9 @@ fn stl_welds_and_files_round_trip() {
         let back = read_mesh(&p, &ReadLimits::default()).unwrap();
         assert_eq!(back.positions.len(), 4, "{ext}: welded to 4 vertices");
         assert_eq!(back.faces.len(), 4);
-        assert!(crownsmith_mesh::topology::MeshReport::of(&back).closed_oriented, "{ext}");
+        assert!(
+            crownsmith_mesh::topology::MeshReport::of(&back).closed_oriented,
+            "{ext}"
+        );
     }
 }

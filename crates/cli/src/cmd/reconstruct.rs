@@ -11,7 +11,9 @@ use crownsmith_mesh::{Aabb, ReadLimits};
 
 /// Options of `crownsmith reconstruct`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  crownsmith reconstruct --points crown_points.ply --res 128 --sigma 2 -o crown.stl")]
+#[command(
+    after_help = "Example:\n  crownsmith reconstruct --points crown_points.ply --res 128 --sigma 2 -o crown.stl"
+)]
 pub struct Args {
     /// Oriented points: a PLY file with `x y z nx ny nz` vertex properties (mm).
     #[arg(long, value_name = "IN.ply")]
@@ -36,7 +38,10 @@ pub struct Args {
 /// Run the command.
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let limits = ReadLimits { max_vertices: args.max_points, ..ReadLimits::default() };
+    let limits = ReadLimits {
+        max_vertices: args.max_points,
+        ..ReadLimits::default()
+    };
     let cloud = read_point_cloud(&args.points, &limits)?;
     let Some(normals) = cloud.normals.as_ref() else {
         bail!(
@@ -46,20 +51,31 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         );
     };
     if normals.iter().all(|n| *n == [0.0; 3]) {
-        bail!("{}: every normal is zero; reconstruct needs oriented points", args.points.display());
+        bail!(
+            "{}: every normal is zero; reconstruct needs oriented points",
+            args.points.display()
+        );
     }
     let read_time = t0.elapsed();
     let bbox = Aabb::from_points(&cloud.positions).context("no points")?;
     let extent = bbox.extent().into_iter().fold(0.0, f64::max);
     let side = args.cube.unwrap_or(1.25 * extent.max(1e-3));
     if side <= extent {
-        bail!("--cube {side} mm is smaller than the extent of the points ({extent:.3} mm); use a cube of at least {:.3} mm", extent * 1.1);
+        bail!(
+            "--cube {side} mm is smaller than the extent of the points ({extent:.3} mm); use a cube of at least {:.3} mm",
+            extent * 1.1
+        );
     }
-    let cube = UnitCube { center: bbox.center(), side };
+    let cube = UnitCube {
+        center: bbox.center(),
+        side,
+    };
     let dpsr = Dpsr::new(args.res, args.sigma)?;
     let (mut mesh, kept, t, mc_time) = reconstruct_mm(&dpsr, &cube, &cloud.positions, normals)?;
     if mesh.faces.is_empty() {
-        bail!("the reconstruction is empty: the points do not enclose a volume at this resolution (try a higher --res or a smaller --sigma)");
+        bail!(
+            "the reconstruction is empty: the points do not enclose a volume at this resolution (try a higher --res or a smaller --sigma)"
+        );
     }
     let t1 = Instant::now();
     // Keep the outward orientation explicit even for inverted input normals.
@@ -70,7 +86,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     write_mesh(&args.output, &mesh)?;
     let write_time = t1.elapsed();
     let report = MeshReport::of(&mesh);
-    println!("points        {} read, {} inside the {:.2} mm cube", cloud.len(), kept, side);
+    println!(
+        "points        {} read, {} inside the {:.2} mm cube",
+        cloud.len(),
+        kept,
+        side
+    );
     println!("read          {:>8.1} ms", ms(read_time));
     println!("rasterize     {:>8.1} ms", ms(t.rasterize));
     println!("forward FFT   {:>8.1} ms", ms(t.forward_fft));

@@ -97,7 +97,11 @@ pub struct ReadLimits {
 
 impl Default for ReadLimits {
     fn default() -> Self {
-        ReadLimits { max_vertices: 5_000_000, max_faces: 10_000_000, max_bytes: 1 << 30 }
+        ReadLimits {
+            max_vertices: 5_000_000,
+            max_faces: 10_000_000,
+            max_bytes: 1 << 30,
+        }
     }
 }
 
@@ -115,19 +119,31 @@ pub struct MeshData {
 impl MeshData {
     /// The triangle mesh (normals dropped).
     pub fn into_mesh(self) -> TriMesh {
-        TriMesh { positions: self.positions, faces: self.faces }
+        TriMesh {
+            positions: self.positions,
+            faces: self.faces,
+        }
     }
 
     /// The point cloud (faces dropped, normals normalised; zero normals stay zero).
     pub fn into_point_cloud(self) -> PointCloud {
-        let normals = self.normals.map(|ns| ns.into_iter().map(normalize_or_zero).collect());
-        PointCloud { positions: self.positions, normals }
+        let normals = self
+            .normals
+            .map(|ns| ns.into_iter().map(normalize_or_zero).collect());
+        PointCloud {
+            positions: self.positions,
+            normals,
+        }
     }
 }
 
 fn normalize_or_zero(n: [f32; 3]) -> [f32; 3] {
     let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-    if l > 0.0 && l.is_finite() { [n[0] / l, n[1] / l, n[2] / l] } else { [0.0; 3] }
+    if l > 0.0 && l.is_finite() {
+        [n[0] / l, n[1] / l, n[2] / l]
+    } else {
+        [0.0; 3]
+    }
 }
 
 /// Read a file whole (after checking its size) and parse it; the format comes from the content
@@ -137,7 +153,10 @@ fn normalize_or_zero(n: [f32; 3]) -> [f32; 3] {
 /// Any [`MeshError`]; the message names `path`.
 pub fn read_path(path: &Path, limits: &ReadLimits) -> Result<MeshData, MeshError> {
     let name = path.display().to_string();
-    let io_err = |error| MeshError::Io { source_name: name.clone(), error };
+    let io_err = |error| MeshError::Io {
+        source_name: name.clone(),
+        error,
+    };
     let len = std::fs::metadata(path).map_err(io_err)?.len();
     if len > limits.max_bytes {
         return Err(MeshError::TooLarge {
@@ -259,7 +278,10 @@ pub fn write_mesh(path: &Path, mesh: &TriMesh) -> Result<(), MeshError> {
 /// # Errors
 /// [`MeshError::Io`] when writing fails.
 pub fn write_point_cloud(path: &Path, cloud: &PointCloud) -> Result<(), MeshError> {
-    let mesh = TriMesh { positions: cloud.positions.clone(), faces: Vec::new() };
+    let mesh = TriMesh {
+        positions: cloud.positions.clone(),
+        faces: Vec::new(),
+    };
     write_with_format(path, &mesh, cloud.normals.as_deref(), MeshFormat::PlyBinary)
 }
 
@@ -281,7 +303,10 @@ pub fn write_with_format(
     ));
     std::fs::write(&tmp, &bytes)
         .and_then(|()| std::fs::rename(&tmp, path))
-        .map_err(|error| MeshError::Io { source_name: name, error })
+        .map_err(|error| MeshError::Io {
+            source_name: name,
+            error,
+        })
 }
 
 /// Fan-triangulate a polygon given as indices; pushes `n − 2` triangles.
@@ -297,7 +322,12 @@ mod tests {
 
     fn tetra() -> TriMesh {
         TriMesh {
-            positions: vec![[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0, 1.25, 0.0], [0.0, 0.0, 1.0]],
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.5, 0.0, 0.0],
+                [0.0, 1.25, 0.0],
+                [0.0, 0.0, 1.0],
+            ],
             faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
         }
     }
@@ -313,7 +343,9 @@ mod tests {
             MeshFormat::Obj,
         ] {
             let bytes = write_bytes(&m, None, f);
-            let back = read_bytes(&bytes, None, "t", &ReadLimits::default()).unwrap().into_mesh();
+            let back = read_bytes(&bytes, None, "t", &ReadLimits::default())
+                .unwrap()
+                .into_mesh();
             assert_eq!(back.positions.len(), 4, "{f:?}");
             // Welded STL may reorder vertices: compare triangles as coordinates.
             let tri = |mesh: &TriMesh, i: usize| mesh.faces[i].map(|v| mesh.positions[v as usize]);
@@ -329,9 +361,14 @@ mod tests {
             positions: vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]],
             normals: Some(vec![[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),
         };
-        let mesh = TriMesh { positions: cloud.positions.clone(), faces: vec![] };
+        let mesh = TriMesh {
+            positions: cloud.positions.clone(),
+            faces: vec![],
+        };
         let bytes = write_bytes(&mesh, cloud.normals.as_deref(), MeshFormat::PlyBinary);
-        let back = read_bytes(&bytes, None, "t", &ReadLimits::default()).unwrap().into_point_cloud();
+        let back = read_bytes(&bytes, None, "t", &ReadLimits::default())
+            .unwrap()
+            .into_point_cloud();
         assert_eq!(back, cloud);
     }
 }

@@ -27,7 +27,12 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                 }
                 out.positions.push(p);
                 if out.positions.len() as u64 > limits.max_vertices {
-                    return Err(MeshError::TooLarge { source_name: name.to_string(), what: "vertex count", count: out.positions.len() as u64, limit: limits.max_vertices });
+                    return Err(MeshError::TooLarge {
+                        source_name: name.to_string(),
+                        what: "vertex count",
+                        count: out.positions.len() as u64,
+                        limit: limits.max_vertices,
+                    });
                 }
             }
             Some("f") => {
@@ -35,11 +40,18 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                 let n = out.positions.len() as i64;
                 for tok in it {
                     let first = tok.split('/').next().unwrap_or("");
-                    let raw: i64 = first.parse().map_err(|_| perr(lineno, &format!("bad face index `{tok}`")))?;
+                    let raw: i64 = first
+                        .parse()
+                        .map_err(|_| perr(lineno, &format!("bad face index `{tok}`")))?;
                     // 1-based; negative counts back from the last vertex read so far.
                     let idx = if raw > 0 { raw - 1 } else { n + raw };
                     if raw == 0 || idx < 0 || idx >= n {
-                        return Err(MeshError::IndexOutOfRange { source_name: name.to_string(), face: out.faces.len(), index: raw, vertex_count: n as usize });
+                        return Err(MeshError::IndexOutOfRange {
+                            source_name: name.to_string(),
+                            face: out.faces.len(),
+                            index: raw,
+                            vertex_count: n as usize,
+                        });
                     }
                     poly.push(idx as u32);
                 }
@@ -48,7 +60,12 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                 }
                 fan(&poly, &mut out.faces);
                 if out.faces.len() as u64 > limits.max_faces {
-                    return Err(MeshError::TooLarge { source_name: name.to_string(), what: "triangle count", count: out.faces.len() as u64, limit: limits.max_faces });
+                    return Err(MeshError::TooLarge {
+                        source_name: name.to_string(),
+                        what: "triangle count",
+                        count: out.faces.len() as u64,
+                        limit: limits.max_faces,
+                    });
                 }
             }
             _ => {}

@@ -6,7 +6,9 @@
 use std::io::{BufReader, Cursor};
 
 use ply_rs_bw::parser::{Parser, Reader};
-use ply_rs_bw::ply::{Encoding, Property, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType};
+use ply_rs_bw::ply::{
+    Encoding, Property, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType,
+};
 
 use super::{MeshData, ReadLimits, fan};
 use crate::{MeshError, TriMesh};
@@ -106,8 +108,13 @@ fn header_end(bytes: &[u8]) -> Option<usize> {
 }
 
 pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<MeshData, MeshError> {
-    let parse_err = |detail: String| MeshError::Parse { source_name: name.to_string(), format: FORMAT, detail };
-    let payload_start = header_end(bytes).ok_or_else(|| parse_err("no `end_header` line".into()))?;
+    let parse_err = |detail: String| MeshError::Parse {
+        source_name: name.to_string(),
+        format: FORMAT,
+        detail,
+    };
+    let payload_start =
+        header_end(bytes).ok_or_else(|| parse_err("no `end_header` line".into()))?;
     let mut reader = Reader::new(BufReader::new(Cursor::new(bytes)));
     let header = Parser::<Skip>::new()
         .read_header(&mut reader)
@@ -117,7 +124,11 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
     let remaining = (bytes.len() - payload_start.min(bytes.len())) as u64;
     let ascii = matches!(header.encoding, Encoding::Ascii);
     let lines_left = if ascii {
-        bytes[payload_start.min(bytes.len())..].iter().filter(|&&b| b == b'\n').count() as u64 + 1
+        bytes[payload_start.min(bytes.len())..]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count() as u64
+            + 1
     } else {
         0
     };
@@ -169,7 +180,10 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
             return Err(MeshError::Truncated {
                 source_name: name.to_string(),
                 format: FORMAT,
-                detail: format!("the header declares {count} `{}` elements but only {lines_left} lines follow", el.name),
+                detail: format!(
+                    "the header declares {count} `{}` elements but only {lines_left} lines follow",
+                    el.name
+                ),
             });
         }
     }
@@ -177,17 +191,26 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
         return Err(MeshError::Truncated {
             source_name: name.to_string(),
             format: FORMAT,
-            detail: format!("the header needs at least {min_needed} payload bytes, the file has {remaining}"),
+            detail: format!(
+                "the header needs at least {min_needed} payload bytes, the file has {remaining}"
+            ),
         });
     }
     if !has_vertex {
-        return Err(MeshError::Empty { source_name: name.to_string(), detail: "the PLY file has no vertex element".into() });
+        return Err(MeshError::Empty {
+            source_name: name.to_string(),
+            detail: "the PLY file has no vertex element".into(),
+        });
     }
 
     let mut out = MeshData::default();
     let payload_err = |e: std::io::Error| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
-            MeshError::Truncated { source_name: name.to_string(), format: FORMAT, detail: e.to_string() }
+            MeshError::Truncated {
+                source_name: name.to_string(),
+                format: FORMAT,
+                detail: e.to_string(),
+            }
         } else {
             parse_err(format!("bad payload: {e}"))
         }
@@ -195,7 +218,9 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
     for (_, el) in &header.elements {
         match el.name.as_str() {
             "vertex" => {
-                let has_normals = ["nx", "ny", "nz"].iter().all(|k| el.properties.contains_key(*k));
+                let has_normals = ["nx", "ny", "nz"]
+                    .iter()
+                    .all(|k| el.properties.contains_key(*k));
                 let verts = Parser::<Vertex>::new()
                     .read_payload_for_element(&mut reader, el, &header)
                     .map_err(|e| payload_err(e.into()))?;
@@ -251,14 +276,24 @@ pub(super) fn write(mesh: &TriMesh, normals: Option<&[[f32; 3]]>, binary: bool) 
     let normals = normals.filter(|n| n.len() == mesh.positions.len());
     let mut out = Vec::with_capacity(64 + mesh.positions.len() * 24 + mesh.faces.len() * 13);
     let mut header = String::from("ply\n");
-    header += if binary { "format binary_little_endian 1.0\n" } else { "format ascii 1.0\n" };
+    header += if binary {
+        "format binary_little_endian 1.0\n"
+    } else {
+        "format ascii 1.0\n"
+    };
     header += "comment crownsmith, units mm\n";
-    header += &format!("element vertex {}\nproperty float x\nproperty float y\nproperty float z\n", mesh.positions.len());
+    header += &format!(
+        "element vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
+        mesh.positions.len()
+    );
     if normals.is_some() {
         header += "property float nx\nproperty float ny\nproperty float nz\n";
     }
     if !mesh.faces.is_empty() {
-        header += &format!("element face {}\nproperty list uchar int vertex_indices\n", mesh.faces.len());
+        header += &format!(
+            "element face {}\nproperty list uchar int vertex_indices\n",
+            mesh.faces.len()
+        );
     }
     header += "end_header\n";
     out.extend_from_slice(header.as_bytes());

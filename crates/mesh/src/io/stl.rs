@@ -28,7 +28,10 @@ struct Welder {
 
 impl Welder {
     fn new() -> Self {
-        Welder { map: HashMap::new(), data: MeshData::default() }
+        Welder {
+            map: HashMap::new(),
+            data: MeshData::default(),
+        }
     }
     fn vertex(&mut self, p: [f32; 3]) -> u32 {
         // +0.0 and -0.0 are the same point.
@@ -41,7 +44,11 @@ impl Welder {
     }
 }
 
-pub(super) fn read_binary(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<MeshData, MeshError> {
+pub(super) fn read_binary(
+    bytes: &[u8],
+    name: &str,
+    limits: &ReadLimits,
+) -> Result<MeshData, MeshError> {
     if bytes.len() < 84 {
         return Err(MeshError::Truncated {
             source_name: name.to_string(),
@@ -51,18 +58,29 @@ pub(super) fn read_binary(bytes: &[u8], name: &str, limits: &ReadLimits) -> Resu
     }
     let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as u64;
     if n > limits.max_faces {
-        return Err(MeshError::TooLarge { source_name: name.to_string(), what: "declared triangle count", count: n, limit: limits.max_faces });
+        return Err(MeshError::TooLarge {
+            source_name: name.to_string(),
+            what: "declared triangle count",
+            count: n,
+            limit: limits.max_faces,
+        });
     }
     let needed = 84 + 50 * n;
     if (bytes.len() as u64) < needed {
         return Err(MeshError::Truncated {
             source_name: name.to_string(),
             format: FORMAT,
-            detail: format!("the header declares {n} triangles ({needed} bytes) but the file has {} bytes", bytes.len()),
+            detail: format!(
+                "the header declares {n} triangles ({needed} bytes) but the file has {} bytes",
+                bytes.len()
+            ),
         });
     }
     if n == 0 {
-        return Err(MeshError::Empty { source_name: name.to_string(), detail: "the STL file declares 0 triangles".into() });
+        return Err(MeshError::Empty {
+            source_name: name.to_string(),
+            detail: "the STL file declares 0 triangles".into(),
+        });
     }
     let mut w = Welder::new();
     w.data.faces.reserve(n as usize);
@@ -77,7 +95,11 @@ pub(super) fn read_binary(bytes: &[u8], name: &str, limits: &ReadLimits) -> Resu
                 *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
             }
             if let Some(v) = p.iter().find(|v| !v.is_finite()) {
-                return Err(MeshError::NonFinite { source_name: name.to_string(), vertex: 3 * t + c, value: v.to_string() });
+                return Err(MeshError::NonFinite {
+                    source_name: name.to_string(),
+                    vertex: 3 * t + c,
+                    value: v.to_string(),
+                });
             }
             *slot = w.vertex(p);
         }
@@ -99,7 +121,11 @@ fn check_vertex_limit(data: &MeshData, name: &str, limits: &ReadLimits) -> Resul
     Ok(())
 }
 
-pub(super) fn read_ascii(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<MeshData, MeshError> {
+pub(super) fn read_ascii(
+    bytes: &[u8],
+    name: &str,
+    limits: &ReadLimits,
+) -> Result<MeshData, MeshError> {
     let text = std::str::from_utf8(bytes).map_err(|e| MeshError::Parse {
         source_name: name.to_string(),
         format: FORMAT,
@@ -118,14 +144,24 @@ pub(super) fn read_ascii(bytes: &[u8], name: &str, limits: &ReadLimits) -> Resul
             Some("vertex") => {
                 let mut p = [0f32; 3];
                 for v in &mut p {
-                    *v = it.next().and_then(|s| s.parse().ok()).ok_or_else(|| MeshError::Parse {
-                        source_name: name.to_string(),
-                        format: FORMAT,
-                        detail: format!("line {}: `vertex` needs three numbers", lineno + 1),
-                    })?;
+                    *v =
+                        it.next()
+                            .and_then(|s| s.parse().ok())
+                            .ok_or_else(|| MeshError::Parse {
+                                source_name: name.to_string(),
+                                format: FORMAT,
+                                detail: format!(
+                                    "line {}: `vertex` needs three numbers",
+                                    lineno + 1
+                                ),
+                            })?;
                 }
                 if let Some(v) = p.iter().find(|v| !v.is_finite()) {
-                    return Err(MeshError::NonFinite { source_name: name.to_string(), vertex: w.data.positions.len(), value: v.to_string() });
+                    return Err(MeshError::NonFinite {
+                        source_name: name.to_string(),
+                        vertex: w.data.positions.len(),
+                        value: v.to_string(),
+                    });
                 }
                 corner.push(w.vertex(p));
             }
@@ -134,23 +170,39 @@ pub(super) fn read_ascii(bytes: &[u8], name: &str, limits: &ReadLimits) -> Resul
                     return Err(MeshError::Parse {
                         source_name: name.to_string(),
                         format: FORMAT,
-                        detail: format!("line {}: a facet loop needs 3 vertices, found {}", lineno + 1, corner.len()),
+                        detail: format!(
+                            "line {}: a facet loop needs 3 vertices, found {}",
+                            lineno + 1,
+                            corner.len()
+                        ),
                     });
                 }
                 super::fan(&corner, &mut w.data.faces);
                 in_loop = false;
                 if w.data.faces.len() as u64 > limits.max_faces {
-                    return Err(MeshError::TooLarge { source_name: name.to_string(), what: "triangle count", count: w.data.faces.len() as u64, limit: limits.max_faces });
+                    return Err(MeshError::TooLarge {
+                        source_name: name.to_string(),
+                        what: "triangle count",
+                        count: w.data.faces.len() as u64,
+                        limit: limits.max_faces,
+                    });
                 }
             }
             _ => {}
         }
     }
     if in_loop {
-        return Err(MeshError::Truncated { source_name: name.to_string(), format: FORMAT, detail: "the last facet has no `endloop`".into() });
+        return Err(MeshError::Truncated {
+            source_name: name.to_string(),
+            format: FORMAT,
+            detail: "the last facet has no `endloop`".into(),
+        });
     }
     if w.data.faces.is_empty() {
-        return Err(MeshError::Empty { source_name: name.to_string(), detail: "the ascii STL file has no facet".into() });
+        return Err(MeshError::Empty {
+            source_name: name.to_string(),
+            detail: "the ascii STL file has no facet".into(),
+        });
     }
     check_vertex_limit(&w.data, name, limits)?;
     Ok(w.data)
@@ -160,7 +212,11 @@ fn face_normal(m: &TriMesh, f: usize) -> [f32; 3] {
     let [a, b, c] = m.triangle(f);
     let n = crate::types::v3::cross(crate::types::v3::sub(b, a), crate::types::v3::sub(c, a));
     let l = crate::types::v3::norm(n);
-    if l > 0.0 { [(n[0] / l) as f32, (n[1] / l) as f32, (n[2] / l) as f32] } else { [0.0; 3] }
+    if l > 0.0 {
+        [(n[0] / l) as f32, (n[1] / l) as f32, (n[2] / l) as f32]
+    } else {
+        [0.0; 3]
+    }
 }
 
 pub(super) fn write_binary(mesh: &TriMesh) -> Vec<u8> {

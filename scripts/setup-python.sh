@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Create the project's Python environment (.venv) with the training/export packages
+# (export/requirements.txt: torch CPU use, onnx, onnxruntime, numpy, ...) and the package itself.
+# Idempotent: re-running only installs what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  echo "creating .venv with $($PY --version)"
+  "$PY" -m venv .venv
+fi
+stamp=.venv/.crownsmith-requirements
+want=$(cat export/requirements.txt tests/python_client/requirements.txt 2>/dev/null | sha256sum | cut -d' ' -f1)
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  echo "python environment up to date (.venv)"
+  exit 0
+fi
+echo "installing Python packages into .venv (torch is large: a few minutes on a fresh machine)"
+.venv/bin/python -m pip install --quiet --upgrade pip
+.venv/bin/python -m pip install --quiet -r export/requirements.txt
+if [ -f tests/python_client/requirements.txt ]; then
+  .venv/bin/python -m pip install --quiet -r tests/python_client/requirements.txt
+fi
+.venv/bin/python -m pip install --quiet --no-deps -e export
+echo "$want" > "$stamp"
+echo "python environment ready (.venv)"

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Run every test of the project: Rust (unit, integration, doc, end-to-end over gRPC), Python
+# (export/ package: losses, DPSR parity, model, export parity, data), lints.
+# Installs what it needs first (ONNX Runtime library, Python environment).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+./scripts/setup-ort.sh
+./scripts/setup-python.sh
+export ORT_DYLIB_PATH="$PWD/third_party/ort/onnxruntime/capi/libonnxruntime.so.1.31.1"
+export PATH="$PWD/.venv/bin:$PATH"
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy"
+cargo clippy --workspace --all-targets --quiet -- -D warnings
+echo "== cargo test"
+cargo test --workspace
+echo "== pytest (export/)"
+(cd export && ../.venv/bin/python -m pytest -q)
+echo "all tests passed"
