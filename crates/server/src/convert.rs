@@ -1,9 +1,12 @@
-//! Request/response conversion between the protobuf messages and the pipeline's plain types.
+//! Request/response conversion between the protobuf messages and the pipeline's plain types,
+//! and the mapping of pipeline errors to gRPC status codes.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh, io};
 use crownsmith_model::Model;
+use crownsmith_pipeline::{Case, Crown, ErrorKind, Options, Pipeline, PipelineError, Side};
 use tonic::Status;
 
 use crate::AppState;
@@ -18,15 +21,250 @@ pub(crate) fn model_ref(model: &Model) -> proto::ModelRef {
     }
 }
 
+/// Maps a pipeline error to a status whose message names the field.
+pub(crate) fn status_of(e: &PipelineError) -> Status {
+    match e.kind() {
+        ErrorKind::InvalidInput => match e {
+            PipelineError::InvalidInput { field, reason } => {
+                Status::invalid_argument(format!("field `{field}`: {reason}"))
+            }
+            other => Status::invalid_argument(other.to_string()),
+        },
+        ErrorKind::DeadlineExceeded => Status::deadline_exceeded(e.to_string()),
+        ErrorKind::Internal => Status::internal(e.to_string()),
+    }
+}
+
+fn mesh_format(f: i32) -> Option<MeshFormat> {
+    match proto::MeshFormat::try_from(f).ok()? {
+        proto::MeshFormat::StlBinary => Some(MeshFormat::StlBinary),
+        proto::MeshFormat::StlAscii => Some(MeshFormat::StlAscii),
+        proto::MeshFormat::PlyBinary => Some(MeshFormat::PlyBinary),
+        proto::MeshFormat::PlyAscii => Some(MeshFormat::PlyAscii),
+        proto::MeshFormat::Obj => Some(MeshFormat::Obj),
+        proto::MeshFormat::Unspecified | proto::MeshFormat::Packed => None,
+    }
+}
+
+fn decode(
+    field: &str,
+    mesh: Option<proto::Mesh>,
+    limits: &ReadLimits,
+) -> Result<TriMesh, PipelineError> {
+    match mesh.and_then(|m| m.data) {
+        None => Err(PipelineError::invalid(
+            field,
+            "is missing; send the mesh as encoded bytes or packed arrays",
+        )),
+        Some(proto::mesh::Data::Encoded(e)) => {
+            crownsmith_pipeline::decode_mesh(field, &e.content, mesh_format(e.format), limits)
+        }
+        Some(proto::mesh::Data::Packed(p)) => {
+            crownsmith_pipeline::packed_mesh(field, &p.positions, &p.faces, limits)
+        }
+    }
+}
+
+/// Request → case (stage 1's decoding part).
+pub(crate) fn case_of(
+    req: &mut proto::GenerateCrownRequest,
+    limits: &ReadLimits,
+) -> Result<Case, PipelineError> {
+    let master = decode("master_arch", req.master_arch.take(), limits)?;
+    let antagonist = decode("antagonist_arch", req.antagonist_arch.take(), limits)?;
+    let die = decode("die", req.die.take(), limits)?;
+    let margin = req
+        .margin_line
+        .iter()
+        .map(|p| [f64::from(p.x), f64::from(p.y), f64::from(p.z)])
+        .collect();
+    if req.request_id.len() > 128 {
+        return Err(PipelineError::invalid(
+            "request_id",
+            "is longer than 128 bytes",
+        ));
+    }
+    Ok(Case {
+        case_id: req.request_id.clone(),
+        tooth_fdi: req.tooth_fdi,
+        master,
+        antagonist,
+        die,
+        margin,
+        crown_gt: None,
+    })
+}
+
+fn options_of(o: &proto::GenerateOptions, deadline: Instant) -> Options {
+    Options {
+        dpsr_resolution: (o.dpsr_resolution != 0).then_some(o.dpsr_resolution as usize),
+        dpsr_sigma: o.dpsr_sigma.map(f64::from),
+        return_point_cloud: o.return_point_cloud,
+        skip_qa: o.skip_qa,
+        deadline: Some(deadline),
+    }
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+fn encode_crown(mesh: &TriMesh, format: i32) -> proto::Mesh {
+    let fmt = proto::MeshFormat::try_from(format).unwrap_or(proto::MeshFormat::Unspecified);
+    let data = match fmt {
+        proto::MeshFormat::Packed => proto::mesh::Data::Packed(proto::PackedMesh {
+            positions: mesh.positions.iter().flatten().copied().collect(),
+            faces: mesh.faces.iter().flatten().copied().collect(),
+        }),
+        other => {
+            let (mf, pf) = match mesh_format(other as i32) {
+                Some(f) => (f, other),
+                None => (MeshFormat::StlBinary, proto::MeshFormat::StlBinary),
+            };
+            proto::mesh::Data::Encoded(proto::EncodedMesh {
+                format: pf as i32,
+                content: io::write_bytes(mesh, None, mf),
+            })
+        }
+    };
+    proto::Mesh { data: Some(data) }
+}
+
+fn qa_of(qa: &crownsmith_pipeline::Qa) -> proto::QaReport {
+    use crownsmith_metrics::{OcclusalClass as O, ProximalClass as P};
+    proto::QaReport {
+        margin_fit: qa.margin_fit.map(|f| proto::MarginFit {
+            max_mm: f.max,
+            min_mm: f.min,
+            mean_mm: f.mean,
+            std_mm: f.std,
+            median_mm: f.median,
+        }),
+        occlusal: qa.occlusal.map(|o| proto::OcclusalReport {
+            min_signed_distance_mm: o.min_signed_distance_mm,
+            class: match o.class {
+                O::NoContact => proto::OcclusalClass::NoContact,
+                O::Planned => proto::OcclusalClass::Planned,
+                O::LightPremature => proto::OcclusalClass::LightPremature,
+                O::HeavyPremature => proto::OcclusalClass::HeavyPremature,
+            } as i32,
+            penetration: o.penetration,
+            penetration_depth_mm: o.penetration_depth_mm,
+            contact_share: o.contact_share,
+        }),
+        proximal: qa
+            .proximal
+            .iter()
+            .map(|p| proto::ProximalReport {
+                side: match p.side {
+                    Side::NegativeX => proto::ProximalSide::NegativeX,
+                    Side::PositiveX => proto::ProximalSide::PositiveX,
+                } as i32,
+                min_signed_distance_mm: p.min_signed_distance_mm,
+                class: match p.class {
+                    P::Open => proto::ProximalClass::Open,
+                    P::Optimal => proto::ProximalClass::Optimal,
+                    P::Heavy => proto::ProximalClass::Heavy,
+                } as i32,
+            })
+            .collect(),
+        mesh: Some(proto::MeshValidity {
+            watertight: qa.mesh.watertight,
+            manifold: qa.mesh.manifold,
+            components: qa.mesh.components as u32,
+            volume_mm3: qa.mesh.volume_mm3,
+            vertices: qa.mesh.vertices as u32,
+            faces: qa.mesh.faces as u32,
+            boundary_loops: qa.mesh.boundary_loops as u32,
+        }),
+    }
+}
+
+fn points(p: &[[f32; 3]]) -> Vec<proto::Point3> {
+    p.iter()
+        .map(|v| proto::Point3 {
+            x: v[0],
+            y: v[1],
+            z: v[2],
+        })
+        .collect()
+}
+
 /// Runs one request through the pipeline (blocking; call from `spawn_blocking`).
 pub(crate) fn generate(
-    _state: &Arc<AppState>,
-    _model: &Model,
-    _req: proto::GenerateCrownRequest,
-    _deadline: Instant,
-    _queue_wait: Duration,
+    state: &Arc<AppState>,
+    pipeline: &Pipeline,
+    mut req: proto::GenerateCrownRequest,
+    deadline: Instant,
+    queue_wait: Duration,
 ) -> Result<proto::GenerateCrownResponse, Status> {
-    Err(Status::unimplemented(
-        "GenerateCrown lands with crownsmith-pipeline",
-    ))
+    let started = Instant::now();
+    let limits = ReadLimits {
+        max_vertices: state.config.max_mesh_vertices as u64,
+        max_faces: state.config.max_mesh_faces as u64,
+        max_bytes: state.config.max_message_bytes as u64,
+    };
+    let opts = req.options.clone().unwrap_or_default();
+    let decode_t = Instant::now();
+    let case = case_of(&mut req, &limits).map_err(|e| status_of(&e))?;
+    let decode_ms = ms(decode_t.elapsed());
+    let crown: Crown = pipeline
+        .generate(&case, &options_of(&opts, deadline))
+        .map_err(|e| status_of(&e))?;
+    let enc = Instant::now();
+    let mesh = encode_crown(&crown.mesh, opts.output_format);
+    let encode = enc.elapsed();
+    let t = crown.timings;
+    let total = queue_wait + started.elapsed();
+    let model = pipeline.model();
+    let labels = [
+        model.manifest().name.as_str(),
+        model.manifest().version.as_str(),
+    ];
+    for (stage, d) in [
+        ("validate", t.validate),
+        ("context", t.context),
+        ("queue", queue_wait + t.queue),
+        ("infer", t.infer),
+        ("dpsr", t.dpsr),
+        ("mesh", t.mesh),
+        ("finish", t.finish),
+        ("qa", t.qa),
+        ("encode", encode),
+        ("total", total),
+    ] {
+        state
+            .metrics
+            .stages
+            .with_label_values(&[stage, labels[0], labels[1]])
+            .observe(d.as_secs_f64());
+    }
+    let (pp, pn) = match &crown.predicted {
+        Some(pc) => (
+            points(&pc.positions),
+            pc.normals.as_deref().map(points).unwrap_or_default(),
+        ),
+        None => (Vec::new(), Vec::new()),
+    };
+    Ok(proto::GenerateCrownResponse {
+        crown: Some(mesh),
+        qa: crown.qa.as_ref().map(qa_of),
+        timings: Some(proto::StageTimings {
+            validate_ms: decode_ms + ms(t.validate),
+            context_ms: ms(t.context),
+            queue_ms: ms(queue_wait + t.queue),
+            infer_ms: ms(t.infer),
+            dpsr_ms: ms(t.dpsr),
+            mesh_ms: ms(t.mesh),
+            finish_ms: ms(t.finish),
+            qa_ms: ms(t.qa),
+            encode_ms: ms(encode),
+            total_ms: ms(total),
+        }),
+        model: Some(model_ref(model)),
+        warnings: crown.warnings,
+        predicted_points: pp,
+        predicted_normals: pn,
+        request_id: req.request_id,
+    })
 }

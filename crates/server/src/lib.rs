@@ -76,7 +76,7 @@ pub enum ServerError {
 /// State shared by all handlers.
 pub(crate) struct AppState {
     pub(crate) config: ServerConfig,
-    pub(crate) model: OnceLock<Arc<Model>>,
+    pub(crate) pipeline: OnceLock<Arc<crownsmith_pipeline::Pipeline>>,
     pub(crate) admission: admission::Admission,
     pub(crate) metrics: metrics::Metrics,
     pub(crate) draining: std::sync::atomic::AtomicBool,
@@ -195,7 +195,7 @@ pub async fn start(
             metrics.clone(),
         ),
         config: config.clone(),
-        model: OnceLock::new(),
+        pipeline: OnceLock::new(),
         metrics: metrics.clone(),
         draining: std::sync::atomic::AtomicBool::new(false),
     });
@@ -277,7 +277,11 @@ pub async fn start(
                         model.manifest().version.as_str(),
                     ]);
                     m.set(1.0);
-                    let _ = state.model.set(Arc::new(model));
+                    let _ = state
+                        .pipeline
+                        .set(Arc::new(crownsmith_pipeline::Pipeline::new(Arc::new(
+                            model,
+                        ))));
                     if !state.draining.load(std::sync::atomic::Ordering::Acquire) {
                         health.set_service_status("", ServingStatus::Serving).await;
                         health

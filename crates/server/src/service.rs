@@ -51,8 +51,11 @@ impl CrownsmithService {
     }
 
     fn model_labels(&self) -> (String, String) {
-        match self.state.model.get() {
-            Some(m) => (m.manifest().name.clone(), m.manifest().version.clone()),
+        match self.state.pipeline.get() {
+            Some(p) => (
+                p.model().manifest().name.clone(),
+                p.model().manifest().version.clone(),
+            ),
             None => ("none".into(), "none".into()),
         }
     }
@@ -78,7 +81,7 @@ pub(crate) async fn generate_guarded(
             "server is draining (shutting down); retry on another replica",
         ));
     }
-    let Some(model) = state.model.get().cloned() else {
+    let Some(pipeline) = state.pipeline.get().cloned() else {
         return Err(Status::unavailable(
             "model not loaded yet; wait until grpc.health.v1 reports SERVING",
         ));
@@ -94,7 +97,7 @@ pub(crate) async fn generate_guarded(
     let st = Arc::clone(state);
     let work = tokio::task::spawn_blocking(move || {
         let _slot = slot;
-        crate::convert::generate(&st, &model, req, deadline.into_std(), queue_wait)
+        crate::convert::generate(&st, &pipeline, req, deadline.into_std(), queue_wait)
     });
     match tokio::time::timeout_at(deadline, work).await {
         Ok(Ok(r)) => r,
@@ -166,8 +169,11 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
                 let code = result
                     .as_ref()
                     .map_or_else(|s| s.code(), |_| tonic::Code::Ok);
-                let (name, version) = match state.model.get() {
-                    Some(m) => (m.manifest().name.clone(), m.manifest().version.clone()),
+                let (name, version) = match state.pipeline.get() {
+                    Some(p) => (
+                        p.model().manifest().name.clone(),
+                        p.model().manifest().version.clone(),
+                    ),
                     None => ("none".into(), "none".into()),
                 };
                 state
@@ -204,7 +210,7 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
         &self,
         _request: Request<proto::GetModelInfoRequest>,
     ) -> Result<Response<proto::ModelInfo>, Status> {
-        let Some(model) = self.state.model.get() else {
+        let Some(model) = self.state.pipeline.get().map(|p| p.model()) else {
             self.count("GetModelInfo", tonic::Code::Unavailable);
             return Err(Status::unavailable(
                 "model not loaded yet; wait until grpc.health.v1 reports SERVING",
