@@ -22,7 +22,9 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     for res in [128usize, 256] {
         let d = Dpsr::new(res, 2.0).expect("valid resolution");
-        g.bench_function(format!("solve_{res}"), |b| b.iter(|| d.solve(&p, &n).expect("solve")));
+        g.bench_function(format!("solve_{res}"), |b| {
+            b.iter(|| d.solve(&p, &n).expect("solve"))
+        });
         let mut buf = vec![0.25f32; res * res * res];
         g.bench_function(format!("fft4_{res}"), |b| {
             b.iter(|| crownsmith_dpsr::spectral::fft_floor(&d, &mut buf).expect("fft"))

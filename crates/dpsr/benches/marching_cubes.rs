@@ -9,7 +9,8 @@ fn sphere_field(r: usize) -> Grid3 {
     for i in 0..r {
         for j in 0..r {
             for k in 0..r {
-                let q = ((i as f64 - c).powi(2) + (j as f64 - c).powi(2) + (k as f64 - c).powi(2)).sqrt();
+                let q = ((i as f64 - c).powi(2) + (j as f64 - c).powi(2) + (k as f64 - c).powi(2))
+                    .sqrt();
                 d.push((q / r as f64 - 0.3) as f32);
             }
         }
@@ -22,7 +23,9 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     for res in [128usize, 256] {
         let f = sphere_field(res);
-        g.bench_function(format!("sphere_{res}"), |b| b.iter(|| marching_cubes(&f, 0.0).expect("mc")));
+        g.bench_function(format!("sphere_{res}"), |b| {
+            b.iter(|| marching_cubes(&f, 0.0).expect("mc"))
+        });
     }
     g.finish();
 }

@@ -31,16 +31,21 @@ fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
         })
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let res: usize = args.get(1).ok_or("usage: dpsr_timing RES [POINTS] [REPEATS] [--only-solve]")?.parse()?;
+    let res: usize = args
+        .get(1)
+        .ok_or("usage: dpsr_timing RES [POINTS] [REPEATS] [--only-solve]")?
+        .parse()?;
     let n: usize = args.get(2).map_or(Ok(20_000), |s| s.parse())?;
     let reps: usize = args.get(3).map_or(Ok(7), |s| s.parse())?;
     let only_solve = args.iter().any(|a| a == "--only-solve");
@@ -75,7 +80,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             (0..reps)
                 .map(|_| {
                     let t = Instant::now();
-                    let m = marching_cubes(&psi, 0.0).map(|m| m.faces.len()).unwrap_or(0);
+                    let m = marching_cubes(&psi, 0.0)
+                        .map(|m| m.faces.len())
+                        .unwrap_or(0);
                     tris = m;
                     t.elapsed().as_secs_f64() * 1e3
                 })

@@ -9,7 +9,8 @@
 //! # Memory
 //! For resolution `r`: one real grid (`4 r³` bytes) plus three complex buffers of `8 r² h` bytes
 //! (work, transposed work, accumulated spectrum): at 256³ about 64 + 3 × 68 MB ≈ 270 MB, at 128³
-//! about 34 MB, at 384³ about 0.9 GB. The ψ grid returned reuses the real buffer.
+//! about 34 MB, at 384³ about 0.9 GB. The ψ grid returned reuses the real buffer; the complex
+//! buffers are kept by the solver for the next solve (up to [`KEPT_WORKSPACES`] sets).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -60,6 +61,18 @@ pub struct Dpsr {
     /// Per-axis Gaussian factors exp(−2σ²k²/r²); the product over axes is G(k).
     gauss_full: Vec<f64>,
     gauss_half: Vec<f64>,
+    /// Complex work buffers kept between solves (at most [`KEPT_WORKSPACES`]), so that a
+    /// long-running server does not page-fault hundreds of MB per request.
+    workspaces: std::sync::Mutex<Vec<Workspace>>,
+}
+
+/// Workspaces a solver keeps for reuse (each `24 r² (r/2 + 1)` bytes).
+pub const KEPT_WORKSPACES: usize = 2;
+
+struct Workspace {
+    work: Vec<Complex32>,
+    work_t: Vec<Complex32>,
+    acc: Vec<Complex32>,
 }
 
 impl std::fmt::Debug for Dpsr {
@@ -110,6 +123,7 @@ impl Dpsr {
                 .collect(),
             gauss_full: k_full.iter().map(gauss).collect(),
             gauss_half: k_half.iter().map(gauss).collect(),
+            workspaces: std::sync::Mutex::new(Vec::new()),
         })
     }
 
@@ -158,9 +172,24 @@ impl Dpsr {
         let mut real = vec![0f32; r * r * r];
         t.rasterize += start.elapsed();
 
-        let mut work = vec![Complex32::new(0.0, 0.0); r * r * h];
-        let mut work_t = vec![Complex32::new(0.0, 0.0); r * r * h];
-        let mut acc = vec![Complex32::new(0.0, 0.0); r * r * h];
+        let pooled = self.workspaces.lock().ok().and_then(|mut v| v.pop());
+        let Workspace {
+            mut work,
+            mut work_t,
+            mut acc,
+        } = match pooled {
+            Some(mut ws) => {
+                ws.acc
+                    .par_iter_mut()
+                    .for_each(|v| *v = Complex32::new(0.0, 0.0));
+                ws
+            }
+            None => Workspace {
+                work: vec![Complex32::new(0.0, 0.0); r * r * h],
+                work_t: vec![Complex32::new(0.0, 0.0); r * r * h],
+                acc: vec![Complex32::new(0.0, 0.0); r * r * h],
+            },
+        };
         for d in 0..3 {
             let s = Instant::now();
             if d > 0 {
@@ -198,7 +227,6 @@ impl Dpsr {
                 });
             t.spectral += s.elapsed();
         }
-        drop(work_t);
 
         // Multiply by G(k) / (−|ω|² + 1e−6) (f64), zero the DC term.
         let s = Instant::now();
@@ -224,8 +252,11 @@ impl Dpsr {
         let s = Instant::now();
         self.inverse(&mut acc, &mut work, &mut real)?;
         t.inverse_fft += s.elapsed();
-        drop(acc);
-        drop(work);
+        if let Ok(mut kept) = self.workspaces.lock() {
+            if kept.len() < KEPT_WORKSPACES {
+                kept.push(Workspace { work, work_t, acc });
+            }
+        }
 
         // Normalise: ψ = −0.5 (φ − m) / |φ[0,0,0] − m|, m = mean φ at the points. The inverse
         // FFT's 1/r³ is left out: ψ does not depend on the scale of φ.
@@ -323,41 +354,46 @@ impl Dpsr {
         let h = r / 2 + 1;
         // 1. per kz-plane: inverse FFT along x on contiguous lines, then transpose the plane
         //    (ky, kx) → (x, ky) into tmp so that step 2 reads contiguous rows.
-        spec.par_chunks_mut(r * r).zip(tmp.par_chunks_mut(r * r)).for_each_init(
-            || vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
-            |scratch, (plane, out)| {
-                self.inv.process_with_scratch(plane, scratch);
-                transpose(plane, out, r);
-            },
-        );
+        spec.par_chunks_mut(r * r)
+            .zip(tmp.par_chunks_mut(r * r))
+            .for_each_init(
+                || vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
+                |scratch, (plane, out)| {
+                    self.inv.process_with_scratch(plane, scratch);
+                    transpose(plane, out, r);
+                },
+            );
         // 2. per x-slab i: gather the (kz, j) lines, inverse FFT along y, transpose to (j, kz),
         //    zero the imaginary DC/Nyquist parts, c2r along z.
         let planes: &[Complex32] = tmp;
-        spec.par_chunks_mut(r * h).zip(real.par_chunks_mut(r * r)).enumerate().try_for_each_init(
-            || {
-                (
-                    vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
-                    self.c2r.make_scratch_vec(),
-                    vec![Complex32::new(0.0, 0.0); r * h],
-                )
-            },
-            |(scratch, scratch_r, lines), (i, (slab_kzj, out))| -> Result<(), DpsrError> {
-                for kz in 0..h {
-                    let row = (kz * r + i) * r;
-                    slab_kzj[kz * r..(kz + 1) * r].copy_from_slice(&planes[row..row + r]);
-                }
-                self.inv.process_with_scratch(slab_kzj, scratch);
-                transpose_rect(slab_kzj, lines, h, r);
-                for (j, line) in lines.chunks_mut(h).enumerate() {
-                    line[0].im = 0.0;
-                    line[h - 1].im = 0.0;
-                    self.c2r
-                        .process_with_scratch(line, &mut out[j * r..(j + 1) * r], scratch_r)
-                        .map_err(|e| DpsrError::Fft(e.to_string()))?;
-                }
-                Ok(())
-            },
-        )
+        spec.par_chunks_mut(r * h)
+            .zip(real.par_chunks_mut(r * r))
+            .enumerate()
+            .try_for_each_init(
+                || {
+                    (
+                        vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
+                        self.c2r.make_scratch_vec(),
+                        vec![Complex32::new(0.0, 0.0); r * h],
+                    )
+                },
+                |(scratch, scratch_r, lines), (i, (slab_kzj, out))| -> Result<(), DpsrError> {
+                    for kz in 0..h {
+                        let row = (kz * r + i) * r;
+                        slab_kzj[kz * r..(kz + 1) * r].copy_from_slice(&planes[row..row + r]);
+                    }
+                    self.inv.process_with_scratch(slab_kzj, scratch);
+                    transpose_rect(slab_kzj, lines, h, r);
+                    for (j, line) in lines.chunks_mut(h).enumerate() {
+                        line[0].im = 0.0;
+                        line[h - 1].im = 0.0;
+                        self.c2r
+                            .process_with_scratch(line, &mut out[j * r..(j + 1) * r], scratch_r)
+                            .map_err(|e| DpsrError::Fft(e.to_string()))?;
+                    }
+                    Ok(())
+                },
+            )
     }
 }
 
