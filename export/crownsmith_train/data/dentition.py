@@ -226,7 +226,7 @@ class ArchCurve:
         return mesh
 
 
-def arch_curve_from_teeth(teeth: list[Tooth], step: float = 0.5, extend_mm: float = 4.0,
+def arch_curve_from_teeth(teeth: list[Tooth], step: float = 0.5, extend_mm: float = 7.0,
                           scallop_mm: float = 1.2) -> ArchCurve:
     """Smooth horizontal curve through the tooth origins (in arch order), extended at both ends."""
     order = arch_order(is_upper(teeth[0].fdi))
@@ -239,7 +239,7 @@ def arch_curve_from_teeth(teeth: list[Tooth], step: float = 0.5, extend_mm: floa
     t0 = c[0] - c[1]
     t1 = c[-1] - c[-2]
     c = np.concatenate([c[:1] + extend_mm * t0 / np.linalg.norm(t0), c, c[-1:] + extend_mm * t1 / np.linalg.norm(t1)])
-    crest = np.concatenate([crest[:1] - 1.0, crest, crest[-1:] - 1.0])
+    crest = np.concatenate([crest[:1], crest, crest[-1:]])
     hbl = np.concatenate([hbl[:1], hbl, hbl[-1:]])
     seg = np.linalg.norm(np.diff(c, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
@@ -329,12 +329,12 @@ def bite_offset(upper: list[Tooth], lower: list[Tooth], gap_mm: float = 0.075,
                     break
         return -dmin if inside else dmin
 
-    lo_dy, hi_dy = dy_contact - 0.6, dy_contact + 1.0
+    lo_dy, hi_dy = dy_contact - 0.3, dy_contact + 0.5
     while signed_gap(hi_dy) < gap_mm:
-        hi_dy += 1.0
+        hi_dy += 0.5
     while signed_gap(lo_dy) > gap_mm:
-        lo_dy -= 0.5
-    for _ in range(11):
+        lo_dy -= 0.3
+    for _ in range(9):  # bracket 0.8 mm / 2^9 -> 0.0016 mm
         mid = 0.5 * (lo_dy + hi_dy)
         if signed_gap(mid) > gap_mm:
             hi_dy = mid

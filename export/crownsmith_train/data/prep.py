@@ -95,8 +95,8 @@ def prepare(tooth: Tooth, curve: ArchCurve, params: PrepParams = PrepParams()) -
     """Prepare ``tooth`` (see the module docstring). Raises ``ValueError`` when no margin is found."""
     nt, nr = params.n_theta, params.n_rows
     theta = np.arange(nt) * (2 * np.pi / nt)
-    phi_g = _smooth_periodic(_crossing_phi(tooth, curve, theta, 0.0), 9)
-    phi_m = _smooth_periodic(_crossing_phi(tooth, curve, theta, params.margin_above_mm), 9)
+    phi_g = _smooth_periodic(_smooth_periodic(_crossing_phi(tooth, curve, theta, 0.0), 15), 15)
+    phi_m = _smooth_periodic(_smooth_periodic(_crossing_phi(tooth, curve, theta, params.margin_above_mm), 15), 15)
     phi_m = np.minimum(phi_m, phi_g - 0.02)
     if np.any(phi_m < 0.3 * np.pi):
         raise ValueError(f"tooth {tooth.fdi}: the gingiva covers the crown; no margin can be placed")
@@ -120,7 +120,9 @@ def prepare(tooth: Tooth, curve: ArchCurve, params: PrepParams = PrepParams()) -
     above = np.concatenate([np.cumsum(seg[::-1], axis=0)[::-1], np.zeros((1, nt))], axis=0)
     w = np.clip(above / params.chamfer_mm, 0.0, 1.0)
     w = w * w * (3 - 2 * w)
-    r_die = (1 - w) * r + w * np.maximum(r_s - red, 0.5)
+    # the smoothed stump may not come closer than 85 % of the nominal reduction to the tooth anywhere
+    # (fissures), so the crown has room for its material everywhere
+    r_die = (1 - w) * r + w * np.maximum(np.minimum(r_s - red, r - 0.85 * red), 0.5)
     dirs = tooth.directions(np.broadcast_to(theta, phi_rows.shape), phi_rows)
     die_rows = tooth.origin + r_die[..., None] * dirs
     # taper: walking up from the margin the horizontal radius may not grow (plus convergence)
@@ -145,4 +147,9 @@ def prepare(tooth: Tooth, curve: ArchCurve, params: PrepParams = PrepParams()) -
     die.normals, _ = vertex_normals(die.vertices, die.faces)
 
     margin = resample_polyline_spacing(margin_rows, params.margin_spacing_mm, min_points=16)
+    d = np.diff(np.vstack([margin, margin[:2]]), axis=0)
+    cos_turn = np.einsum("ij,ij->i", d[:-1], d[1:]) / (np.linalg.norm(d[:-1], axis=1) * np.linalg.norm(d[1:], axis=1))
+    if np.min(cos_turn) < 0.5:  # a turn sharper than 60° between 0.3 mm steps: not a real margin
+        raise ValueError(f"tooth {tooth.fdi}: the margin line has a spike (turn of "
+                         f"{np.degrees(np.arccos(np.min(cos_turn))):.0f}°)")
     return Preparation(margin=margin, crown_gt=crown, die=die, margin_rows=margin_rows)

@@ -145,11 +145,18 @@ def make_dentition(seed: int) -> tuple[list[Tooth], list[Tooth]]:
 def generate_case(fdi: int, seed: int, case_id: str | None = None, crop_mm: float = 0.0,
                   tooth_grid: tuple[int, int] = (48, 32)) -> Case:
     """A complete procedural case with tooth ``fdi`` prepared (deterministic in ``seed``)."""
-    upper, lower = make_dentition(seed)
-    rng = np.random.default_rng([seed, fdi])
     cid = case_id or f"procedural-{fdi}-{seed}"
-    prov = f"crownsmith procedural generator v1 (seed {seed}, tooth {fdi}); synthetic, no patient data"
-    return assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=tooth_grid)
+    last_error: ValueError | None = None
+    for attempt in range(4):  # a rare degenerate draw is redrawn, deterministically
+        upper, lower = make_dentition(seed if attempt == 0 else seed * 7919 + attempt)
+        rng = np.random.default_rng([seed, fdi] if attempt == 0 else [seed, fdi, attempt])
+        prov = f"crownsmith procedural generator v1 (seed {seed}, tooth {fdi}, attempt {attempt}); synthetic, no patient data"
+        try:
+            return assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=tooth_grid)
+        except ValueError as exc:
+            last_error = exc
+    assert last_error is not None
+    raise last_error
 
 
 __all__ = ["generate_case", "make_dentition", "make_jaw", "make_radius", "is_upper"]

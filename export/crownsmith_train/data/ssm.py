@@ -31,13 +31,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import RectBivariateSpline
-from scipy.ndimage import distance_transform_edt, median_filter
+from scipy.ndimage import distance_transform_edt, gaussian_filter1d, median_filter
 from scipy.spatial import ConvexHull
 
 from crownsmith_train.data.case_io import Case, CaseError
 from crownsmith_train.data.dentition import ALL_FDI, UP, Tooth, arch_order, is_upper
 from crownsmith_train.data.synth import assemble_case
-from crownsmith_train.geometry import rotation_matrix, sample_surface
+from crownsmith_train.geometry import rotation_matrix
 
 F64 = NDArray[np.float64]
 
@@ -138,6 +138,10 @@ def _fill_nearest(values: F64, filled: NDArray[np.bool_]) -> F64:
     return out[:, t : 2 * t]
 
 
+_BARY = [np.array([i, j, n - i - j], dtype=float) / n for n in (5,) for i in range(n + 1) for j in range(n + 1 - i)
+         if 0 < i + j < n or (i, j) in ((0, 1), (1, 0), (1, 1))]
+
+
 def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F64, seed: int,
                     n_theta: int = 72, n_phi: int = 48, taper: float = 0.18, root_mm: float = 4.0):
     """Radial function of an open crown surface around ``origin`` in the frame ``axes`` (rows e1 e2 e3).
@@ -146,8 +150,9 @@ def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F6
     to ``origin``) of the cervical rim per azimuth ``(n_theta,)``. Below the rim the surface continues
     as a root stump converging by ``taper`` (horizontal mm per vertical mm), ``root_mm`` deep.
     """
-    pts, _, _ = sample_surface(points, faces, 24000, seed)
-    pts = np.concatenate([pts, points])
+    # dense deterministic coverage of every triangle (a barycentric grid; area weighting is not needed
+    # for a per-bin maximum)
+    pts = np.concatenate([np.einsum("k,fkd->fd", w, points[faces]) for w in _BARY] + [points])
     local = (pts - origin) @ axes.T
     r = np.linalg.norm(local, axis=1)
     phi = np.arccos(np.clip(local[:, 2] / np.maximum(r, 1e-12), -1, 1))
@@ -178,6 +183,8 @@ def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F6
     bottom = (-(z_rim - root_mm))[None, :] / np.maximum(-cp, 1e-6)
     stump = np.minimum(wall, np.where(cp < 0, bottom, np.inf))
     grid = np.where(below, stump, grid)
+    # light smoothing: removes the noise of the per-bin maximum and the step at the rim
+    grid = gaussian_filter1d(gaussian_filter1d(grid, 0.8, axis=0, mode="nearest"), 0.8, axis=1, mode="wrap")
     # periodic padding in theta for the spline
     pad = 4
     th = np.concatenate([theta_c[-pad:] - 2 * np.pi, theta_c, theta_c[:pad] + 2 * np.pi])
@@ -216,6 +223,10 @@ def sample_jaw(data: SsmData, upper: bool, rng: np.random.Generator, pose_scale:
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(e3, e1)
         axes = np.stack([e1, e2, e3])
+        # the centroid of a crown surface sits high (the occlusal surface dominates); centre the radial
+        # function at 20 % of the crown height instead, so the occlusal reduction has room
+        hz = (pts - origin) @ e3
+        origin = origin + (hz.min() + 0.2 * (hz.max() - hz.min())) * e3
         radius, z_rim = radial_function(pts, m.faces, origin, axes, seed=int(rng.integers(2**31)))
         h0 = sign * origin[1]
         local = (pts - origin) @ axes.T
@@ -248,9 +259,17 @@ def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_i
     """
     if fdi not in ALL_FDI:
         raise ValueError(f"FDI {fdi} is not in the SSM (11–17, 21–27, 31–37, 41–47)")
-    upper, lower = make_dentition(seed, ssm_dir, pose_scale)
-    rng = np.random.default_rng([seed, fdi, 1])
     cid = case_id or f"ssm-{fdi}-{seed}"
-    prov = (f"crownsmith SSM generator v1 (seed {seed}, tooth {fdi}) from teeth-ssm (CHEN Yizhou 2023, MIT; "
-            "statistical shape model of ~130 orthodontic patients); synthetic bite, gingiva and preparation")
-    return assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=tooth_grid)
+    last_error: ValueError | None = None
+    for attempt in range(4):  # a rare degenerate draw (e.g. a spiky margin) is redrawn, deterministically
+        upper, lower = make_dentition(seed if attempt == 0 else seed * 7919 + attempt, ssm_dir, pose_scale)
+        rng = np.random.default_rng([seed, fdi, 1, attempt])
+        prov = (f"crownsmith SSM generator v1 (seed {seed}, tooth {fdi}, attempt {attempt}) from teeth-ssm "
+                "(CHEN Yizhou 2023, MIT; statistical shape model of ~130 orthodontic patients); synthetic bite, "
+                "gingiva and preparation")
+        try:
+            return assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=tooth_grid)
+        except ValueError as exc:
+            last_error = exc
+    assert last_error is not None
+    raise last_error
