@@ -234,6 +234,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="export an UNTRAINED model built from a config (development only)")
     p.add_argument("--out", type=Path, required=True, help="output model folder, e.g. models/default")
     p.add_argument("--eval-data", type=Path, help="held-out case folders: fill metrics + baseline_metrics")
+    p.add_argument("--train-data", type=Path, default=None,
+                   help="training cases for the baseline's template library (default: the checkpoint's data_dir)")
+    p.add_argument("--templates", choices=["auto", "train", "ssm"], default="auto", help="baseline template library")
     p.add_argument("--name", default=None, help="model name (default: the folder name)")
     p.add_argument("--version", default="0.1.0", help="model version (semver)")
     p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset (≥ 17)")
@@ -268,9 +271,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.eval_data is not None:
         from .evaluate import evaluate_dir
 
-        report = evaluate_dir(model, args.eval_data, train_data=None if args.checkpoint is None else
-                              Path(training.get("data_dir", "")) if training.get("data_dir") else None)
-        metrics, baseline = report["model"], report["baseline"]
+        train_dir = args.train_data or (Path(training["data_dir"]) if training.get("data_dir") else None)
+        report = evaluate_dir(model, args.eval_data, train_data=train_dir, templates=args.templates)
+        metrics = {**report["model"], "data": str(args.eval_data), "template_source": report["template_source"],
+                   "gt_reference": report["gt_reference"]}
+        baseline = {**report["baseline"], "method": "template: " + report["template_source"] +
+                    ", similarity ICP of the cervical ring to the margin"}
     manifest = export_model(model, args.out, name=name, version=args.version, training=training,
                             metrics=metrics, baseline_metrics=baseline, model_info=model_info,
                             trained=trained, notes=notes, opset=args.opset)

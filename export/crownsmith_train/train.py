@@ -105,8 +105,32 @@ def compute_losses(
             cube.to_unit(pred), pn, batch["psi_context"], batch["split_axis"], batch["split_origin"],
             batch["gt_measures"],
         )
+    if w.get("classify", 0) and "logits" in out:
+        from .models.pointr_lite import fdi_to_slot
+
+        target = fdi_to_slot(batch["fdi"])
+        if bool((target >= 0).any()):
+            terms["classify"] = w["classify"] * torch.nn.functional.cross_entropy(out["logits"], target, ignore_index=-1)
     terms["total"] = sum(terms.values())
     return terms
+
+
+def model_forward(model: torch.nn.Module, batch: dict[str, Any], teacher_forcing: bool = True) -> dict[str, torch.Tensor]:
+    """Training forward: with the template prior the GT template slot is given (teacher forcing)."""
+    cfg = getattr(model, "cfg", None)
+    if teacher_forcing and cfg is not None and getattr(cfg, "template_prior", False):
+        from .models.pointr_lite import fdi_to_slot
+
+        return model(batch["context"], batch["margin"], fdi_to_slot(batch["fdi"]))
+    return model(batch["context"], batch["margin"])
+
+
+def install_templates(model: torch.nn.Module, items: list[dict[str, np.ndarray]]) -> list[int]:
+    """Fill a template-prior model's bank with the training set's mean GT crown per FDI."""
+    from .baseline import TemplateLibrary
+
+    lib = TemplateLibrary.from_training(items)
+    return model.set_templates({f: (t.points, t.normals, t.ring) for f, t in lib.templates.items()})  # type: ignore[operator]
 
 
 def _lr_lambda(cfg: dict[str, Any]):  # type: ignore[no-untyped-def]
@@ -144,16 +168,20 @@ def validate(model: torch.nn.Module, ds: Any, batch_size: int) -> dict[str, floa
 
     model.eval()
     s = 0.1  # model units per mm (contract)
-    cd1, cd2, n = 0.0, 0.0, 0
+    cd1, cd2, n, hit = 0.0, 0.0, 0, 0.0
     for i in range(0, len(ds), batch_size):
         b = collate([ds[j] for j in range(i, min(len(ds), i + batch_size))])
         out = model(b["context"], b["margin"])
         k = b["context"].shape[0]
         cd1 += L.chamfer_l1(out["points"], b["gt_points"]).item() / s * k
         cd2 += L.chamfer_l2(out["points"], b["gt_points"]).item() / s**2 * k
+        if "logits" in out:
+            from .models.pointr_lite import fdi_to_slot
+
+            hit += float((out["logits"].argmax(-1) == fdi_to_slot(b["fdi"])).float().sum())
         n += k
     model.train()
-    return {"cd_l1_mm": cd1 / max(n, 1), "cd_l2_mm2": cd2 / max(n, 1)}
+    return {"cd_l1_mm": cd1 / max(n, 1), "cd_l2_mm2": cd2 / max(n, 1), "fdi_accuracy": hit / max(n, 1)}
 
 
 def _plot(history: dict[str, list], path: Path) -> None:
@@ -215,6 +243,9 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
         raise RuntimeError("empty training split; lower data.val_fraction or add cases")
 
     model = build_model(cfg["model"]["name"], cfg["model"].get("params", {}))
+    if getattr(getattr(model, "cfg", None), "template_prior", False):
+        filled = install_templates(model, train_ds.items[:: int(dc.get("augment_copies", 0)) + 1])
+        print(f"template bank: {len(filled)} FDIs from the training set ({filled})", flush=True)
     n_params = sum(p.numel() for p in model.parameters())
     opt = torch.optim.AdamW(model.parameters(), lr=float(tc["lr"]), weight_decay=float(tc["weight_decay"]))
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg))
@@ -268,7 +299,7 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
                 stop_reason = "max_minutes"
                 break
             batch = collate([train_ds[j] for j in perm[i : i + bs]])
-            out_ = model(batch["context"], batch["margin"])
+            out_ = model_forward(model, batch)
             terms = compute_losses(out_, batch, cfg, step)
             opt.zero_grad(set_to_none=True)
             terms["total"].backward()
@@ -298,7 +329,8 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
                 history["val"]["step"].append(step)
                 history["val"]["cd_l1_mm"].append(v["cd_l1_mm"])
                 history["val"]["cd_l2_mm2"].append(v["cd_l2_mm2"])
-                print(f"  val @ {step}: CD-L1 {v['cd_l1_mm']:.4f} mm, CD-L2 {v['cd_l2_mm2']:.4f} mm²", flush=True)
+                print(f"  val @ {step}: CD-L1 {v['cd_l1_mm']:.4f} mm, CD-L2 {v['cd_l2_mm2']:.4f} mm², "
+                      f"FDI acc {v['fdi_accuracy']:.2f}", flush=True)
                 if v["cd_l1_mm"] < best:
                     best = v["cd_l1_mm"]
                     checkpoint(out / "best.pt")
@@ -313,7 +345,8 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
         history["val"]["step"].append(step)
         history["val"]["cd_l1_mm"].append(v["cd_l1_mm"])
         history["val"]["cd_l2_mm2"].append(v["cd_l2_mm2"])
-        print(f"  val @ {step}: CD-L1 {v['cd_l1_mm']:.4f} mm, CD-L2 {v['cd_l2_mm2']:.4f} mm²", flush=True)
+        print(f"  val @ {step}: CD-L1 {v['cd_l1_mm']:.4f} mm, CD-L2 {v['cd_l2_mm2']:.4f} mm², "
+                      f"FDI acc {v['fdi_accuracy']:.2f}", flush=True)
         if v["cd_l1_mm"] < best:
             best = v["cd_l1_mm"]
             checkpoint(out / "best.pt")

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 def test_export_parity_and_manifest(tmp_path: Path) -> None:
     torch.manual_seed(0)
     model = build_model("pointr_lite", SMALL)
-    man = export_model(model, tmp_path, name="t", version="0.0.0", training={"data_source": "none"},
+    man = export_model(model, tmp_path, name="t", version="0.0.0", training={"data_source": "none", "steps": 0, "seed": 0, "config": {}},
                        trained=False, notes="test")
     onnx_path = tmp_path / "model.onnx"
     assert man["onnx"]["sha256"] == sha256_file(onnx_path)

@@ -70,3 +70,53 @@ def test_rejects_bad_inputs_and_unknown_params() -> None:
         build_model("pointr_lite", {"nope": 1})
     with pytest.raises(KeyError, match="registered"):
         build_model("nope")
+
+
+def _template_model() -> torch.nn.Module:
+    import numpy as np
+
+    torch.manual_seed(0)
+    m = build_model("pointr_lite", {**SMALL, "template_prior": True, "num_queries": 64, "fold_points": 32})
+    rng = np.random.default_rng(0)
+    bank = {}
+    for fdi, size in ((36, 0.5), (11, 0.35)):
+        p = rng.normal(size=(2048, 3)) * [size, 0.8 * size, 0.3] + [0, 0, 0.35]
+        n = p / np.linalg.norm(p, axis=1, keepdims=True)
+        t = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+        ring = np.stack([size * np.cos(t), 0.8 * size * np.sin(t), 0 * t], -1)
+        bank[fdi] = (p, n, ring)
+    assert m.set_templates(bank) == [11, 36]
+    return m
+
+
+def test_template_prior_starts_at_the_fitted_template() -> None:
+    from crownsmith_train.models.pointr_lite import FDI_SLOTS, fdi_to_slot
+
+    m = _template_model().eval()
+    assert int(m.tpl_valid.sum()) == 4  # 11, 36 and their mirrors 21, 46
+    ctx, mg = example_inputs(2)
+    slot = fdi_to_slot(torch.tensor([36, 11]))
+    assert FDI_SLOTS[int(slot[0])] == 36
+    with torch.no_grad():
+        out = m(ctx, mg, slot)
+    # residual head is zero-initialised: output = template scaled onto the margin
+    tpl = m.tpl_points[slot[0]]
+    assert out["points"].shape == (2, 2048, 3) and out["logits"].shape == (2, 28)
+    mc = mg[0].mean(0)
+    scale = (out["points"][0] - mc).std(0) / (tpl - tpl.mean(0)).std(0)
+    assert scale[0] == pytest.approx(scale[1], rel=0.5)
+    assert torch.allclose(out["normals"].norm(dim=-1), torch.ones(2, 2048), atol=1e-5)
+    # invalid slots are never chosen by the classifier
+    with torch.no_grad():
+        chosen = m(ctx, mg)["logits"].argmax(-1)
+    assert all(float(m.tpl_valid[c]) == 1.0 for c in chosen)
+
+
+def test_template_prior_exports_with_parity(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from crownsmith_train.export import export_model
+
+    m = _template_model()
+    torch.nn.init.normal_(m.res_mlp[-1].weight, std=0.05)
+    man = export_model(m, tmp_path, name="t", version="0", trained=False,
+                       training={"data_source": "none", "steps": 0, "seed": 0, "config": {}})
+    assert man["export_checks"]["parity"]["max_abs_error"] <= 1e-4

@@ -15,7 +15,10 @@ model:
     group_k: 16                # kNN of the DGCNN-lite grouping
     num_queries: 64
     fold_points: 32            # 64 × 32 = 2048 output points
-    adaptive_queries: true     # AdaPoinTr-style scored candidates (coarse ∪ margin proxies)
+    adaptive_queries: true     # AdaPoinTr-style scored candidates (used when template_prior is false)
+    template_prior: true       # residuals on a per-FDI mean crown picked by an in-graph classifier
+    num_templates: 28
+    residual_scale: 0.15       # max residual 1.5 mm
 
 data:
   gt_points: 2048              # area-weighted samples of crown_gt (model frame) for the Chamfer losses
@@ -39,18 +42,20 @@ train:
   max_minutes: 30.0            # wall-clock budget; training stops at whichever comes first
   min_lr_ratio: 0.05           # cosine decay to lr·ratio at max_steps
   grad_clip: 1.0
-  threads: 2                   # torch intra-op threads
+  threads: 1                   # torch intra-op threads (1: robust on a shared 2-core machine, where
+                               # 2 OpenMP threads stall badly when other processes compete)
   log_every: 20
   ckpt_every: 200
   val_every: 200
 
-losses:                        # weights of the summed training loss
-  infocd: 1.0                  # InfoCD (reduction "mean"), pred vs GT points
-  coarse: 1.0                  # CD-L1 of the query centres vs an FPS-like GT subsample
-  margin: 20.0                 # margin-line loss (CD-L2, model units², hence the weight)
-  normal: 0.05                 # 1 − cos to the nearest GT normal
-  dpsr: 1.0                    # tanh-MSE between predicted (σ = 2) and GT (σ = 0) grids
+losses:                        # weights of the summed training loss (model units; 1 unit = 10 mm)
+  infocd: 10.0                 # InfoCD (reduction "mean" ≈ CD-L1 / 2), pred vs GT points
+  coarse: 0.5                  # CD-L1 of the query centres vs a GT subsample (no effect with template_prior)
+  margin: 10.0                 # margin-line loss (CD-L2, model units², hence the weight)
+  normal: 0.5                  # 1 − cos to the nearest GT normal
+  dpsr: 5.0                    # tanh-MSE between predicted (σ = 2) and GT (σ = 0) grids
   antagonist: 1.0              # |CD_L1(pred, A) − CD_L1(gt, A)|
-  intersection: 0.0            # thesis ch. 7 soft intersection loss (enable late)
+  intersection: 0.0            # thesis ch. 7 soft intersection loss (needs psi_context in the batch; off)
   intersection_start_fraction: 0.7   # of max_steps
   margin_k: 300                # predicted points nearest to the GT margin
+  classify: 0.2                # cross-entropy of the template classifier (template_prior only)

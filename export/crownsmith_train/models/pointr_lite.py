@@ -64,6 +64,14 @@ class PointrLiteConfig:
     margin_points: int = 128
     margin_proxies: int = 32
     offset_scale: float = 0.1  # folding offsets are tanh(·)·offset_scale model units (1 mm)
+    # template prior: a bank of per-FDI mean crowns (model frame, filled from the training set by
+    # `set_templates`); a classifier picks one (argmax in the eval graph), it is fitted to the margin
+    # in-graph (per-axis scale of the cervical ring), and the head predicts residuals on it
+    template_prior: bool = False
+    num_templates: int = 28
+    residual_scale: float = 0.15  # residual offsets are tanh(·)·residual_scale model units (1.5 mm)
+    ring_points: int = 48  # cervical ring points per template (for the in-graph ring-fit prior)
+    ring_tau: float = 0.01  # ring-fit residual (model units) → logit prior: −residual / ring_tau
 
     @property
     def output_points(self) -> int:
@@ -245,6 +253,35 @@ def _fold_seeds(n: int) -> torch.Tensor:
     return torch.stack([gx, gy], dim=-1).reshape(n, 2)
 
 
+#: template slots of the bank: FDI 11–17, 21–27, 31–37, 41–47 (no third molars)
+FDI_SLOTS: list[int] = [q * 10 + t for q in (1, 2, 3, 4) for t in range(1, 8)]
+
+
+def fdi_to_slot(fdi: torch.Tensor) -> torch.Tensor:
+    """``[B]`` FDI numbers → ``[B]`` slot indices (−1 for unknown / third molars)."""
+    table = torch.full((50,), -1, dtype=torch.long)
+    for i, f in enumerate(FDI_SLOTS):
+        table[f] = i
+    return table[fdi.long().clamp(0, 49)]
+
+
+def patch_order(points: "np.ndarray", groups: int) -> "np.ndarray":
+    """Permutation of ``(N, 3)`` points into ``groups`` spatially compact equal-size patches
+    (recursive median split along the axis of largest variance); ``groups`` a power of 2."""
+    import numpy as np
+
+    def split(idx: "np.ndarray", n: int) -> list:
+        if n == 1:
+            return [idx]
+        p = points[idx]
+        ax = int(np.argmax(p.var(0)))
+        o = idx[np.argsort(p[:, ax], kind="stable")]
+        h = len(o) // 2
+        return split(o[:h], n // 2) + split(o[h:], n // 2)
+
+    return np.concatenate(split(np.arange(points.shape[0]), groups))
+
+
 class PointrLite(nn.Module):
     """See the module docstring. ``forward(context, margin)`` → dict with ``points``, ``normals``
     ``[B, Q·F, 3]`` and ``coarse`` ``[B, Q, 3]`` (query centres, for the coarse loss)."""
@@ -280,6 +317,21 @@ class PointrLite(nn.Module):
         self.fold2_o = nn.Linear(3, fd, bias=False)
         self.fold2 = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(fd, fd), nn.LeakyReLU(0.2), nn.Linear(fd, 6))
         self.register_buffer("seeds", _fold_seeds(cfg.fold_points), persistent=False)
+        if cfg.template_prior:
+            n_out = cfg.num_queries * cfg.fold_points
+            k = cfg.num_templates
+            self.register_buffer("tpl_points", torch.zeros(k, n_out, 3))
+            self.register_buffer("tpl_normals", torch.zeros(k, n_out, 3))
+            self.register_buffer("tpl_ring_center", torch.zeros(k, 3))
+            self.register_buffer("tpl_ring_rms", torch.ones(k, 2))
+            self.register_buffer("tpl_valid", torch.zeros(k))
+            self.register_buffer("tpl_ring", torch.zeros(k, cfg.ring_points, 3))
+            self.classifier = _mlp([cfg.global_dim + k, 256, k])
+            self.res_q = nn.Linear(d, fd)
+            self.res_p = nn.Linear(6, fd, bias=False)
+            self.res_mlp = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(fd, fd), nn.LeakyReLU(0.2), nn.Linear(fd, 6))
+            nn.init.zeros_(self.res_mlp[-1].weight)
+            nn.init.zeros_(self.res_mlp[-1].bias)
         n_tok = sum(b[2] for b in cfg.context_blocks) + cfg.margin_proxies
         types = torch.zeros(n_tok, 4)
         row = 0
@@ -309,7 +361,88 @@ class PointrLite(nn.Module):
         x = x + self.pos_embed(centers) + self.type_embed(self.token_types).unsqueeze(0)
         return x, centers
 
-    def forward(self, context: torch.Tensor, margin: torch.Tensor) -> dict[str, torch.Tensor]:
+    @torch.no_grad()
+    def set_templates(self, templates: dict[int, tuple["np.ndarray", "np.ndarray", "np.ndarray"]]) -> list[int]:
+        """Fill the template bank from ``{fdi: (points (T,3), normals (T,3), ring (R,3))}`` (model
+        frame). Points are resampled to Q·F by index cycling and ordered into Q patches. Missing
+        slots take the mirrored tooth of the other side (x → −x) when present, else stay invalid
+        (masked out of the classifier). Returns the FDIs filled from data."""
+        import numpy as np
+
+        cfg = self.cfg
+        if not cfg.template_prior:
+            raise RuntimeError("set_templates needs model.params.template_prior: true")
+        n_out = cfg.num_queries * cfg.fold_points
+        have = {f: v for f, v in templates.items() if f in FDI_SLOTS}
+        for i, f in enumerate(FDI_SLOTS):
+            mirror = False
+            src = have.get(f)
+            if src is None:
+                partner = {1: 2, 2: 1, 3: 4, 4: 3}[f // 10] * 10 + f % 10
+                src, mirror = have.get(partner), True
+            if src is None:
+                self.tpl_valid[i] = 0.0
+                continue
+            pts, nrm, ring = (np.asarray(a, np.float64).copy() for a in src)
+            if mirror:
+                for a in (pts, nrm, ring):
+                    a[:, 0] *= -1.0
+            idx = np.arange(n_out) % pts.shape[0]
+            pts, nrm = pts[idx], nrm[idx]
+            order = patch_order(pts, cfg.num_queries)
+            self.tpl_points[i] = torch.from_numpy(pts[order]).float()
+            self.tpl_normals[i] = torch.from_numpy(nrm[order]).float()
+            rc = ring.mean(0)
+            self.tpl_ring[i] = torch.from_numpy(ring[np.arange(cfg.ring_points) % ring.shape[0]]).float()
+            self.tpl_ring_center[i] = torch.from_numpy(rc).float()
+            self.tpl_ring_rms[i] = torch.from_numpy(np.sqrt(((ring[:, :2] - rc[:2]) ** 2).mean(0)) + 1e-4).float()
+            self.tpl_valid[i] = 1.0
+        return sorted(have)
+
+    def template_stage(
+        self, g: torch.Tensor, margin: torch.Tensor, slot: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Pick and fit a template. ``g [B, Gd]``, ``margin [B, M, 3]``, ``slot [B]`` (teacher
+        forcing, −1 = use the classifier) → fitted points ``[B, Q, F, 3]``, normals ``[B, Q, F, 3]``,
+        patch centres ``[B, Q, 3]``, logits ``[B, K]``."""
+        cfg = self.cfg
+        k = cfg.num_templates
+        mc = margin.mean(1, keepdim=True)  # [B, 1, 3]
+        mr = torch.sqrt(((margin[..., :2] - mc[..., :2]) ** 2).mean(1) + 1e-8)  # [B, 2]
+        # ring-fit prior: every template's cervical ring, scaled per axis onto the margin
+        s_all = mr.unsqueeze(1) / self.tpl_ring_rms.unsqueeze(0)  # [B, K, 2]
+        s_all = torch.cat([s_all, torch.sqrt(s_all[..., :1] * s_all[..., 1:])], dim=-1)  # [B, K, 3]
+        rings = (self.tpl_ring - self.tpl_ring_center.unsqueeze(1)).unsqueeze(0) * s_all.unsqueeze(2) + mc.unsqueeze(1)
+        b = margin.shape[0]
+        sq = (
+            (rings * rings).sum(-1, keepdim=True)
+            - 2.0 * torch.matmul(rings, margin.unsqueeze(1).transpose(-1, -2))
+            + (margin * margin).sum(-1).unsqueeze(1).unsqueeze(2)
+        )  # [B, K, R, M]
+        d = torch.sqrt(torch.clamp(sq, min=1e-12))
+        res = 0.5 * (d.min(dim=3).values.mean(-1) + d.min(dim=2).values.mean(-1))  # [B, K]
+        prior = -res / cfg.ring_tau  # [B, K]
+        logits = self.classifier(torch.cat([g, prior], dim=-1)) + prior + (self.tpl_valid - 1.0) * 1e4
+        choice = torch.argmax(logits, dim=-1)  # [B]
+        if slot is not None:
+            choice = torch.where(slot >= 0, slot, choice)
+        tp = self.tpl_points[choice]  # [B, N, 3]
+        tn = self.tpl_normals[choice]
+        rc = self.tpl_ring_center[choice].unsqueeze(1)  # [B, 1, 3]
+        scale = torch.gather(s_all, 1, choice.view(b, 1, 1).expand(b, 1, 3))  # [B, 1, 3]
+        fitted = (tp - rc) * scale + mc  # [B, N, 3]
+        nrm = tn / scale
+        nrm = nrm / torch.sqrt((nrm * nrm).sum(-1, keepdim=True) + 1e-12)
+        q, f = cfg.num_queries, cfg.fold_points
+        fitted = fitted.view(-1, q, f, 3)
+        nrm = nrm.view(-1, q, f, 3)
+        return fitted, nrm, fitted.mean(2), logits
+
+    def forward(
+        self, context: torch.Tensor, margin: torch.Tensor, fdi_slot: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """``context [B, 2048, 6]``, ``margin [B, 128, 3]`` (and, in training with the template prior,
+        the GT template ``fdi_slot [B]``) → dict (see the class docstring; ``logits`` with the prior)."""
         cfg = self.cfg
         if not torch.jit.is_tracing():
             if context.dim() != 3 or tuple(context.shape[1:]) != (cfg.context_points, 6):
@@ -322,29 +455,41 @@ class PointrLite(nn.Module):
             x = blk(x, idx)
         mem = self.enc_norm(x)  # [B, T, d]
         g = self.global_map(mem).max(dim=1).values  # [B, Gd]
-        coarse = self.coarse_head(g).view(-1, cfg.num_queries, 3)  # [B, Q, 3]
         qn = cfg.num_queries
-        if cfg.adaptive_queries:
-            cand = torch.cat([coarse, centers[:, -cfg.margin_proxies :]], dim=1)  # [B, Q+Mp, 3]
+        if cfg.template_prior:
+            tpl, tpl_n, qc, logits = self.template_stage(g, margin, fdi_slot)
+            qf = self.query_map(torch.cat([g.unsqueeze(1).expand(-1, qn, -1), qc], dim=-1))  # [B, Q, d]
         else:
-            cand = coarse
-        gq = g.unsqueeze(1).expand(-1, cand.shape[1], -1)
-        qf = self.query_map(torch.cat([gq, cand], dim=-1))  # [B, C, d]
-        if cfg.adaptive_queries:
-            score = torch.sigmoid(self.scorer(qf))  # [B, C, 1]
-            top = torch.topk(score.squeeze(-1), qn, dim=1).indices  # [B, Q]
-            # keep candidate order (not score order): a float-level swap of two close scores
-            # between torch and onnxruntime must not permute the output points
-            top = torch.sort(top, dim=1).values.unsqueeze(-1)  # [B, Q, 1]
-            qf = gather_rows(qf * score, top).squeeze(2)  # [B, Q, d]
-            qc = gather_rows(cand, top).squeeze(2)  # [B, Q, 3]
-        else:
-            qc = cand
+            coarse = self.coarse_head(g).view(-1, cfg.num_queries, 3)  # [B, Q, 3]
+            qn = cfg.num_queries
+            if cfg.adaptive_queries:
+                cand = torch.cat([coarse, centers[:, -cfg.margin_proxies :]], dim=1)  # [B, Q+Mp, 3]
+            else:
+                cand = coarse
+            gq = g.unsqueeze(1).expand(-1, cand.shape[1], -1)
+            qf = self.query_map(torch.cat([gq, cand], dim=-1))  # [B, C, d]
+            if cfg.adaptive_queries:
+                score = torch.sigmoid(self.scorer(qf))  # [B, C, 1]
+                top = torch.topk(score.squeeze(-1), qn, dim=1).indices  # [B, Q]
+                # keep candidate order (not score order): a float-level swap of two close scores
+                # between torch and onnxruntime must not permute the output points
+                top = torch.sort(top, dim=1).values.unsqueeze(-1)  # [B, Q, 1]
+                qf = gather_rows(qf * score, top).squeeze(2)  # [B, Q, d]
+                qc = gather_rows(cand, top).squeeze(2)  # [B, Q, 3]
+            else:
+                qc = cand
         qidx = knn_indices(qc, qc, min(cfg.knn_k, qn))
         q = qf
         for blk in self.decoder:
             q = blk(q, mem, qidx)
         q = self.dec_norm(q)  # [B, Q, d]
+        if cfg.template_prior:
+            local = torch.cat([(tpl - qc.unsqueeze(2)) * 10.0, tpl_n], dim=-1)  # [B, Q, F, 6]
+            r = self.res_mlp(self.res_q(q).unsqueeze(2) + self.res_p(local))  # [B, Q, F, 6]
+            pts = (tpl + torch.tanh(r[..., :3]) * cfg.residual_scale).reshape(-1, qn * cfg.fold_points, 3)
+            nrm = (tpl_n + r[..., 3:]).reshape(-1, qn * cfg.fold_points, 3)
+            nrm = nrm / torch.sqrt((nrm * nrm).sum(-1, keepdim=True) + 1e-12)
+            return {"points": pts, "normals": nrm, "coarse": qc, "logits": logits}
         fq1 = self.fold1_q(q).unsqueeze(2)  # [B, Q, 1, fd]
         o1 = self.fold1(fq1 + self.fold1_s(self.seeds).view(1, 1, cfg.fold_points, -1))  # [B, Q, F, 3]
         o2 = self.fold2(self.fold2_q(q).unsqueeze(2) + self.fold2_o(o1))  # [B, Q, F, 6]

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Reproduce models/default: SSM-generated cases → train → held-out evaluation → ONNX export.
+#
+# Runs on CPU (≈ 30 min of training on 2 cores; the step loop would be much faster on a GPU, but
+# the code keeps to CPU by default). Every step is seeded; rerunning gives the same data and the same
+# training trajectory up to floating-point non-determinism of multi-threaded CPU kernels.
+#
+# Usage (from anywhere):  export/scripts/train_default.sh
+# Environment overrides:   N_TRAIN (300) N_TEST (40) MINUTES (30) STEPS (6000) DATA RUN OUT PY VERSION
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+PY="${PY:-$ROOT/.venv/bin/python}"
+DATA="${DATA:-$ROOT/generated/default-ssm}"
+RUN="${RUN:-$ROOT/export/runs/default}"
+OUT="${OUT:-$ROOT/models/default}"
+N_TRAIN="${N_TRAIN:-300}"
+N_TEST="${N_TEST:-40}"
+MINUTES="${MINUTES:-30}"
+STEPS="${STEPS:-6000}"
+VERSION="${VERSION:-1.0.0}"
+CLI=("$PY" -m crownsmith_train.cli)
+cd "$ROOT"
+
+echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out SSM cases under $DATA"
+[ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source ssm --n "$N_TRAIN" --seed 1000 --fdi all --crop-mm 16 --out "$DATA/train" --quiet
+[ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source ssm --n "$N_TEST" --seed 900000 --fdi all --crop-mm 16 --out "$DATA/heldout" --quiet
+
+echo "== 2/4 train ($MINUTES min max, $STEPS steps max) → $RUN"
+RESUME=()
+[ -f "$RUN/checkpoint.pt" ] && RESUME=(--resume)
+nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/default.yaml --data "$DATA/train" \
+    --out "$RUN" --max-minutes "$MINUTES" --max-steps "$STEPS" "${RESUME[@]}"
+
+echo "== 3/4 evaluate on the held-out split (model vs template baseline)"
+CKPT="$RUN/best.pt"
+[ -f "$CKPT" ] || CKPT="$RUN/checkpoint.pt"
+nice -n 10 "${CLI[@]}" evaluate --model "$CKPT" --data "$DATA/heldout" --train-data "$DATA/train" --out "$RUN/eval_heldout.json"
+
+echo "== 4/4 export → $OUT"
+nice -n 10 "${CLI[@]}" export --checkpoint "$CKPT" --out "$OUT" --eval-data "$DATA/heldout" --train-data "$DATA/train" --version "$VERSION"

@@ -1,0 +1,53 @@
+"""Training loop smoke test on a few procedural cases: runs, checkpoints, resumes, is seeded."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from crownsmith_train.train import deep_merge, load_config, train
+
+procedural = pytest.importorskip("crownsmith_train.data.procedural")
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from crownsmith_train.data.case_io import write_case
+
+    root = tmp_path_factory.mktemp("cases")
+    for i, fdi in enumerate((36, 46, 11, 26)):
+        write_case(procedural.generate_case(fdi, 10 + i, crop_mm=16), root / f"c{i}")
+    return root
+
+
+def tiny_cfg(steps: int) -> dict:
+    cfg = load_config("tiny.yaml")
+    cfg["train"].update({"max_steps": steps, "log_every": 1, "ckpt_every": 2, "val_every": 2, "batch_size": 2})
+    cfg["data"]["val_fraction"] = 0.0
+    return cfg
+
+
+def test_config_layering() -> None:
+    base = load_config()
+    tiny = load_config("tiny.yaml")
+    assert tiny["model"]["params"]["trans_dim"] == 64
+    assert tiny["model"]["params"]["knn_k"] == base["model"]["params"]["knn_k"]  # inherited
+    assert deep_merge({"a": {"b": 1, "c": 2}}, {"a": {"b": 3}}) == {"a": {"b": 3, "c": 2}}
+
+
+def test_train_resume_and_seed(cases: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    ck = train(tiny_cfg(2), cases, run, val_data=cases)
+    assert ck.exists() and (run / "loss_curves.png").exists() and (run / "best.pt").exists()
+    first = torch.load(ck, weights_only=False)
+    assert first["step"] == 2
+    ck2 = train(tiny_cfg(4), cases, run, resume=True, val_data=cases)
+    second = torch.load(ck2, weights_only=False)
+    assert second["step"] == 4 and len(second["history"]["step"]) == 4
+    # same seed, same config → same first losses
+    again = train(tiny_cfg(2), cases, tmp_path / "run2", val_data=cases)
+    h1, h2 = first["history"]["train"]["total"], torch.load(again, weights_only=False)["history"]["train"]["total"]
+    assert h1 == pytest.approx(h2, rel=1e-4)
+    assert second["provenance"]["n_train_cases"] == 4
