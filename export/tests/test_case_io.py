@@ -170,3 +170,27 @@ def test_error_message_says_what_to_do(case_dir: Path):
     with pytest.raises(CaseError) as err:
         read_case(case_dir)
     assert "; " in str(err.value) and str(case_dir / "die.ply") in str(err.value)
+
+
+@pytest.mark.parametrize("text", [False, True])
+def test_ply_fast_path_and_general_reader_agree(tmp_path: Path, text: bool):
+    from plyfile import PlyData, PlyElement
+
+    box = trimesh.creation.icosphere(subdivisions=2)
+    v = np.empty(len(box.vertices), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1")])
+    v["x"], v["y"], v["z"] = box.vertices.T
+    v["red"] = 7
+    f = np.empty(len(box.faces), dtype=[("vertex_indices", "<u4", (3,))])
+    f["vertex_indices"] = box.faces
+    PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")], text=text).write(str(tmp_path / "m.ply"))
+    m = read_mesh(tmp_path / "m.ply")
+    np.testing.assert_array_equal(m.vertices, box.vertices.astype(np.float32).astype(np.float64))
+    np.testing.assert_array_equal(m.faces, box.faces)
+
+
+def test_truncated_ply_is_rejected(tmp_path: Path):
+    write_ply(Mesh(np.random.default_rng(0).normal(size=(100, 3)) * 10), tmp_path / "t.ply")
+    data = (tmp_path / "t.ply").read_bytes()
+    (tmp_path / "t.ply").write_bytes(data[: len(data) - 40])
+    with pytest.raises(CaseError, match="t.ply"):
+        read_mesh(tmp_path / "t.ply")

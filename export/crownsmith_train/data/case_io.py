@@ -2,8 +2,9 @@
 
 A case folder holds ``case.json``, the master arch, the antagonist arch, the die, the margin line
 (``.xyz``) and optionally the ground-truth crown. Coordinates are millimetres in the scanner frame.
-Meshes are read from PLY (binary or ASCII, via ``plyfile``), STL and OBJ (via ``trimesh``, vertex order
-kept) and written as binary little-endian PLY (float32 coordinates and normals, int32 faces).
+Meshes are read from PLY (binary little-endian triangle meshes / point clouds with a numpy fast path,
+anything else via ``plyfile``), STL and OBJ (via ``trimesh``, vertex order kept) and written as binary
+little-endian PLY (float32 coordinates and normals, int32 faces).
 
 Every rejection raises :class:`CaseError` with a message that names the file, the problem and what to do.
 """
@@ -139,7 +140,75 @@ def read_mesh(path: str | Path) -> Mesh:
     return mesh
 
 
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "<i2", "int16": "<i2",
+              "ushort": "<u2", "uint16": "<u2", "int": "<i4", "int32": "<i4", "uint": "<u4", "uint32": "<u4",
+              "float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
+
+
+def _read_ply_fast(path: Path) -> Mesh | None:
+    """Binary little-endian PLY with scalar vertex properties and (optionally) triangle faces as the
+    only face property: read with numpy in one go. ``None`` when the file needs the general reader."""
+    with open(path, "rb") as f:
+        data = f.read()
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        return None
+    nl = data.find(b"\n", end)
+    header = data[:end].decode("ascii", "replace").splitlines()
+    body = memoryview(data)[nl + 1 :]
+    if "format binary_little_endian 1.0" not in [h.strip() for h in header]:
+        return None
+    elements: list[tuple[str, int, list[list[str]]]] = []
+    for line in header:
+        tok = line.split()
+        if not tok:
+            continue
+        if tok[0] == "element":
+            elements.append((tok[1], int(tok[2]), []))
+        elif tok[0] == "property":
+            if not elements:
+                return None
+            elements[-1][2].append(tok[1:])
+    if not elements or elements[0][0] != "vertex" or any(e[0] not in ("vertex", "face") for e in elements):
+        return None
+    _, nv, vprops = elements[0]
+    if any(p[0] == "list" or p[0] not in _PLY_TYPES for p in vprops):
+        return None
+    vdtype = np.dtype([(p[1], _PLY_TYPES[p[0]]) for p in vprops])
+    off = nv * vdtype.itemsize
+    if len(body) < off:
+        raise CaseError(f"{path}: PLY file is truncated (vertex data); re-export the mesh")
+    vert = np.frombuffer(body[:off], dtype=vdtype)
+    names = vdtype.names or ()
+    if not all(k in names for k in ("x", "y", "z")):
+        return None
+    v = np.stack([vert[k].astype(np.float64) for k in ("x", "y", "z")], axis=1)
+    normals = None
+    if all(k in names for k in ("nx", "ny", "nz")):
+        normals = np.stack([vert[k].astype(np.float64) for k in ("nx", "ny", "nz")], axis=1)
+    faces = None
+    if len(elements) > 1:
+        if len(elements) > 2 or len(elements[1][2]) != 1:
+            return None
+        _, nf, fprops = elements[1]
+        p = fprops[0]
+        if p[0] != "list" or p[3] not in ("vertex_indices", "vertex_index") or p[1] not in _PLY_TYPES or p[2] not in _PLY_TYPES:
+            return None
+        fdtype = np.dtype([("n", _PLY_TYPES[p[1]]), ("i", _PLY_TYPES[p[2]], (3,))])
+        need = nf * fdtype.itemsize
+        if len(body) - off < need:
+            return None  # not all triangles (or truncated): general reader
+        rec = np.frombuffer(body[off : off + need], dtype=fdtype)
+        if nf and not np.all(rec["n"] == 3):
+            return None
+        faces = rec["i"].astype(np.int64) if nf else None
+    return Mesh(v, faces, normals)
+
+
 def _read_ply(path: Path) -> Mesh:
+    fast = _read_ply_fast(path)
+    if fast is not None:
+        return fast
     from plyfile import PlyData
 
     ply = PlyData.read(str(path))
@@ -344,24 +413,29 @@ def read_case(path: str | Path) -> Case:
 
 
 def write_ply(mesh: Mesh, path: str | Path) -> None:
-    """Write ``mesh`` as binary little-endian PLY: float32 x y z (+ nx ny nz), int32 triangle faces."""
-    from plyfile import PlyData, PlyElement
-
+    """Write ``mesh`` as binary little-endian PLY: float32 x y z (+ nx ny nz), triangles as
+    ``list uchar int vertex_indices`` (written with numpy in one block; readable by any PLY reader)."""
     v = mesh.vertices
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if mesh.normals is not None:
-        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
-    vert = np.empty(v.shape[0], dtype=fields)
+    names = ["x", "y", "z"] + (["nx", "ny", "nz"] if mesh.normals is not None else [])
+    vert = np.empty(v.shape[0], dtype=[(n, "<f4") for n in names])
     vert["x"], vert["y"], vert["z"] = v[:, 0], v[:, 1], v[:, 2]
     if mesh.normals is not None:
         n = mesh.normals
         vert["nx"], vert["ny"], vert["nz"] = n[:, 0], n[:, 1], n[:, 2]
-    elements = [PlyElement.describe(vert, "vertex")]
-    if mesh.faces is not None and len(mesh.faces):
-        face = np.empty(len(mesh.faces), dtype=[("vertex_indices", "<i4", (3,))])
-        face["vertex_indices"] = mesh.faces.astype(np.int32)
-        elements.append(PlyElement.describe(face, "face"))
-    PlyData(elements, text=False, byte_order="<").write(str(path))
+    faces = mesh.faces if mesh.faces is not None and len(mesh.faces) else None
+    header = ["ply", "format binary_little_endian 1.0", "comment crownsmith-train", f"element vertex {v.shape[0]}"]
+    header += [f"property float {n}" for n in names]
+    if faces is not None:
+        header += [f"element face {faces.shape[0]}", "property list uchar int vertex_indices"]
+    header.append("end_header")
+    with open(path, "wb") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        f.write(vert.tobytes())
+        if faces is not None:
+            rec = np.empty(faces.shape[0], dtype=[("n", "u1"), ("i", "<i4", (3,))])
+            rec["n"] = 3
+            rec["i"] = faces
+            f.write(rec.tobytes())
 
 
 def write_margin(margin: NDArray[np.float64], path: str | Path) -> None:
