@@ -44,16 +44,21 @@ SSM_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "teeth-ssm"
 SCALE_PER_MM = 0.1
 
 
-def cervical_ring(points: F64, bins: int = 48) -> F64:
-    """Lowest point per angular bin around the vertical axis through the xy-centroid. ``(T, 3)`` →
-    ``(≤ bins, 3)`` (empty bins skipped), angle order."""
+def cervical_ring(points: F64, bins: int = 48, outer: float = 0.75) -> F64:
+    """Cervical ring of a crown standing on +z: per angular bin around the vertical axis through
+    the xy-centroid, the lowest point among the bin's *outer* points (xy radius ≥ ``outer`` × the
+    bin's largest radius), so that a closed bottom or points near the axis are ignored.
+    ``(T, 3)`` → ``(≤ bins, 3)`` (empty bins skipped), angle order."""
     c = points[:, :2].mean(0)
-    ang = np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0])
+    dx, dy = points[:, 0] - c[0], points[:, 1] - c[1]
+    ang = np.arctan2(dy, dx)
+    rad = np.hypot(dx, dy)
     b = np.minimum(((ang + np.pi) / (2 * np.pi) * bins).astype(int), bins - 1)
     ring = []
     for k in range(bins):
         sel = np.flatnonzero(b == k)
         if sel.size:
+            sel = sel[rad[sel] >= outer * rad[sel].max()]
             ring.append(points[sel[np.argmin(points[sel, 2])]])
     return np.asarray(ring)
 
@@ -149,6 +154,12 @@ class TemplateLibrary:
     templates: dict[int, Template] = field(default_factory=dict)
     source: str = ""
     ring_bins: int = 48
+    #: heights (model units above the template's lowest point) at which a cervical ring is tried;
+    #: the SSM crowns reach further down than a preparation margin, so their ring level is searched
+    #: and the part below the fitted ring is cut away. ``(0.0,)`` = the template's own ring only.
+    ring_levels: tuple[float, ...] = (0.0,)
+    #: fit the isotropic scale too (similarity) or only a rigid motion
+    with_scale: bool = True
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -175,7 +186,8 @@ class TemplateLibrary:
         if not files:
             raise FileNotFoundError(f"no SSM mean shapes under {ev}")
         shapes = {int(f.stem.split("_")[-1]): np.load(f).astype(np.float64) for f in files}
-        lib = cls(source=f"SSM mean shapes ({ev})", ring_bins=ring_bins)
+        lib = cls(source=f"SSM mean shapes ({ev})", ring_bins=ring_bins,
+                  ring_levels=(0.0, 0.05, 0.1, 0.15, 0.2, 0.25))
         for fdi, pts in shapes.items():
             upper = fdi // 10 in (1, 2)
             jaw = np.concatenate([p for f, p in shapes.items() if (f // 10 in (1, 2)) == upper])
@@ -202,20 +214,30 @@ class TemplateLibrary:
         """
         margin = np.asarray(margin, np.float64)
         cands = [fdi] if fdi in self.templates else sorted(self.templates)
+        mtree = cKDTree(margin)
         best = None
         for f in cands:
             t = self.templates[f]
-            s, rot, tr = fit_similarity_icp(t.ring, margin)
-            ring = s * t.ring @ rot.T + tr
-            res = cKDTree(margin).query(ring)[0].mean() + cKDTree(ring).query(margin)[0].mean()
-            if best is None or res < best[0]:
-                best = (res, f, s, rot, tr)
-        res, f, s, rot, tr = best  # type: ignore[misc]
+            zmin = t.points[:, 2].min()
+            for lv in self.ring_levels:
+                ring0 = t.ring if lv == 0.0 else cervical_ring(t.points[t.points[:, 2] >= zmin + lv], self.ring_bins)
+                s, rot, tr = fit_similarity_icp(ring0, margin, with_scale=self.with_scale)
+                ring = s * ring0 @ rot.T + tr
+                res = mtree.query(ring)[0].mean() + cKDTree(ring).query(margin)[0].mean()
+                if best is None or res < best[0]:
+                    best = (res, f, s, rot, tr, lv, ring)
+        res, f, s, rot, tr, lv, ring = best  # type: ignore[misc]
         t = self.templates[f]
         pts = s * t.points @ rot.T + tr
         nrm = t.normals @ rot.T
-        idx = np.arange(n_points) % t.points.shape[0]
-        return pts[idx].astype(np.float32), nrm[idx].astype(np.float32), {"scale": s, "fdi": f, "residual": float(res)}
+        if lv > 0.0:  # cut the template below the fitted ring (nearest ring point in xy)
+            _, j = cKDTree(ring[:, :2]).query(pts[:, :2])
+            keep = pts[:, 2] >= ring[j, 2] - 0.02
+            if keep.sum() >= 64:
+                pts, nrm = pts[keep], nrm[keep]
+        idx = np.arange(n_points) % pts.shape[0]
+        info = {"scale": s, "fdi": f, "residual": float(res), "ring_level": lv}
+        return pts[idx].astype(np.float32), nrm[idx].astype(np.float32), info
 
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | Path) -> None:

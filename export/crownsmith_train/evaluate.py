@@ -172,11 +172,14 @@ def evaluate_dir(
     templates: str = "auto",
     library: TemplateLibrary | None = None,
     batch_size: int = 8,
-    log: bool = False,
+    also_ssm: bool = True,
 ) -> dict[str, Any]:
     """Evaluate a model (torch module, path, or predictor) and the template baseline on ``data``.
 
-    Returns ``{"model": aggregate, "baseline": aggregate, "gt_reference": …, "per_case": […]}``.
+    The baseline uses ``library`` (default: built from ``templates``); with ``also_ssm`` the SSM-mean
+    library is evaluated too (``baseline_ssm``) when the main library is not already the SSM one.
+    Returns ``{"model": aggregate, "baseline": aggregate, "baseline_ssm": …, "gt_reference": …,
+    "per_case": […]}``.
     """
     from .dataset import CrownDataset, DataSettings
 
@@ -191,7 +194,10 @@ def evaluate_dir(
     if library is None:
         train_items = CrownDataset(train_data, settings, "all").items if train_data else None
         library = build_library(templates, train_items)
-    rows_m, rows_b, rows_g, per_case = [], [], [], []
+    ssm_lib = None
+    if also_ssm and "SSM" not in library.source and (SSM_DIR / "ssm" / "eigValVec").exists():
+        ssm_lib = TemplateLibrary.from_ssm(SSM_DIR)
+    rows_m, rows_b, rows_g, rows_s, per_case = [], [], [], [], []
     t_model = 0.0
     for i in range(0, len(ds), batch_size):
         items = ds.items[i : i + batch_size]
@@ -208,6 +214,9 @@ def evaluate_dir(
             rows_m.append(m)
             rows_b.append(b)
             rows_g.append(g)
+            if ssm_lib is not None:
+                sp, _, _ = ssm_lib.predict(it["margin"], int(it["fdi"]))
+                rows_s.append(crown_metrics(sp, it))
             per_case.append({"case": ds.folders[i + k].name, "fdi": int(it["fdi"]), "model": m, "baseline": b,
                              "baseline_template_fdi": info["fdi"]})
     gt_ref = aggregate(rows_g)
@@ -218,6 +227,7 @@ def evaluate_dir(
         "model": aggregate(rows_m),
         "baseline": aggregate(rows_b),
         "gt_reference": {k: gt_ref[k] for k in gt_ref if "penetration" in k or "clearance" in k or "contact" in k},
+        "baseline_ssm": aggregate(rows_s) if rows_s else None,
         "model_seconds_per_case": t_model / max(len(ds), 1),
         "per_case": per_case,
     }
@@ -228,12 +238,14 @@ def format_table(report: dict[str, Any]) -> str:
     keys = ["cd_l1_mm", "cd_l2_mm2", "fscore_0.3mm", "margin_mean_mm", "margin_max_mm", "margin_median_mm",
             "margin_std_mm", "margin_min_mm", "penetration_rate", "heavy_penetration_rate", "min_clearance_mm",
             "contact_area"]
-    lines = [f"{'metric':<24}{'model':>12}{'baseline':>12}{'GT':>10}"]
+    ssm = report.get("baseline_ssm") or {}
+    lines = [f"{'metric':<24}{'model':>12}{'baseline':>12}{'base(SSM)':>12}{'GT':>10}"]
     for k in keys:
         if k in report["model"]:
             g = report["gt_reference"].get(k)
+            sv = ssm.get(k)
             lines.append(f"{k:<24}{report['model'][k]:>12.4f}{report['baseline'][k]:>12.4f}"
-                         f"{'' if g is None else f'{g:.4f}':>10}")
+                         f"{'' if sv is None else f'{sv:.4f}':>12}{'' if g is None else f'{g:.4f}':>10}")
     lines.append(f"n_cases {report['model'].get('n_cases')}; templates: {report['template_source']}")
     return "\n".join(lines)
 
