@@ -44,7 +44,10 @@ def test_cervical_ring_takes_lowest_point_per_bin() -> None:
     assert r.shape == (12, 3)
     ang = np.arctan2(pts[:, 1] - pts[:, 1].mean(), pts[:, 0] - pts[:, 0].mean())
     b = np.minimum(((ang + np.pi) / (2 * np.pi) * 12).astype(int), 11)
-    assert r[0, 2] == pytest.approx(pts[b == 0, 2].min())
+    cx, cy = pts[:, 0] - pts[:, 0].mean(), pts[:, 1] - pts[:, 1].mean()
+    rad = np.hypot(cx, cy)
+    sel = (b == 0) & (rad >= 0.75 * rad[b == 0].max())
+    assert r[0, 2] == pytest.approx(pts[sel, 2].min())  # lowest of the bin's outer points
 
 
 def test_library_from_training_and_predict(tmp_path) -> None:  # type: ignore[no-untyped-def]
