@@ -6,7 +6,7 @@
 # training trajectory up to floating-point non-determinism of multi-threaded CPU kernels.
 #
 # Usage (from anywhere):  export/scripts/train_default.sh
-# Environment overrides:   N_TRAIN (300) N_TEST (40) MINUTES (30) STEPS (6000) DATA RUN OUT PY VERSION
+# Environment overrides:   N_TRAIN (300) N_TEST (40) MINUTES (30) STEPS (1800) DATA RUN OUT PY VERSION
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PY="${PY:-$ROOT/.venv/bin/python}"
@@ -16,7 +16,7 @@ OUT="${OUT:-$ROOT/models/default}"
 N_TRAIN="${N_TRAIN:-300}"
 N_TEST="${N_TEST:-40}"
 MINUTES="${MINUTES:-30}"
-STEPS="${STEPS:-6000}"
+STEPS="${STEPS:-1800}"
 VERSION="${VERSION:-1.0.0}"
 CLI=("$PY" -m crownsmith_train.cli)
 cd "$ROOT"

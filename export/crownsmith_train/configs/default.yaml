@@ -38,7 +38,7 @@ train:
   lr: 5.0e-4                   # AdamW, as the thesis authors
   weight_decay: 5.0e-4
   warmup_steps: 100
-  max_steps: 4000
+  max_steps: 1800
   max_minutes: 30.0            # wall-clock budget; training stops at whichever comes first
   min_lr_ratio: 0.05           # cosine decay to lr·ratio at max_steps
   grad_clip: 1.0

@@ -328,7 +328,7 @@ class PointrLite(nn.Module):
             self.register_buffer("tpl_ring", torch.zeros(k, cfg.ring_points, 3))
             self.classifier = _mlp([cfg.global_dim + k, 256, k])
             self.res_q = nn.Linear(d, fd)
-            self.res_p = nn.Linear(6, fd, bias=False)
+            self.res_p = nn.Linear(12, fd, bias=False)
             self.res_mlp = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(fd, fd), nn.LeakyReLU(0.2), nn.Linear(fd, 6))
             nn.init.zeros_(self.res_mlp[-1].weight)
             nn.init.zeros_(self.res_mlp[-1].bias)
@@ -484,7 +484,15 @@ class PointrLite(nn.Module):
             q = blk(q, mem, qidx)
         q = self.dec_norm(q)  # [B, Q, d]
         if cfg.template_prior:
-            local = torch.cat([(tpl - qc.unsqueeze(2)) * 10.0, tpl_n], dim=-1)  # [B, Q, F, 6]
+            flat = tpl.reshape(-1, qn * cfg.fold_points, 3)  # [B, N, 3]
+            # per template point: offset to the nearest margin point and to the nearest antagonist
+            # point of the context (direct cues for the margin fit and the occlusal clearance)
+            a0, an, _ = cfg.context_blocks[2]
+            near_m = gather_rows(margin, knn_indices(flat, margin, 1)).squeeze(2) - flat  # [B, N, 3]
+            ant = context[:, a0 : a0 + an, :3]
+            near_a = gather_rows(ant, knn_indices(flat, ant, 1)).squeeze(2) - flat  # [B, N, 3]
+            cues = torch.cat([near_m, near_a], dim=-1).view(-1, qn, cfg.fold_points, 6)
+            local = torch.cat([(tpl - qc.unsqueeze(2)) * 10.0, tpl_n, torch.tanh(cues * 10.0)], dim=-1)  # [B, Q, F, 12]
             r = self.res_mlp(self.res_q(q).unsqueeze(2) + self.res_p(local))  # [B, Q, F, 6]
             pts = (tpl + torch.tanh(r[..., :3]) * cfg.residual_scale).reshape(-1, qn * cfg.fold_points, 3)
             nrm = (tpl_n + r[..., 3:]).reshape(-1, qn * cfg.fold_points, 3)
