@@ -175,3 +175,18 @@ def test_render_writes_png(cases, tmp_path: Path):
     out = tmp_path / "c.png"
     assert main(["--case", str(tmp_path / "c"), "-o", str(out), "--max-faces", "3000"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20000
+
+
+def test_close_contacts_gives_tight_proximal_contacts():
+    from crownsmith_train.data.dentition import close_contacts, proximal_depth
+
+    upper, lower = make_dentition(seed=4)
+    # disturb the spacing: one gap of 1 mm and one overlap of 0.8 mm
+    lower = [t.translated(np.array([1.0, 0, 0])) if t.fdi == 36 else t for t in lower]
+    lower = [t.translated(np.array([0.8, 0, 0])) if t.fdi == 44 else t for t in lower]
+    fixed = close_contacts(lower, target_mm=0.02)
+    depths = [proximal_depth(a, b) for a, b in zip(fixed[:-1], fixed[1:])]
+    assert np.allclose(depths, 0.02, atol=0.015)
+    # teeth only slide horizontally
+    for a, b in zip(lower, fixed):
+        assert a.origin[1] == pytest.approx(b.origin[1])

@@ -257,6 +257,82 @@ def arch_curve_from_teeth(teeth: list[Tooth], step: float = 0.5, extend_mm: floa
     return ArchCurve(pts, tan, nrm, crest_s, hbl_s, sign, scallop_mm)
 
 
+# ----------------------------------------------------------------------------------- proximal contacts
+
+
+def _crown_points(t: Tooth, n_theta: int = 40, n_phi: int = 14) -> F64:
+    th = np.arange(n_theta) * (2 * np.pi / n_theta)
+    ph = np.linspace(0.05, 0.6 * np.pi, n_phi)
+    return t.surface(th[None, :], ph[:, None]).reshape(-1, 3)
+
+
+def proximal_depth(a: Tooth, b: Tooth, pa: F64 | None = None, pb: F64 | None = None) -> float:
+    """Radial overlap (mm) of two neighbouring crowns: > 0 they interpenetrate, < 0 they are apart
+    (then ≈ minus the gap). Measured on crown surface samples of each against the other's radial surface."""
+    pa = _crown_points(a) if pa is None else pa
+    pb = _crown_points(b) if pb is None else pb
+    th, ph, r = b.to_polar(pa)
+    d1 = float(np.max(b.radius(th, ph) - r))
+    th, ph, r = a.to_polar(pb)
+    d2 = float(np.max(a.radius(th, ph) - r))
+    return max(d1, d2)
+
+
+def _move_to_contact(fixed: Tooth, moving: Tooth, direction: F64, target: float, max_mm: float = 4.0) -> Tooth:
+    """Translate ``moving`` along ``direction`` (unit, away from ``fixed``) until its proximal depth
+    with ``fixed`` is ``target`` (bisection on the shift, clamped to ±``max_mm``)."""
+    pf = _crown_points(fixed)
+    pm0 = _crown_points(moving)
+
+    def depth(shift: float) -> float:
+        t = moving.translated(shift * direction)
+        return proximal_depth(fixed, t, pf, pm0 + shift * direction)
+
+    lo, hi = -max_mm, max_mm  # depth decreases with the shift
+    if depth(hi) > target or depth(lo) < target:
+        return moving
+    for _ in range(10):  # 8 mm / 2^10 -> 0.008 mm
+        mid = 0.5 * (lo + hi)
+        if depth(mid) > target:
+            lo = mid
+        else:
+            hi = mid
+    return moving.translated(hi * direction)
+
+
+def close_contacts(teeth: list[Tooth], target_mm: float = 0.02) -> list[Tooth]:
+    """Re-space one jaw along its arch so that neighbouring crowns touch (``target_mm`` radial overlap,
+    i.e. a tight proximal contact) instead of interpenetrating or leaving gaps.
+
+    The two central incisors are moved apart/together symmetrically, then every tooth is moved, from
+    the midline outward, horizontally away from its already placed inner neighbour.
+    """
+    order = arch_order(is_upper(teeth[0].fdi))
+    by = {t.fdi: t for t in teeth}
+    seq = [by[f] for f in order if f in by]
+    mid = len(seq) // 2
+    if len(seq) < 2:
+        return teeth
+
+    def horizontal(v: F64) -> F64:
+        v = np.array([v[0], 0.0, v[2]])
+        return v / max(np.linalg.norm(v), 1e-9)
+
+    a, b = seq[mid - 1], seq[mid]
+    d = horizontal(b.origin - a.origin)
+    # symmetric: move b, then share the shift
+    b2 = _move_to_contact(a, b, d, target_mm)
+    shift = float(np.dot(b2.origin - b.origin, d))
+    seq[mid - 1] = a.translated(-0.5 * shift * d)
+    seq[mid] = b.translated(0.5 * shift * d)
+    for i in range(mid + 1, len(seq)):
+        seq[i] = _move_to_contact(seq[i - 1], seq[i], horizontal(seq[i].origin - seq[i - 1].origin), target_mm)
+    for i in range(mid - 2, -1, -1):
+        seq[i] = _move_to_contact(seq[i + 1], seq[i], horizontal(seq[i].origin - seq[i + 1].origin), target_mm)
+    placed = {t.fdi: t for t in seq}
+    return [placed.get(t.fdi, t) for t in teeth]
+
+
 # ----------------------------------------------------------------------------------------------- the bite
 
 

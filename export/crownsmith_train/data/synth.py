@@ -1,6 +1,6 @@
 """Assemble a training case from two synthetic jaws (used by ``procedural`` and ``ssm``).
 
-Steps: bite (upper jaw moved vertically until the first contacts are ``gap_mm`` apart), gingiva band
+Steps: proximal contacts closed along each arch, bite (upper jaw moved vertically until the first contacts are ``gap_mm`` apart), gingiva band
 per jaw, preparation of the chosen tooth (``prep.py``), scan surfaces (teeth above the gum + band),
 optional crop around the die.
 """
@@ -16,6 +16,7 @@ from crownsmith_train.data.dentition import (
     arch_curve_from_teeth,
     arch_surface_mesh,
     bite_offset,
+    close_contacts,
     is_upper,
     keep_faces,
     merge_meshes,
@@ -59,6 +60,8 @@ def assemble_case(
             die shares the master's noisy vertices), not to the ground truth.
     """
     gap = float(rng.uniform(0.05, 0.1)) if gap_mm is None else gap_mm
+    upper = close_contacts(upper)
+    lower = close_contacts(lower)
     dy = bite_offset(upper, lower, gap)
     upper = [t.translated(np.array([0.0, dy, 0.0])) for t in upper]
     upper = settle_teeth(upper, lower, gap)
