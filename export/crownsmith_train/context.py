@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from crownsmith_train.data.case_io import Case
 from crownsmith_train.geometry import (
+    apply_linear,
     as_points,
     farthest_point_sampling,
     resample_closed_polyline,
@@ -102,20 +103,20 @@ class Frame:
     def to_model(self, points_mm: ArrayLike) -> F64:
         """``(N, 3)`` mm scanner frame → ``(N, 3)`` float64 model frame."""
         p = as_points(points_mm)
-        return self.scale * ((p - self.origin) @ self.rotation.T)
+        return self.scale * apply_linear(p - self.origin, self.rotation)
 
     def to_mm(self, points_model: ArrayLike) -> F64:
         """``(N, 3)`` model frame → ``(N, 3)`` float64 mm scanner frame."""
         q = as_points(points_model)
-        return self.origin + (q @ self.rotation) / self.scale
+        return self.origin + apply_linear(q, self.rotation.T) / self.scale
 
     def dirs_to_model(self, dirs_mm: ArrayLike) -> F64:
         """Rotate ``(N, 3)`` directions / normals into the model frame (no scaling)."""
-        return as_points(dirs_mm) @ self.rotation.T
+        return apply_linear(as_points(dirs_mm), self.rotation)
 
     def dirs_to_mm(self, dirs_model: ArrayLike) -> F64:
         """Rotate ``(N, 3)`` directions / normals from the model frame back to the scanner frame."""
-        return as_points(dirs_model) @ self.rotation
+        return apply_linear(as_points(dirs_model), self.rotation.T)
 
 
 @dataclass

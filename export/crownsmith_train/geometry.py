@@ -27,6 +27,14 @@ def as_points(points: ArrayLike, name: str = "points") -> F64:
     return arr
 
 
+def apply_linear(points: ArrayLike, matrix: ArrayLike) -> F64:
+    """``points @ matrix.T`` for ``(..., 3)`` points and a ``(3, 3)`` matrix, evaluated as three
+    broadcast multiply-adds (a tall-skinny BLAS matmul is ~10x slower on a busy 2-core machine)."""
+    p = np.asarray(points, dtype=np.float64)
+    m = np.asarray(matrix, dtype=np.float64)
+    return p[..., 0:1] * m[:, 0] + p[..., 1:2] * m[:, 1] + p[..., 2:3] * m[:, 2]
+
+
 def squared_distances_to(points: F64, q: F64) -> F64:
     """Squared Euclidean distances ``(N,)`` float64 from each row of ``points`` (N, 3) to ``q`` (3,).
 

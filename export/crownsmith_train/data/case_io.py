@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from crownsmith_train.geometry import bounding_box_extent, polyline_segment_lengths
+from crownsmith_train.geometry import apply_linear, bounding_box_extent, polyline_segment_lengths
 
 FORMAT = "crownsmith-case/1"
 MIN_MARGIN_POINTS = 16
@@ -62,8 +62,8 @@ class Mesh:
 
     def transformed(self, rotation: NDArray[np.float64], translation: NDArray[np.float64], scale: float = 1.0) -> "Mesh":
         """Return ``p' = scale * R p + t`` (normals rotated only); ``rotation`` (3, 3), ``translation`` (3,)."""
-        v = scale * self.vertices @ rotation.T + translation
-        n = None if self.normals is None else self.normals @ rotation.T
+        v = scale * apply_linear(self.vertices, rotation) + translation
+        n = None if self.normals is None else apply_linear(self.normals, rotation)
         return Mesh(v, None if self.faces is None else self.faces.copy(), n)
 
 
@@ -101,7 +101,7 @@ class Case:
             master=self.master.transformed(rotation, translation, scale),
             antagonist=self.antagonist.transformed(rotation, translation, scale),
             die=self.die.transformed(rotation, translation, scale),
-            margin=scale * m @ rotation.T + translation,
+            margin=scale * apply_linear(m, rotation) + translation,
             crown_gt=None if self.crown_gt is None else self.crown_gt.transformed(rotation, translation, scale),
             extra=dict(self.extra),
         )

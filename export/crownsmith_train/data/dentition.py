@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from crownsmith_train.data.case_io import Mesh
+from crownsmith_train.geometry import apply_linear
 
 F64 = NDArray[np.float64]
 RadiusFn = Callable[[F64, F64], F64]
@@ -78,7 +79,7 @@ class Tooth:
 
     def to_polar(self, points: F64) -> tuple[F64, F64, F64]:
         """``(theta, phi, r)`` of ``(N, 3)`` points in this tooth's frame; theta in [0, 2 pi)."""
-        local = (np.asarray(points, float) - self.origin) @ self.axes.T
+        local = apply_linear(np.asarray(points, float) - self.origin, self.axes)
         r = np.linalg.norm(local, axis=1)
         phi = np.arccos(np.clip(local[:, 2] / np.maximum(r, 1e-12), -1.0, 1.0))
         theta = np.mod(np.arctan2(local[:, 1], local[:, 0]), 2 * np.pi)

@@ -15,14 +15,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+# generation is single-threaded numpy; multi-threaded BLAS only spins on the small products here
+# (effective only when numpy is not imported yet, i.e. from the CLI)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from crownsmith_train.data.case_io import Case, write_case
-from crownsmith_train.data.dentition import ALL_FDI
+
+from crownsmith_train.data.case_io import Case, write_case  # noqa: E402
+from crownsmith_train.data.dentition import ALL_FDI  # noqa: E402
 
 
 def parse_fdi(text: str) -> list[int]:

@@ -22,7 +22,7 @@ from scipy.ndimage import gaussian_filter1d, uniform_filter1d
 
 from crownsmith_train.data.case_io import Mesh
 from crownsmith_train.data.dentition import ArchCurve, Tooth, grid_to_mesh
-from crownsmith_train.geometry import resample_polyline_spacing, vertex_normals
+from crownsmith_train.geometry import apply_linear, resample_polyline_spacing, vertex_normals
 
 F64 = NDArray[np.float64]
 
@@ -126,7 +126,7 @@ def prepare(tooth: Tooth, curve: ArchCurve, params: PrepParams = PrepParams()) -
     dirs = tooth.directions(np.broadcast_to(theta, phi_rows.shape), phi_rows)
     die_rows = tooth.origin + r_die[..., None] * dirs
     # taper: walking up from the margin the horizontal radius may not grow (plus convergence)
-    local = (die_rows - tooth.origin) @ tooth.axes.T  # (nr, nt, 3)
+    local = apply_linear(die_rows - tooth.origin, tooth.axes)  # (nr, nt, 3)
     rho = np.hypot(local[..., 0], local[..., 1])
     z = local[..., 2]
     tan_t = np.tan(np.radians(params.taper_deg))
@@ -137,7 +137,7 @@ def prepare(tooth: Tooth, curve: ArchCurve, params: PrepParams = PrepParams()) -
         rho[i] = np.minimum(rho[i], np.maximum(lim, 0.0))
     ang = np.arctan2(local[..., 1], local[..., 0])
     local2 = np.stack([rho * np.cos(ang), rho * np.sin(ang), z], axis=-1)
-    die_rows = tooth.origin + local2 @ tooth.axes
+    die_rows = tooth.origin + apply_linear(local2, tooth.axes.T)
     die_top = tooth.origin + np.array([0.0, 0.0, z[0].mean()]) @ tooth.axes
     # below the margin: the unprepared root surface down to the gingival line (4 rows)
     kb = np.arange(1, 5) / 4

@@ -37,7 +37,7 @@ from scipy.spatial import ConvexHull
 from crownsmith_train.data.case_io import Case, CaseError
 from crownsmith_train.data.dentition import ALL_FDI, UP, Tooth, arch_order, is_upper
 from crownsmith_train.data.synth import assemble_case
-from crownsmith_train.geometry import rotation_matrix
+from crownsmith_train.geometry import apply_linear, rotation_matrix
 
 F64 = NDArray[np.float64]
 
@@ -138,8 +138,7 @@ def _fill_nearest(values: F64, filled: NDArray[np.bool_]) -> F64:
     return out[:, t : 2 * t]
 
 
-_BARY = [np.array([i, j, n - i - j], dtype=float) / n for n in (5,) for i in range(n + 1) for j in range(n + 1 - i)
-         if 0 < i + j < n or (i, j) in ((0, 1), (1, 0), (1, 1))]
+_BARY = np.array([[i, j, 5 - i - j] for i in range(6) for j in range(6 - i)], dtype=float) / 5.0  # (21, 3)
 
 
 def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F64, seed: int,
@@ -152,8 +151,8 @@ def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F6
     """
     # dense deterministic coverage of every triangle (a barycentric grid; area weighting is not needed
     # for a per-bin maximum)
-    pts = np.concatenate([np.einsum("k,fkd->fd", w, points[faces]) for w in _BARY] + [points])
-    local = (pts - origin) @ axes.T
+    pts = np.concatenate([np.einsum("kj,fjd->fkd", _BARY, points[faces]).reshape(-1, 3), points])
+    local = apply_linear(pts - origin, axes)
     r = np.linalg.norm(local, axis=1)
     phi = np.arccos(np.clip(local[:, 2] / np.maximum(r, 1e-12), -1, 1))
     theta = np.mod(np.arctan2(local[:, 1], local[:, 0]), 2 * np.pi)
@@ -190,14 +189,25 @@ def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F6
     th = np.concatenate([theta_c[-pad:] - 2 * np.pi, theta_c, theta_c[:pad] + 2 * np.pi])
     gg = np.concatenate([grid[:, -pad:], grid, grid[:, :pad]], axis=1)
     spline = RectBivariateSpline(phi_c, th, gg, kx=3, ky=3, s=0)
+    # the bicubic spline sampled 4x finer once, then bilinear look-ups (much faster than spline.ev)
+    n_pf, n_tf = 4 * n_phi, 4 * n_theta
+    phi_f = np.linspace(phi_c[0], phi_c[-1], n_pf)
+    theta_f = np.arange(n_tf) * (2 * np.pi / n_tf)
+    fine = np.maximum(spline(phi_f, theta_f), 0.3)  # (n_pf, n_tf)
+    dphi = phi_f[1] - phi_f[0]
+    dth = 2 * np.pi / n_tf
 
     def radius(theta_q: F64, phi_q: F64) -> F64:
-        theta_q = np.mod(np.asarray(theta_q, float), 2 * np.pi)
-        phi_q = np.clip(np.asarray(phi_q, float), phi_c[0], phi_c[-1])
-        shape = np.broadcast(theta_q, phi_q).shape
-        tq = np.broadcast_to(theta_q, shape).ravel()
-        pq = np.broadcast_to(phi_q, shape).ravel()
-        return np.maximum(spline.ev(pq, tq), 0.3).reshape(shape)
+        theta_q, phi_q = np.broadcast_arrays(np.asarray(theta_q, float), np.asarray(phi_q, float))
+        u = np.clip((phi_q - phi_f[0]) / dphi, 0.0, n_pf - 1.000001)
+        v = np.mod(theta_q, 2 * np.pi) / dth
+        i0 = u.astype(np.int64)
+        j0 = np.minimum(v.astype(np.int64), n_tf - 1)
+        fu, fv = u - i0, v - j0
+        j1 = (j0 + 1) % n_tf
+        a = fine[i0, j0] * (1 - fv) + fine[i0, j1] * fv
+        b = fine[i0 + 1, j0] * (1 - fv) + fine[i0 + 1, j1] * fv
+        return a * (1 - fu) + b * fu
 
     return radius, z_rim
 
@@ -215,7 +225,7 @@ def sample_jaw(data: SsmData, upper: bool, rng: np.random.Generator, pose_scale:
         pose = rng.multivariate_normal(np.zeros(6), m.pose_cov, method="eigh") * pose_scale
         rot = rotation_matrix(pose[3:])
         s = 1.0 + float(scale_eps[ALL_FDI.index(f)])
-        pts = c + s * (pts - c) @ rot.T + pose[:3] + np.array([0.0, lift, 0.0])
+        pts = c + s * apply_linear(pts - c, rot) + pose[:3] + np.array([0.0, lift, 0.0])
         origin = pts.mean(axis=0)
         e3 = rot @ (sign * UP)
         e1 = rot @ m.tangent
@@ -229,7 +239,7 @@ def sample_jaw(data: SsmData, upper: bool, rng: np.random.Generator, pose_scale:
         origin = origin + (hz.min() + 0.2 * (hz.max() - hz.min())) * e3
         radius, z_rim = radial_function(pts, m.faces, origin, axes, seed=int(rng.integers(2**31)))
         h0 = sign * origin[1]
-        local = (pts - origin) @ axes.T
+        local = apply_linear(pts - origin, axes)
         half_bl = float(0.5 * np.ptp(local[:, 1]))
         # gingiva: at the cervical rim of the SSM crown (its lower 30 % covered), scalloped like the
         # band; where the rim is higher the synthetic root stump shows (like a slight recession)
