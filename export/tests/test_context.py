@@ -244,3 +244,14 @@ def test_committed_default_manifest_is_valid_if_present():
         pytest.skip("models/default/manifest.json is absent")
     errors = [e.message for e in _validator().iter_errors(json.loads(p.read_text()))]
     assert errors == []
+
+
+def test_fixture_generation_is_deterministic(tmp_path: Path):
+    from crownsmith_train.data.fixture import write_fixture
+
+    a = write_fixture(tmp_path / "a")
+    b = write_fixture(tmp_path / "b")
+    assert a == b
+    assert (tmp_path / "a" / "master_arch.ply").read_bytes() == (tmp_path / "b" / "master_arch.ply").read_bytes()
+    size = sum(p.stat().st_size for p in (tmp_path / "a").iterdir())
+    assert size < 600_000
