@@ -318,3 +318,54 @@ def closest_points_on_triangles(p: ArrayLike, a: ArrayLike, b: ArrayLike, c: Arr
         t_bc = np.where(den_bc != 0, (d4 - d3) / den_bc, 0.0)
         put((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + t_bc[:, None] * (c - b))
     return out
+
+
+def closest_points_on_mesh(
+    points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, k: int = 8
+) -> tuple[F64, F64, I64]:
+    """Approximate closest points on a triangle mesh (no spatial index package needed).
+
+    For each query point, the candidate triangles are those incident to its ``k`` nearest mesh
+    vertices; exact point–triangle distances (:func:`closest_points_on_triangles`) decide among them.
+    Exact when the closest triangle touches one of those vertices, which holds for meshes whose
+    triangles are small compared with the distances queried.
+
+    Args:
+        points: ``(N, 3)``; vertices: ``(V, 3)``; faces: ``(F, 3)`` int; k: vertices per query.
+
+    Returns:
+        closest ``(N, 3)`` float64, distance ``(N,)`` float64, face index ``(N,)`` int64.
+    """
+    from scipy.spatial import cKDTree
+
+    p = as_points(points)
+    v = as_points(vertices, "vertices")
+    f = np.asarray(faces, dtype=np.int64)
+    k = min(k, v.shape[0])
+    # vertex -> incident faces (CSR)
+    flat = f.ravel()
+    order = np.argsort(flat, kind="stable")
+    counts = np.bincount(flat, minlength=v.shape[0])
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    face_of = order // 3
+    _, nn = cKDTree(v).query(p, k=k)
+    nn = np.asarray(nn).reshape(p.shape[0], -1)
+    q_idx, f_idx = [], []
+    for col in range(nn.shape[1]):
+        vid = nn[:, col]
+        c = counts[vid]
+        q_idx.append(np.repeat(np.arange(p.shape[0]), c))
+        offs = np.concatenate([np.arange(s, s + n) for s, n in zip(starts[vid], c)]) if c.sum() else np.zeros(0, np.int64)
+        f_idx.append(face_of[offs])
+    qi = np.concatenate(q_idx)
+    fi = np.concatenate(f_idx)
+    cp = closest_points_on_triangles(p[qi], v[f[fi, 0]], v[f[fi, 1]], v[f[fi, 2]])
+    d = np.linalg.norm(cp - p[qi], axis=1)
+    best = np.full(p.shape[0], np.inf)
+    np.minimum.at(best, qi, d)
+    win = d <= best[qi]
+    out_p = np.zeros_like(p)
+    out_f = np.full(p.shape[0], -1, dtype=np.int64)
+    out_p[qi[win]] = cp[win]
+    out_f[qi[win]] = fi[win]
+    return out_p, best, out_f

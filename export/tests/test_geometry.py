@@ -172,3 +172,21 @@ def test_closest_points_on_triangles_against_brute_force():
         d = np.linalg.norm(q[i] - p[i])
         assert d <= dref + 1e-9
         assert d >= dref - 0.05
+
+
+def test_closest_points_on_mesh_matches_brute_force():
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=3, radius=5.0)
+    rng = np.random.default_rng(2)
+    p = rng.normal(size=(300, 3))
+    p = p / np.linalg.norm(p, axis=1, keepdims=True) * rng.uniform(4.0, 6.0, (300, 1))
+    cp, d, fi = g.closest_points_on_mesh(p, m.vertices, m.faces)
+    # brute force: every triangle for every point
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    for i in range(0, 300, 15):
+        q = g.closest_points_on_triangles(np.repeat(p[i : i + 1], len(f), 0), v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
+        dref = np.linalg.norm(q - p[i], axis=1).min()
+        assert d[i] == pytest.approx(dref, abs=1e-9)
+    assert np.allclose(np.linalg.norm(cp - p, axis=1), d)
+    assert np.all(fi >= 0)
