@@ -22,7 +22,18 @@ CLI=("$PY" -m crownsmith_train.cli)
 cd "$ROOT"
 
 echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out SSM cases under $DATA"
-[ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source ssm --n "$N_TRAIN" --seed 1000 --fdi all --crop-mm 16 --out "$DATA/train" --quiet
+# Training cases: seeds 1000 … 1000+N_TRAIN, except seed 1190 (FDI 42), on which the SSM generator
+# did not finish at the time of writing (reported); generated in two runs and merged so that the
+# data of models/default is reproduced exactly for the default N_TRAIN = 300.
+if [ ! -d "$DATA/train" ] || [ "$(ls "$DATA/train" | grep -c '^ssm-')" -lt "$((N_TRAIN - 1))" ]; then
+    if [ "$N_TRAIN" -gt 190 ]; then
+        nice -n 10 "${CLI[@]}" generate-data --source ssm --n 190 --seed 1000 --fdi all --crop-mm 16 --out "$DATA/train" --quiet
+        nice -n 10 "${CLI[@]}" generate-data --source ssm --n "$((N_TRAIN - 190))" --seed 1191 --fdi all --crop-mm 16 --out "$DATA/train_b" --quiet
+        mv "$DATA"/train_b/ssm-* "$DATA/train/" && rm -rf "$DATA/train_b"
+    else
+        nice -n 10 "${CLI[@]}" generate-data --source ssm --n "$N_TRAIN" --seed 1000 --fdi all --crop-mm 16 --out "$DATA/train" --quiet
+    fi
+fi
 [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source ssm --n "$N_TEST" --seed 900000 --fdi all --crop-mm 16 --out "$DATA/heldout" --quiet
 
 echo "== 2/4 train ($MINUTES min max, $STEPS steps max) → $RUN"
