@@ -22,6 +22,18 @@ struct Cli {
 enum Command {
     /// Oriented points (PLY with normals) → watertight mesh via DPSR and marching cubes.
     Reconstruct(cmd::reconstruct::Args),
+    /// One case → crown mesh (mm, case frame) + JSON QA report.
+    Generate(cmd::generate::Args),
+    /// Run the gRPC server (health, reflection, Prometheus metrics; drains on SIGTERM).
+    Serve(cmd::serve::Args),
+    /// A folder of cases → crowns + report.json/report.csv; parallel and resumable.
+    Batch(cmd::batch::Args),
+    /// Generate cases that have crown_gt and compare (Chamfer, F-score, margin fit).
+    Eval(cmd::eval::Args),
+    /// Model commands (`model info`).
+    Model(cmd::model::Args),
+    /// Check the runtime library, the model, the config and a sample crown; say what to fix.
+    Doctor(cmd::doctor::Args),
 }
 
 fn init_logging(filter: &str, json: bool) {
@@ -42,6 +54,12 @@ fn main() -> std::process::ExitCode {
     init_logging(&cli.log, cli.log_json);
     let result = match cli.command {
         Command::Reconstruct(args) => cmd::reconstruct::run(&args),
+        Command::Generate(args) => cmd::generate::run(&args),
+        Command::Serve(args) => cmd::serve::run(&args),
+        Command::Batch(args) => cmd::batch::run(&args),
+        Command::Eval(args) => cmd::eval::run(&args),
+        Command::Model(args) => cmd::model::run(&args),
+        Command::Doctor(args) => cmd::doctor::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -77,7 +95,9 @@ mod tests {
             "b.stl",
         ])
         .unwrap();
-        let Command::Reconstruct(a) = cli.command;
+        let Command::Reconstruct(a) = cli.command else {
+            panic!("expected reconstruct");
+        };
         assert_eq!(a.res, 64);
         assert_eq!(a.sigma, 0.0);
         assert!(

@@ -154,7 +154,8 @@ impl SurfaceIndex {
     }
 
     /// Signed distance from `p` to the surface, mm: `+` in front of the nearest face (the side
-    /// its normal points to), `−` behind it. `+∞` for an empty surface.
+    /// its normal points to), `−` behind it within [`crate::tol::SIGN_TRUST_MM`] (farther
+    /// points count as outside). `+∞` for an empty surface.
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
         let q = p.map(|v| v as f32);
         let mut best = f64::INFINITY;
@@ -171,6 +172,9 @@ impl SurfaceIndex {
                     1.0
                 };
             }
+        }
+        if best > crate::tol::SIGN_TRUST_MM {
+            sign = 1.0;
         }
         sign * best
     }

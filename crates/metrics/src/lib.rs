@@ -36,6 +36,11 @@ pub mod tol {
     pub const PREMATURE_HEAVY_MM: f64 = -0.02;
     /// Distance under which a crown point counts as in contact with the antagonist, mm (thesis).
     pub const CONTACT_MM: f64 = 0.5;
+    /// Depth up to which "behind the nearest face" is trusted as "inside", mm. Scans are open
+    /// surfaces: far from the surface the nearest face's normal says little about inside and
+    /// outside, so a point farther than this is reported outside (positive distance). Deeper
+    /// penetrations than this are reported as this depth at least once the point is closer.
+    pub const SIGN_TRUST_MM: f64 = 1.5;
 }
 
 /// An empty input where points are needed.

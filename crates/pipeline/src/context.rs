@@ -90,7 +90,7 @@ pub fn resample_closed_polyline(points: &[V3], count: usize) -> Result<Vec<V3>, 
         starts[i] = starts[i - 1] + seg[i - 1];
     }
     let total = starts[n - 1] + seg[n - 1];
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return Err("the polyline has zero length".into());
     }
     let valid: Vec<usize> = (0..n).filter(|&i| seg[i] > 0.0).collect();

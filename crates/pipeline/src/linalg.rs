@@ -66,6 +66,7 @@ pub(crate) fn covariance(points: &[V3]) -> [[f64; 3]; 3] {
 /// Eigen-decomposition of a symmetric 3 × 3 matrix by cyclic Jacobi rotations (accurate to
 /// rounding). Returns eigenvalues ascending and the matching unit eigenvectors (sign arbitrary:
 /// callers fix it by the contract's rules).
+#[allow(clippy::needless_range_loop)] // index form mirrors the textbook rotation
 pub(crate) fn sym_eigen(a: [[f64; 3]; 3]) -> ([f64; 3], [V3; 3]) {
     let mut a = a;
     let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];

@@ -98,7 +98,8 @@ pub(crate) fn assess(
         ));
     }
     // Neighbours: master triangles away from the die (> 1 mm from every die vertex), above the
-    // gingiva (centroid z > −1 mm), split by the sign of x.
+    // gingiva (centroid z > 0.5 mm above the margin plane), beside the tooth along the arch
+    // (|x| > 2 mm), split by the sign of x.
     let die_index = PointIndex::new(&die.positions);
     let centroid = |f: &[u32; 3]| -> V3 {
         let p = f.map(|i| master.positions[i as usize].map(f64::from));
@@ -113,7 +114,7 @@ pub(crate) fn assess(
         let far_from_die = die_index
             .nearest(c.map(|v| v as f32))
             .is_none_or(|(_, d)| f64::from(d) > 1.0);
-        far_from_die && c[2] > -1.0 && (c[0] > 0.0) == positive
+        far_from_die && c[2] > 0.5 && c[0].abs() > 2.0 && (c[0] > 0.0) == positive
     };
     let mut proximal = Vec::new();
     for (side, positive) in [(Side::NegativeX, false), (Side::PositiveX, true)] {

@@ -144,7 +144,8 @@ pub fn check_margin(margin: &[[f64; 3]]) -> Result<(), PipelineError> {
     } else {
         0.5 * (others[m / 2 - 1] + others[m / 2])
     };
-    if !(seg.iter().sum::<f64>() > 0.0) {
+    let length: f64 = seg.iter().sum();
+    if length.is_nan() || length <= 0.0 {
         return Err(PipelineError::invalid(
             field,
             "all points coincide (zero length)",

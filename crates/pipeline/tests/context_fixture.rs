@@ -1,5 +1,6 @@
 //! The Rust context builder reproduces the Python one (`tests/data/context_fixture/`, written by
 //! `python -m crownsmith_train.data.fixture`): same indices, coordinates to 1e−6, frame to 1e−9.
+#![allow(clippy::needless_range_loop)] // index loops compare two row-major tables element by element
 
 use std::path::{Path, PathBuf};
 

@@ -37,10 +37,6 @@ pub struct ServerConfig {
     pub max_mesh_vertices: usize,
     /// Largest face count of one input mesh (default 10,000,000).
     pub max_mesh_faces: usize,
-    /// Logs as JSON lines instead of text (default false).
-    pub log_json: bool,
-    /// `tracing` filter, e.g. `info` or `crownsmith=debug` (default `info`).
-    pub log_level: String,
 }
 
 impl Default for ServerConfig {
@@ -59,8 +55,6 @@ impl Default for ServerConfig {
             drain_timeout_s: 30.0,
             max_mesh_vertices: 5_000_000,
             max_mesh_faces: 10_000_000,
-            log_json: false,
-            log_level: "info".into(),
         }
     }
 }
@@ -135,12 +129,6 @@ pub struct ServeArgs {
     /// Drain time after SIGTERM/SIGINT, seconds [default: 30].
     #[arg(long, env = "CROWNSMITH_DRAIN_TIMEOUT_S")]
     pub drain_timeout_s: Option<f64>,
-    /// Log JSON lines.
-    #[arg(long, env = "CROWNSMITH_LOG_JSON")]
-    pub log_json: bool,
-    /// Log filter, e.g. `info`, `debug` [default: info; RUST_LOG also works].
-    #[arg(long, env = "CROWNSMITH_LOG_LEVEL")]
-    pub log_level: Option<String>,
 }
 
 impl ServeArgs {
@@ -189,12 +177,6 @@ impl ServeArgs {
         }
         if let Some(v) = self.drain_timeout_s {
             c.drain_timeout_s = v;
-        }
-        if self.log_json {
-            c.log_json = true;
-        }
-        if let Some(v) = &self.log_level {
-            c.log_level = v.clone();
         }
         c.validate()?;
         Ok(c)

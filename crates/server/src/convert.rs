@@ -204,7 +204,7 @@ pub(crate) fn generate(
         max_faces: state.config.max_mesh_faces as u64,
         max_bytes: state.config.max_message_bytes as u64,
     };
-    let opts = req.options.clone().unwrap_or_default();
+    let opts = req.options.unwrap_or_default();
     let decode_t = Instant::now();
     let case = case_of(&mut req, &limits).map_err(|e| status_of(&e))?;
     let decode_ms = ms(decode_t.elapsed());

@@ -287,9 +287,7 @@ async fn over_the_queue_bound_is_resource_exhausted_and_short_deadline_is_deadli
     }
     assert!(codes.iter().any(|c| c.is_ok()), "{codes:?}");
     assert!(
-        codes
-            .iter()
-            .any(|c| *c == Err(tonic::Code::ResourceExhausted)),
+        codes.contains(&Err(tonic::Code::ResourceExhausted)),
         "{codes:?}"
     );
 

@@ -1,3 +1,11 @@
 //! One module per subcommand.
 
 pub mod reconstruct;
+
+pub mod batch;
+pub mod common;
+pub mod doctor;
+pub mod eval;
+pub mod generate;
+pub mod model;
+pub mod serve;

@@ -1,0 +1,217 @@
+//! `crownsmith batch`: a folder of cases → one crown + report per case, in parallel, resumable.
+//!
+//! Layout of `--out`: `cases/<case>/crown.stl` + `cases/<case>/report.json` per finished case,
+//! written into `cases/.<case>.partial/` and renamed into place when complete, so a kill never
+//! leaves a half-written case that looks finished; a rerun skips every case whose folder exists
+//! (failed cases too, unless `--retry-failed`) and removes stale partial folders. At the end,
+//! `report.json` and `report.csv` summarise every case.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anyhow::Context;
+use crownsmith_mesh::ReadLimits;
+use crownsmith_mesh::io::write_mesh;
+use crownsmith_pipeline::{Options, load_case};
+use rayon::prelude::*;
+
+use super::common::{
+    CaseReport, ModelArgs, ModelId, SurfaceArgs, case_dirs, timings_json, write_json,
+};
+
+/// Options of `crownsmith batch`.
+#[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  crownsmith batch --cases cases/ --out runs/batch1 --jobs 2\n  (kill it and run the same command again: finished cases are kept and skipped)"
+)]
+pub struct Args {
+    /// Folder of case folders (each with case.json).
+    #[arg(long, value_name = "DIR")]
+    pub cases: PathBuf,
+    /// Output folder (created).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Cases processed in parallel (each with its own ONNX Runtime session).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Run again the cases that failed in an earlier run.
+    #[arg(long)]
+    pub retry_failed: bool,
+    /// No progress bar (for logs).
+    #[arg(long)]
+    pub quiet: bool,
+    #[command(flatten)]
+    pub surface: SurfaceArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+fn case_name(dir: &Path) -> String {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "case".into())
+}
+
+fn is_failed(done: &Path) -> bool {
+    std::fs::read_to_string(done.join("report.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| v["status"] != "ok")
+}
+
+/// Run the command.
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let dirs = case_dirs(&args.cases)?;
+    let cases_out = args.out.join("cases");
+    std::fs::create_dir_all(&cases_out)
+        .with_context(|| format!("creating {}", cases_out.display()))?;
+    // Stale partial folders from a killed run.
+    for e in std::fs::read_dir(&cases_out)?.filter_map(Result::ok) {
+        let n = e.file_name().to_string_lossy().into_owned();
+        if n.starts_with('.') && n.ends_with(".partial") {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+    let todo: Vec<&PathBuf> = dirs
+        .iter()
+        .filter(|d| {
+            let done = cases_out.join(case_name(d));
+            !done.is_dir() || (args.retry_failed && is_failed(&done))
+        })
+        .collect();
+    eprintln!(
+        "{} cases, {} already done, {} to run",
+        dirs.len(),
+        dirs.len() - todo.len(),
+        todo.len()
+    );
+    if !todo.is_empty() {
+        let jobs = args.jobs.max(1);
+        let pipeline = args.model.pipeline(jobs)?;
+        let model_id = ModelId::of(pipeline.model());
+        let bar = if args.quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            indicatif::ProgressBar::new(todo.len() as u64)
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} cases, {elapsed} elapsed, eta {eta} {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        let failed = AtomicUsize::new(0);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build()?;
+        pool.install(|| {
+            todo.par_iter().try_for_each(|dir| -> anyhow::Result<()> {
+                let name = case_name(dir);
+                let partial = cases_out.join(format!(".{name}.partial"));
+                let _ = std::fs::remove_dir_all(&partial);
+                std::fs::create_dir_all(&partial)?;
+                let result = load_case(dir, &ReadLimits::default()).and_then(|case| {
+                    pipeline.generate(
+                        &case,
+                        &Options {
+                            dpsr_resolution: args.surface.res,
+                            dpsr_sigma: args.surface.sigma,
+                            ..Options::default()
+                        },
+                    )
+                });
+                let report = match result {
+                    Ok(crown) => {
+                        write_mesh(&partial.join("crown.stl"), &crown.mesh)?;
+                        CaseReport {
+                            case: name.clone(),
+                            status: "ok".into(),
+                            error: None,
+                            model: model_id.clone(),
+                            qa: crown.qa.clone(),
+                            timings_ms: Some(timings_json(&crown)),
+                            warnings: crown.warnings.clone(),
+                            crown: Some("crown.stl".into()),
+                        }
+                    }
+                    Err(e) => {
+                        failed.fetch_add(1, Ordering::Relaxed);
+                        bar.println(format!("{name}: {e}"));
+                        CaseReport {
+                            case: name.clone(),
+                            status: "failed".into(),
+                            error: Some(e.to_string()),
+                            model: model_id.clone(),
+                            qa: None,
+                            timings_ms: None,
+                            warnings: Vec::new(),
+                            crown: None,
+                        }
+                    }
+                };
+                write_json(&partial.join("report.json"), &report)?;
+                let done = cases_out.join(&name);
+                let _ = std::fs::remove_dir_all(&done);
+                std::fs::rename(&partial, &done)
+                    .with_context(|| format!("finishing {}", done.display()))?;
+                bar.inc(1);
+                Ok(())
+            })
+        })?;
+        bar.finish_and_clear();
+        let f = failed.load(Ordering::Relaxed);
+        if f > 0 {
+            eprintln!("{f} cases failed (see their report.json; rerun with --retry-failed)");
+        }
+    }
+    summarise(&dirs, &cases_out, &args.out)
+}
+
+/// Writes `out/report.json` (every case's report) and `out/report.csv` (one row per case).
+fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<()> {
+    let mut reports = Vec::new();
+    let mut csv = String::from(
+        "case,status,margin_mean_mm,margin_max_mm,occlusal_min_sd_mm,occlusal_class,penetration,contact_share,watertight,volume_mm3,total_ms,error\n",
+    );
+    let num = |v: &serde_json::Value| v.as_f64().map_or(String::new(), |x| format!("{x:.4}"));
+    for d in dirs {
+        let name = case_name(d);
+        let path = cases_out.join(&name).join("report.json");
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?;
+        let qa = &v["qa"];
+        let err = v["error"].as_str().unwrap_or("").replace(['"', '\n'], " ");
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},\"{}\"\n",
+            name,
+            v["status"].as_str().unwrap_or(""),
+            num(&qa["margin_fit"]["mean"]),
+            num(&qa["margin_fit"]["max"]),
+            num(&qa["occlusal"]["min_signed_distance_mm"]),
+            qa["occlusal"]["class"].as_str().unwrap_or(""),
+            qa["occlusal"]["penetration"]
+                .as_bool()
+                .map_or(String::new(), |b| b.to_string()),
+            num(&qa["occlusal"]["contact_share"]),
+            qa["mesh"]["watertight"]
+                .as_bool()
+                .map_or(String::new(), |b| b.to_string()),
+            num(&qa["mesh"]["volume_mm3"]),
+            num(&v["timings_ms"]["total"]),
+            err
+        ));
+        reports.push(v);
+    }
+    let ok = reports.iter().filter(|r| r["status"] == "ok").count();
+    let summary = serde_json::json!({ "cases": reports.len(), "ok": ok, "failed": reports.len() - ok, "reports": reports });
+    write_json(&out.join("report.json"), &summary)?;
+    std::fs::write(out.join("report.csv"), csv)?;
+    eprintln!(
+        "{ok}/{} cases ok; {} and {}",
+        dirs.len(),
+        out.join("report.json").display(),
+        out.join("report.csv").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,147 @@
+//! Flags and helpers shared by the model-using subcommands (generate, batch, eval, model, doctor).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::Context;
+use crownsmith_model::{Model, ModelOptions};
+use crownsmith_pipeline::{Crown, Pipeline};
+use serde::Serialize;
+
+/// Where the model and ONNX Runtime are.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ModelArgs {
+    /// Model directory holding manifest.json and the ONNX file.
+    #[arg(
+        long,
+        value_name = "DIR",
+        default_value = "models/default",
+        env = "CROWNSMITH_MODEL"
+    )]
+    pub model: PathBuf,
+    /// ONNX Runtime library [default: $ORT_DYLIB_PATH, then
+    /// third_party/ort/onnxruntime/capi/libonnxruntime.so.1.31.1 under the current directory or an
+    /// ancestor of the executable].
+    #[arg(long, value_name = "FILE", env = "CROWNSMITH_ORT_LIB")]
+    pub ort_lib: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads per session.
+    #[arg(long, default_value_t = 1)]
+    pub intra_threads: usize,
+}
+
+impl ModelArgs {
+    /// Loads and warms the model with `sessions` sessions.
+    pub fn load(&self, sessions: usize) -> anyhow::Result<Arc<Model>> {
+        let m = Model::load(
+            &self.model,
+            &ModelOptions {
+                ort_library: self.ort_lib.clone(),
+                sessions,
+                intra_threads: self.intra_threads,
+                warm_up: true,
+            },
+        )
+        .with_context(|| format!("loading the model from {}", self.model.display()))?;
+        Ok(Arc::new(m))
+    }
+
+    /// A pipeline around a freshly loaded model.
+    pub fn pipeline(&self, sessions: usize) -> anyhow::Result<Pipeline> {
+        Ok(Pipeline::new(self.load(sessions)?))
+    }
+}
+
+/// DPSR flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SurfaceArgs {
+    /// DPSR grid resolution (even, 32–256) [default: the manifest's, 128].
+    #[arg(long)]
+    pub res: Option<usize>,
+    /// DPSR σ in SAP units [default: the manifest's, 2.0].
+    #[arg(long)]
+    pub sigma: Option<f64>,
+}
+
+/// The per-case JSON report written by `generate` and `batch`.
+#[derive(Debug, Serialize)]
+pub struct CaseReport {
+    /// Case id (folder name for batch).
+    pub case: String,
+    /// "ok" or "failed".
+    pub status: String,
+    /// The error, when failed.
+    pub error: Option<String>,
+    /// Model name, version, sha256.
+    pub model: ModelId,
+    /// QA.
+    pub qa: Option<crownsmith_pipeline::Qa>,
+    /// Stage times, ms.
+    pub timings_ms: Option<serde_json::Value>,
+    /// Warnings.
+    pub warnings: Vec<String>,
+    /// The crown file, relative to the report.
+    pub crown: Option<String>,
+}
+
+/// A model's identity.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelId {
+    /// Name.
+    pub name: String,
+    /// Version.
+    pub version: String,
+    /// sha256 of the ONNX file.
+    pub sha256: String,
+}
+
+impl ModelId {
+    /// Of a loaded model.
+    pub fn of(m: &Model) -> ModelId {
+        ModelId {
+            name: m.manifest().name.clone(),
+            version: m.manifest().version.clone(),
+            sha256: m.sha256().to_string(),
+        }
+    }
+}
+
+/// Stage times in ms as JSON.
+pub fn timings_json(c: &Crown) -> serde_json::Value {
+    let t = c.timings;
+    let ms = |d: std::time::Duration| (d.as_secs_f64() * 1e5).round() / 100.0;
+    serde_json::json!({
+        "validate": ms(t.validate), "context": ms(t.context), "queue": ms(t.queue),
+        "infer": ms(t.infer), "dpsr": ms(t.dpsr), "mesh": ms(t.mesh),
+        "finish": ms(t.finish), "qa": ms(t.qa), "total": ms(t.total()),
+    })
+}
+
+/// Writes `value` as pretty JSON to `path` atomically (temp file + rename).
+pub fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_vec_pretty(value)?)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Case folders under `dir` (those holding case.json), sorted by name.
+pub fn case_dirs(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    if dir.join("case.json").is_file() {
+        return Ok(vec![dir.to_path_buf()]);
+    }
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.join("case.json").is_file())
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        anyhow::bail!(
+            "{} holds no case folder (a folder with case.json); see shared/design/CASE_FORMAT.md",
+            dir.display()
+        );
+    }
+    Ok(v)
+}

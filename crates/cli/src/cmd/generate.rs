@@ -1,0 +1,127 @@
+//! `crownsmith generate`: one case → crown mesh + JSON report.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use crownsmith_mesh::ReadLimits;
+use crownsmith_mesh::io::{read_path, write_mesh, write_point_cloud};
+use crownsmith_pipeline::{Case, Options, case::read_margin, load_case};
+
+use super::common::{CaseReport, ModelArgs, ModelId, SurfaceArgs, timings_json, write_json};
+
+/// Options of `crownsmith generate`.
+#[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Examples:\n  crownsmith generate --case tests/data/sample_case -o crown.stl\n  crownsmith generate --master m.ply --antagonist a.ply --die d.ply --margin margin.xyz --tooth 36 -o crown.ply"
+)]
+pub struct Args {
+    /// A case folder (case.json + meshes + margin line; see CASE_FORMAT.md).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["master", "antagonist", "die", "margin"])]
+    pub case: Option<PathBuf>,
+    /// Master arch mesh (.ply/.stl/.obj, mm), instead of --case.
+    #[arg(long, value_name = "FILE", requires_all = ["antagonist", "die", "margin"])]
+    pub master: Option<PathBuf>,
+    /// Antagonist arch mesh, instead of --case.
+    #[arg(long, value_name = "FILE")]
+    pub antagonist: Option<PathBuf>,
+    /// Die mesh, instead of --case.
+    #[arg(long, value_name = "FILE")]
+    pub die: Option<PathBuf>,
+    /// Margin line (.xyz: one "x y z" per line, mm), instead of --case.
+    #[arg(long, value_name = "FILE")]
+    pub margin: Option<PathBuf>,
+    /// FDI tooth number (11–48; 0 = unknown), with explicit files.
+    #[arg(long, default_value_t = 0)]
+    pub tooth: u32,
+    /// Output crown; the format follows the extension (.stl binary, .ply, .obj).
+    #[arg(short = 'o', long, value_name = "OUT.{stl,ply,obj}")]
+    pub output: PathBuf,
+    /// The JSON report [default: OUT with extension .report.json].
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<PathBuf>,
+    /// Also write the model's predicted oriented points (PLY, mm, case frame).
+    #[arg(long, value_name = "FILE.ply")]
+    pub points: Option<PathBuf>,
+    #[command(flatten)]
+    pub surface: SurfaceArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+fn read_case(args: &Args) -> anyhow::Result<Case> {
+    let limits = ReadLimits::default();
+    if let Some(dir) = &args.case {
+        return Ok(load_case(dir, &limits)?);
+    }
+    let (Some(m), Some(a), Some(d), Some(l)) =
+        (&args.master, &args.antagonist, &args.die, &args.margin)
+    else {
+        bail!("give --case DIR, or all of --master, --antagonist, --die and --margin");
+    };
+    let mesh = |p: &PathBuf| -> anyhow::Result<_> { Ok(read_path(p, &limits)?.into_mesh()) };
+    Ok(Case {
+        case_id: args
+            .output
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        tooth_fdi: args.tooth,
+        master: mesh(m)?,
+        antagonist: mesh(a)?,
+        die: mesh(d)?,
+        margin: read_margin(l)?,
+        crown_gt: None,
+    })
+}
+
+/// Run the command.
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let case = read_case(args)?;
+    let pipeline = args.model.pipeline(1)?;
+    let crown = pipeline
+        .generate(
+            &case,
+            &Options {
+                dpsr_resolution: args.surface.res,
+                dpsr_sigma: args.surface.sigma,
+                return_point_cloud: args.points.is_some(),
+                ..Options::default()
+            },
+        )
+        .with_context(|| format!("generating the crown of case {:?}", case.case_id))?;
+    write_mesh(&args.output, &crown.mesh)
+        .with_context(|| format!("writing {}", args.output.display()))?;
+    if let (Some(p), Some(pc)) = (&args.points, &crown.predicted) {
+        write_point_cloud(p, pc).with_context(|| format!("writing {}", p.display()))?;
+    }
+    let report_path = args
+        .report
+        .clone()
+        .unwrap_or_else(|| args.output.with_extension("report.json"));
+    let report = CaseReport {
+        case: case.case_id.clone(),
+        status: "ok".into(),
+        error: None,
+        model: ModelId::of(pipeline.model()),
+        qa: crown.qa.clone(),
+        timings_ms: Some(timings_json(&crown)),
+        warnings: crown.warnings.clone(),
+        crown: args
+            .output
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned()),
+    };
+    write_json(&report_path, &report)?;
+    let total = crown.timings.total().as_secs_f64() * 1e3;
+    eprintln!(
+        "crown: {} ({} triangles, {:.0} ms); report: {}",
+        args.output.display(),
+        crown.mesh.faces.len(),
+        total,
+        report_path.display()
+    );
+    for w in &crown.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(())
+}

@@ -1,0 +1,71 @@
+//! `crownsmith model info`: the model's manifest, verified against its ONNX file.
+
+use super::common::ModelArgs;
+
+/// `crownsmith model …`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: ModelCommand,
+}
+
+/// Model subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum ModelCommand {
+    /// Load the model (checks sha256 and the I/O signature against the manifest) and describe it.
+    Info(InfoArgs),
+}
+
+/// Options of `crownsmith model info`.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "Example:\n  crownsmith model info --model models/default --json")]
+pub struct InfoArgs {
+    /// Print the whole manifest as JSON instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+/// Run the command.
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let ModelCommand::Info(a) = &args.command;
+    let m = a.model.load(1)?;
+    let man = m.manifest();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(man)?);
+        return Ok(());
+    }
+    println!("model      {} {}", man.name, man.version);
+    println!("contract   {}", man.contract);
+    println!("created    {}", man.created);
+    println!(
+        "onnx       {} (opset {})",
+        m.onnx_path().display(),
+        man.onnx.opset
+    );
+    println!("sha256     {} (verified)", m.sha256());
+    for t in m.inputs() {
+        println!("input      {} {} {:?}", t.name, t.dtype, t.shape);
+    }
+    for t in m.outputs() {
+        println!("output     {} {} {:?}", t.name, t.dtype, t.shape);
+    }
+    println!(
+        "frame      margin {} pts, antagonist k {}, scale {}/mm",
+        man.frame.margin_points, man.frame.antagonist_nearest_k, man.frame.scale_per_mm
+    );
+    println!(
+        "context    crop {} mm, master {} + die {} + antagonist {} pts",
+        man.context.crop_radius_mm,
+        man.context.master_points,
+        man.context.die_points,
+        man.context.antagonist_points
+    );
+    println!(
+        "dpsr       cube {} mm at {:?} (model units), {}³, σ {}",
+        man.dpsr.cube_side_mm, man.dpsr.cube_center_model, man.dpsr.resolution, man.dpsr.sigma
+    );
+    println!("runtime    {}", m.runtime_library().display());
+    Ok(())
+}
