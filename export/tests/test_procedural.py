@@ -190,3 +190,17 @@ def test_close_contacts_gives_tight_proximal_contacts():
     # teeth only slide horizontally
     for a, b in zip(lower, fixed):
         assert a.origin[1] == pytest.approx(b.origin[1])
+
+
+@pytest.mark.parametrize("fdi", [36, 16, 45])
+def test_prepared_tooth_is_in_occlusion_without_penetration(fdi):
+    from crownsmith_train.data.synth import crop_mesh
+    from crownsmith_train.geometry import closest_points_on_mesh, face_normals
+
+    c = generate_case(fdi, seed=30 + fdi)
+    a = crop_mesh(c.antagonist, c.crown_gt.vertices.mean(0), 12.0)
+    q, d, tri = closest_points_on_mesh(c.crown_gt.vertices, a.vertices, a.faces)
+    n, _ = face_normals(a.vertices, a.faces)
+    side = np.einsum("ij,ij->i", c.crown_gt.vertices - q, n[tri])
+    assert 0.0 < d.min() < 0.15  # first contact ~0.05–0.1 mm (coarse antagonist mesh, 0.01 mm noise)
+    assert not np.any((side < 0) & (d > 1e-3) & (d < 0.3))  # no crown vertex behind an antagonist face

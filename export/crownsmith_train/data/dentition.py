@@ -437,6 +437,29 @@ def settle_teeth(upper: list[Tooth], lower: list[Tooth], gap_mm: float, max_move
     return out
 
 
+def settle_lower_teeth(upper: list[Tooth], lower: list[Tooth], gap_mm: float, max_move_mm: float = 1.5) -> list[Tooth]:
+    """The counterpart of :func:`settle_teeth` for the lower jaw: each lower tooth rises on its own (at
+    most ``max_move_mm``) until its first contact with the (fixed) upper jaw is ``gap_mm`` away, so that
+    a tooth the upper settling left without contact gets one. Returns the moved lower teeth."""
+    up_pts, up_own = occlusal_samples(upper)
+    out = []
+    for t in lower:
+        near = np.hypot(up_pts[:, 0] - t.origin[0], up_pts[:, 2] - t.origin[2]) < 12.0
+        if not np.any(near):
+            out.append(t)
+            continue
+        owners = np.unique(up_own[near])
+        sub = [upper[k] for k in owners]
+        try:
+            # moving the upper teeth by dy equals moving this lower tooth by -dy
+            dy = bite_offset(sub, [t], gap_mm)
+        except ValueError:
+            dy = 0.0
+        dy = float(np.clip(-dy, 0.0, max_move_mm))
+        out.append(t.translated(np.array([0.0, dy, 0.0])))
+    return out
+
+
 def arch_surface_mesh(teeth: list[Tooth], curve: ArchCurve, n_theta: int = 48, n_phi: int = 32,
                       skip_fdi: int | None = None) -> tuple[Mesh, Mesh]:
     """The visible scan surface of one jaw: (gingiva band, teeth above the gum).

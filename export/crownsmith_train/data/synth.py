@@ -20,6 +20,7 @@ from crownsmith_train.data.dentition import (
     is_upper,
     keep_faces,
     merge_meshes,
+    settle_lower_teeth,
     settle_teeth,
 )
 from crownsmith_train.data.prep import PrepParams, prepare
@@ -65,6 +66,7 @@ def assemble_case(
     dy = bite_offset(upper, lower, gap)
     upper = [t.translated(np.array([0.0, dy, 0.0])) for t in upper]
     upper = settle_teeth(upper, lower, gap)
+    lower = settle_lower_teeth(upper, lower, gap)
     cu = arch_curve_from_teeth(upper)
     cl = arch_curve_from_teeth(lower)
     master_teeth, antag_teeth = (upper, lower) if is_upper(fdi) else (lower, upper)
