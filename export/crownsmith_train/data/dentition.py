@@ -411,7 +411,7 @@ def bite_offset(upper: list[Tooth], lower: list[Tooth], gap_mm: float = 0.075,
         hi_dy += 0.5
     while signed_gap(lo_dy) > gap_mm:
         lo_dy -= 0.3
-    for _ in range(9):  # bracket 0.8 mm / 2^9 -> 0.0016 mm
+    for _ in range(8):  # bracket 0.8 mm / 2^8 -> 0.003 mm
         mid = 0.5 * (lo_dy + hi_dy)
         if signed_gap(mid) > gap_mm:
             hi_dy = mid
