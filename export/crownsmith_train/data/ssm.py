@@ -17,8 +17,9 @@ correspondence, so faces are built once per FDI from the mean shape: the convex 
 directions seen from the centroid (a spherical triangulation, valid because crowns are nearly
 star-shaped); triangles with an edge > 3× the median edge (those bridging the open cervical side) are
 dropped. The faces are reused for every sample (correspondence). Each sampled crown is then turned into
-a radial function (dense area-weighted samples binned on a 72 × 48 polar grid around the occlusal
-axis, maximum radius per bin, holes filled, a root stump added below the cervical rim) so the rest is
+a radial function (21 barycentric points per triangle binned on a 72 × 48 polar grid around the
+occlusal axis, maximum radius per bin, holes filled, a root stump added below the cervical rim,
+lightly smoothed; centre on the axis at 20 % of the crown height) so the rest is
 shared with the procedural generator (``dentition.py``, ``prep.py``, ``synth.py``).
 """
 
@@ -145,7 +146,8 @@ def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F6
                     n_theta: int = 72, n_phi: int = 48, taper: float = 0.18, root_mm: float = 4.0):
     """Radial function of an open crown surface around ``origin`` in the frame ``axes`` (rows e1 e2 e3).
 
-    Returns ``(radius(theta, phi), rim_h)``: a vectorised callable, and the height (along e3, relative
+    ``seed`` is unused (the surface coverage is a deterministic barycentric grid); kept for API
+    stability. Returns ``(radius(theta, phi), rim_h)``: a vectorised callable, and the height (along e3, relative
     to ``origin``) of the cervical rim per azimuth ``(n_theta,)``. Below the rim the surface continues
     as a root stump converging by ``taper`` (horizontal mm per vertical mm), ``root_mm`` deep.
     """
