@@ -142,7 +142,7 @@ fn qa_of(qa: &crownsmith_pipeline::Qa) -> proto::QaReport {
         }),
         occlusal: qa.occlusal.map(|o| proto::OcclusalReport {
             min_signed_distance_mm: o.min_signed_distance_mm,
-            class: match o.class {
+            contact_class: match o.class {
                 O::NoContact => proto::OcclusalClass::NoContact,
                 O::Planned => proto::OcclusalClass::Planned,
                 O::LightPremature => proto::OcclusalClass::LightPremature,
@@ -161,7 +161,7 @@ fn qa_of(qa: &crownsmith_pipeline::Qa) -> proto::QaReport {
                     Side::PositiveX => proto::ProximalSide::PositiveX,
                 } as i32,
                 min_signed_distance_mm: p.min_signed_distance_mm,
-                class: match p.class {
+                contact_class: match p.class {
                     P::Open => proto::ProximalClass::Open,
                     P::Optimal => proto::ProximalClass::Optimal,
                     P::Heavy => proto::ProximalClass::Heavy,

@@ -123,7 +123,7 @@ async fn sample_case_gives_a_watertight_outward_crown_with_qa() {
     let occ = qa
         .occlusal
         .expect("occlusal report (the sample antagonist is a mesh)");
-    assert_ne!(occ.class, proto::OcclusalClass::Unspecified as i32);
+    assert_ne!(occ.contact_class, proto::OcclusalClass::Unspecified as i32);
     assert!((0.0..=1.0).contains(&occ.contact_share));
     let t = resp.timings.expect("timings");
     assert!(t.infer_ms > 0.0 && t.dpsr_ms > 0.0 && t.total_ms >= t.infer_ms + t.dpsr_ms);
