@@ -28,11 +28,9 @@ use crate::{DpsrError, Grid3, MAX_RESOLUTION, MIN_RESOLUTION};
 pub struct DpsrTimings {
     /// Rasterising the three normal components.
     pub rasterize: Duration,
-    /// The three forward 3-D transforms.
+    /// The three forward 3-D transforms, with the divergence −i ω·V̂ accumulated in the last pass.
     pub forward_fft: Duration,
-    /// The spectral Poisson filter (Gaussian σ, divergence, inverse Laplacian).
-    pub spectral: Duration,
-    /// The inverse 3-D transform.
+    /// The spectral Poisson filter (Gaussian σ, inverse Laplacian) and the inverse 3-D transform.
     pub inverse_fft: Duration,
     /// Interpolation at the points and the shift/scale normalisation.
     pub normalize: Duration,
@@ -41,7 +39,7 @@ pub struct DpsrTimings {
 impl DpsrTimings {
     /// Sum of all steps.
     pub fn total(&self) -> Duration {
-        self.rasterize + self.forward_fft + self.spectral + self.inverse_fft + self.normalize
+        self.rasterize + self.forward_fft + self.inverse_fft + self.normalize
     }
 }
 
@@ -198,59 +196,17 @@ impl Dpsr {
             scatter(&mut real, r, &corners_of, |n| normals[n][d]);
             t.rasterize += s.elapsed();
 
+            // Forward transform; the last pass accumulates −i ω_d V̂_d straight into `acc`.
             let s = Instant::now();
-            self.forward(&mut real, &mut work, &mut work_t)?;
+            self.pass_z_y(&mut real, &mut work, &mut work_t)?;
+            self.pass_x(&work_t, &mut acc, Some(d));
             t.forward_fft += s.elapsed();
-
-            // Accumulate Σ_d ω_d (b_d − i a_d) where V̂_d = a_d + i b_d (i.e. −i ω_d V̂_d).
-            let s = Instant::now();
-            let om_full = &self.omega_full;
-            let om_half = &self.omega_half;
-            acc.par_chunks_mut(r * r)
-                .zip(work.par_chunks(r * r))
-                .enumerate()
-                .for_each(|(kz, (a_plane, v_plane))| {
-                    for j in 0..r {
-                        let row = j * r;
-                        for i in 0..r {
-                            let w = match d {
-                                0 => om_full[i],
-                                1 => om_full[j],
-                                _ => om_half[kz],
-                            } as f32;
-                            let v = v_plane[row + i];
-                            let a = &mut a_plane[row + i];
-                            a.re += w * v.im;
-                            a.im -= w * v.re;
-                        }
-                    }
-                });
-            t.spectral += s.elapsed();
         }
 
-        // Multiply by G(k) / (−|ω|² + 1e−6) (f64), zero the DC term.
+        // The filter G(k) / (−|ω|² + 1e−6) and Φ̂(0) = 0 are applied inside the inverse's
+        // first pass.
         let s = Instant::now();
-        acc.par_chunks_mut(r * r)
-            .enumerate()
-            .for_each(|(kz, plane)| {
-                let (oz, gz) = (self.omega_half[kz], self.gauss_half[kz]);
-                for j in 0..r {
-                    let (oy, gy) = (self.omega_full[j], self.gauss_full[j]);
-                    for i in 0..r {
-                        let (ox, gx) = (self.omega_full[i], self.gauss_full[i]);
-                        let lap = -(ox * ox + oy * oy + oz * oz) + 1e-6;
-                        let w = (gx * gy * gz / lap) as f32;
-                        plane[j * r + i] *= w;
-                    }
-                }
-                if kz == 0 {
-                    plane[0] = Complex32::new(0.0, 0.0);
-                }
-            });
-        t.spectral += s.elapsed();
-
-        let s = Instant::now();
-        self.inverse(&mut acc, &mut work, &mut real)?;
+        self.inverse(&mut acc, &mut work, &mut real, true)?;
         t.inverse_fft += s.elapsed();
         if let Ok(mut kept) = self.workspaces.lock() {
             if kept.len() < KEPT_WORKSPACES {
@@ -285,18 +241,20 @@ impl Dpsr {
         Ok((grid, t))
     }
 
-    /// Real grid (x, y, z) → spectrum in `(kz, ky, kx)` order in `out`. `real` is used as scratch.
-    fn forward(
+    /// Passes 1–2 of the forward transform: r2c along z (into `a`, order `(x, y, kz)`), then per
+    /// x-slab a transpose to `(kz, y)` and complex FFTs along y (into `b`, order `(x, kz, ky)`).
+    /// `real` is used as scratch.
+    fn pass_z_y(
         &self,
         real: &mut [f32],
-        out: &mut [Complex32],
-        tmp: &mut [Complex32],
+        a: &mut [Complex32],
+        b: &mut [Complex32],
     ) -> Result<(), DpsrError> {
         let r = self.res;
         let h = r / 2 + 1;
-        // 1. r2c along z, per x-slab: out[(i, j, kz)].
         real.par_chunks_mut(r * r)
-            .zip(out.par_chunks_mut(r * h))
+            .zip(a.par_chunks_mut(r * h))
+            .with_min_len(min_len(self.res))
             .try_for_each_init(
                 || self.r2c.make_scratch_vec(),
                 |scratch, (slab, spec)| -> Result<(), DpsrError> {
@@ -308,39 +266,61 @@ impl Dpsr {
                     Ok(())
                 },
             )?;
-        // 2. per x-slab: transpose (j, kz) → (kz, j) into tmp, FFT along y on contiguous lines.
-        out.par_chunks(r * h)
-            .zip(tmp.par_chunks_mut(r * h))
+        a.par_chunks(r * h)
+            .zip(b.par_chunks_mut(r * h))
+            .with_min_len(min_len(self.res))
             .for_each_init(
                 || vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
                 |scratch, (src, dst)| {
-                    for j in 0..r {
-                        for kz in 0..h {
-                            dst[kz * r + j] = src[j * h + kz];
-                        }
-                    }
+                    transpose_rect(src, dst, r, h);
                     self.fwd.process_with_scratch(dst, scratch);
                 },
             );
-        // 3. per kz-plane: gather (i, j) → (j, i) into out, FFT along x.
-        let src: &[Complex32] = tmp;
-        out.par_chunks_mut(r * r).enumerate().for_each_init(
-            || {
-                (
-                    vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
-                    vec![Complex32::new(0.0, 0.0); r * r],
-                )
-            },
-            |(scratch, rows), (kz, plane)| {
-                for i in 0..r {
-                    let row = (i * h + kz) * r;
-                    rows[i * r..(i + 1) * r].copy_from_slice(&src[row..row + r]);
-                }
-                transpose(rows, plane, r);
-                self.fwd.process_with_scratch(plane, scratch);
-            },
-        );
         Ok(())
+    }
+
+    /// Pass 3 of the forward transform: per kz-plane, gather the `(x, ky)` rows of `src`
+    /// (order `(x, kz, ky)`), transpose to `(ky, x)` and FFT along x. With `component = None` the
+    /// spectrum is stored in `dst` (order `(kz, ky, kx)`); with `Some(d)` the term `−i ω_d V̂`
+    /// (= `ω_d (b − i a)` for `V̂ = a + i b`) is added to `dst` instead.
+    fn pass_x(&self, src: &[Complex32], dst: &mut [Complex32], component: Option<usize>) {
+        let r = self.res;
+        let h = r / 2 + 1;
+        dst.par_chunks_mut(r * r)
+            .enumerate()
+            .with_min_len(min_len(self.res))
+            .for_each_init(
+                || {
+                    (
+                        vec![Complex32::new(0.0, 0.0); self.fwd.get_inplace_scratch_len()],
+                        vec![Complex32::new(0.0, 0.0); r * r],
+                        vec![Complex32::new(0.0, 0.0); r * r],
+                    )
+                },
+                |(scratch, rows, plane), (kz, out)| {
+                    for i in 0..r {
+                        let row = (i * h + kz) * r;
+                        rows[i * r..(i + 1) * r].copy_from_slice(&src[row..row + r]);
+                    }
+                    let target: &mut [Complex32] = if component.is_some() { plane } else { out };
+                    transpose(rows, target, r);
+                    self.fwd.process_with_scratch(target, scratch);
+                    let Some(d) = component else { return };
+                    let (om_full, oz) = (&self.omega_full, self.omega_half[kz] as f32);
+                    for (j, (a_row, v_row)) in out.chunks_mut(r).zip(plane.chunks(r)).enumerate() {
+                        let oy = om_full[j] as f32;
+                        for (i, (a, v)) in a_row.iter_mut().zip(v_row).enumerate() {
+                            let w = match d {
+                                0 => om_full[i] as f32,
+                                1 => oy,
+                                _ => oz,
+                            };
+                            a.re += w * v.im;
+                            a.im -= w * v.re;
+                        }
+                    }
+                },
+            );
     }
 
     /// Spectrum in `(kz, ky, kx)` order → real grid (x, y, z) in `real`. `spec` is destroyed.
@@ -349,16 +329,23 @@ impl Dpsr {
         spec: &mut [Complex32],
         tmp: &mut [Complex32],
         real: &mut [f32],
+        filter: bool,
     ) -> Result<(), DpsrError> {
         let r = self.res;
         let h = r / 2 + 1;
-        // 1. per kz-plane: inverse FFT along x on contiguous lines, then transpose the plane
-        //    (ky, kx) → (x, ky) into tmp so that step 2 reads contiguous rows.
+        // 1. per kz-plane: (when `filter`) multiply by G(k) / (−|ω|² + 1e−6) in f64 and zero the
+        //    DC term; inverse FFT along x on contiguous lines; transpose the plane (ky, kx) →
+        //    (x, ky) into tmp so that step 2 reads contiguous rows.
         spec.par_chunks_mut(r * r)
             .zip(tmp.par_chunks_mut(r * r))
+            .enumerate()
+            .with_min_len(min_len(self.res))
             .for_each_init(
                 || vec![Complex32::new(0.0, 0.0); self.inv.get_inplace_scratch_len()],
-                |scratch, (plane, out)| {
+                |scratch, (kz, (plane, out))| {
+                    if filter {
+                        self.apply_filter(kz, plane);
+                    }
                     self.inv.process_with_scratch(plane, scratch);
                     transpose(plane, out, r);
                 },
@@ -369,6 +356,7 @@ impl Dpsr {
         spec.par_chunks_mut(r * h)
             .zip(real.par_chunks_mut(r * r))
             .enumerate()
+            .with_min_len(min_len(self.res))
             .try_for_each_init(
                 || {
                     (
@@ -402,18 +390,59 @@ fn transpose(src: &[Complex32], dst: &mut [Complex32], n: usize) {
     transpose_rect(src, dst, n, n);
 }
 
-/// Transpose a `rows × cols` row-major block: `dst[c][r] = src[r][c]`, in cache tiles.
+/// Transpose a `rows × cols` row-major block: `dst[c][r] = src[r][c]`, through 8 × 8 tiles
+/// copied as whole rows (contiguous reads and writes, few bounds checks).
 fn transpose_rect(src: &[Complex32], dst: &mut [Complex32], rows: usize, cols: usize) {
-    const T: usize = 16;
-    for rb in (0..rows).step_by(T) {
-        for cb in (0..cols).step_by(T) {
-            for r in rb..(rb + T).min(rows) {
-                for c in cb..(cb + T).min(cols) {
-                    dst[c * rows + r] = src[r * cols + c];
+    const T: usize = 8;
+    let zero = Complex32::new(0.0, 0.0);
+    let (rows_full, cols_full) = (rows - rows % T, cols - cols % T);
+    let mut tile = [[zero; T]; T];
+    for rb in (0..rows_full).step_by(T) {
+        for cb in (0..cols_full).step_by(T) {
+            for (r, t) in tile.iter_mut().enumerate() {
+                t.copy_from_slice(&src[(rb + r) * cols + cb..][..T]);
+            }
+            for c in 0..T {
+                let out = &mut dst[(cb + c) * rows + rb..][..T];
+                for (r, o) in out.iter_mut().enumerate() {
+                    *o = tile[r][c];
                 }
             }
         }
     }
+    // The ragged right and bottom edges.
+    for r in 0..rows {
+        let c0 = if r < rows_full { cols_full } else { 0 };
+        for c in c0..cols {
+            dst[c * rows + r] = src[r * cols + c];
+        }
+    }
+}
+
+impl Dpsr {
+    /// Multiply one kz-plane (order `(ky, kx)`) of the divergence spectrum by
+    /// `G(k) / (−|ω|² + 1e−6)`, computed in f64; zero `Φ̂(0, 0, 0)`.
+    fn apply_filter(&self, kz: usize, plane: &mut [Complex32]) {
+        let r = self.res;
+        let (oz, gz) = (self.omega_half[kz], self.gauss_half[kz]);
+        for (j, row) in plane.chunks_mut(r).enumerate() {
+            let (oy, gy) = (self.omega_full[j], self.gauss_full[j]);
+            let (oyz, gyz) = (oy * oy + oz * oz, gy * gz);
+            for ((v, ox), gx) in row.iter_mut().zip(&self.omega_full).zip(&self.gauss_full) {
+                let lap = -(ox * ox + oyz) + 1e-6;
+                *v *= (gx * gyz / lap) as f32;
+            }
+        }
+        if kz == 0 {
+            plane[0] = Complex32::new(0.0, 0.0);
+        }
+    }
+}
+
+/// Lines of work per rayon job: a few jobs per thread, so that the per-job scratch buffers of
+/// `for_each_init` are allocated a handful of times per pass, not once per plane.
+fn min_len(res: usize) -> usize {
+    (res / (4 * rayon::current_num_threads().max(1))).max(1)
 }
 
 fn validate(points: &[[f32; 3]], normals: &[[f32; 3]]) -> Result<(), DpsrError> {
@@ -451,7 +480,33 @@ pub fn fft_floor(dpsr: &Dpsr, real: &mut [f32]) -> Result<(), DpsrError> {
     let mut work = vec![Complex32::new(0.0, 0.0); r * r * h];
     let mut tmp = vec![Complex32::new(0.0, 0.0); r * r * h];
     for _ in 0..3 {
-        dpsr.forward(real, &mut work, &mut tmp)?;
+        dpsr.pass_z_y(real, &mut work, &mut tmp)?;
+        dpsr.pass_x(&tmp, &mut work, None);
     }
-    dpsr.inverse(&mut work, &mut tmp, real)
+    dpsr.inverse(&mut work, &mut tmp, real, false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transpose_rect_matches_naive() {
+        for (rows, cols) in [(8, 8), (16, 9), (33, 17), (5, 3), (128, 65)] {
+            let src: Vec<Complex32> = (0..rows * cols)
+                .map(|i| Complex32::new(i as f32, -(i as f32)))
+                .collect();
+            let mut dst = vec![Complex32::new(0.0, 0.0); rows * cols];
+            transpose_rect(&src, &mut dst, rows, cols);
+            for r in 0..rows {
+                for c in 0..cols {
+                    assert_eq!(
+                        dst[c * rows + r],
+                        src[r * cols + c],
+                        "{rows}x{cols} at ({r},{c})"
+                    );
+                }
+            }
+        }
+    }
 }

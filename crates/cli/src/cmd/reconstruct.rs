@@ -94,9 +94,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     );
     println!("read          {:>8.1} ms", ms(read_time));
     println!("rasterize     {:>8.1} ms", ms(t.rasterize));
-    println!("forward FFT   {:>8.1} ms", ms(t.forward_fft));
-    println!("spectral      {:>8.1} ms", ms(t.spectral));
-    println!("inverse FFT   {:>8.1} ms", ms(t.inverse_fft));
+    println!(
+        "forward FFT   {:>8.1} ms  (3 transforms + divergence)",
+        ms(t.forward_fft)
+    );
+    println!(
+        "inverse FFT   {:>8.1} ms  (Poisson filter + 1 transform)",
+        ms(t.inverse_fft)
+    );
     println!("normalize     {:>8.1} ms", ms(t.normalize));
     println!("march cubes   {:>8.1} ms", ms(mc_time));
     println!("write         {:>8.1} ms", ms(write_time));
