@@ -99,7 +99,7 @@ pub fn point_polyline_distance(p: [f64; 3], line: &[[f64; 3]]) -> f64 {
 /// over the triangle centroids.
 ///
 /// # Limitations
-/// The nearest triangle is searched among the `k` (32) triangles with the nearest centroids,
+/// The nearest triangle is searched among the `k` (16) triangles with the nearest centroids,
 /// which is exact for the fine, roughly uniform triangles of dental scans and an approximation
 /// for long slivers. The sign is that of the face normal of the nearest triangle (outward
 /// normals assumed): negative = behind the surface, i.e. inside the scanned tooth.
@@ -109,7 +109,7 @@ pub struct SurfaceIndex {
     centroids: PointIndex,
 }
 
-const CANDIDATES: usize = 32;
+const CANDIDATES: usize = 16;
 
 impl SurfaceIndex {
     /// Indexes the faces of `mesh` for which `keep(face)` is true (coordinates in the caller's

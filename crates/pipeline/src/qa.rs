@@ -109,16 +109,25 @@ pub(crate) fn assess(
             (p[0][2] + p[1][2] + p[2][2]) / 3.0,
         ]
     };
-    let neighbour = |fi: usize, positive: bool| -> bool {
-        let c = centroid(&master.faces[fi]);
-        let far_from_die = die_index
-            .nearest(c.map(|v| v as f32))
-            .is_none_or(|(_, d)| f64::from(d) > 1.0);
-        far_from_die && c[2] > 0.5 && c[0].abs() > 2.0 && (c[0] > 0.0) == positive
-    };
+    // Side of each master face: Some(true) = +x neighbour, Some(false) = −x, None = not a
+    // neighbour. Computed once (one nearest-die query per face).
+    let side_of: Vec<Option<bool>> = master
+        .faces
+        .iter()
+        .map(|f| {
+            let c = centroid(f);
+            if c[2] <= 0.5 || c[0].abs() <= 2.0 {
+                return None;
+            }
+            let far_from_die = die_index
+                .nearest(c.map(|v| v as f32))
+                .is_none_or(|(_, d)| f64::from(d) > 1.0);
+            far_from_die.then_some(c[0] > 0.0)
+        })
+        .collect();
     let mut proximal = Vec::new();
     for (side, positive) in [(Side::NegativeX, false), (Side::PositiveX, true)] {
-        let surf = SurfaceIndex::new(master, |fi| neighbour(fi, positive));
+        let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive));
         if surf.len() < 10 {
             continue;
         }
