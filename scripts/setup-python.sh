@@ -10,17 +10,17 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 stamp=.venv/.crownsmith-requirements
-want=$(cat export/requirements.txt tests/python_client/requirements.txt 2>/dev/null | sha256sum | cut -d' ' -f1)
+reqs=(export/requirements.txt tests/python_client/requirements.txt)
+want=$(cat "${reqs[@]}" | sha256sum | cut -d' ' -f1)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   echo "python environment up to date (.venv)"
   exit 0
 fi
 echo "installing Python packages into .venv (torch is large: a few minutes on a fresh machine)"
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -r export/requirements.txt
-if [ -f tests/python_client/requirements.txt ]; then
-  .venv/bin/python -m pip install --quiet -r tests/python_client/requirements.txt
-fi
+for r in "${reqs[@]}"; do
+  .venv/bin/python -m pip install --quiet -r "$r"
+done
 .venv/bin/python -m pip install --quiet --no-deps -e export
 echo "$want" > "$stamp"
 echo "python environment ready (.venv)"

@@ -15,6 +15,8 @@ echo "== cargo clippy"
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 echo "== cargo test"
 cargo test --workspace
-echo "== pytest (export/)"
+echo "== pytest: Python gRPC client against the real server (tests/python_client/)"
+CROWNSMITH_BIN="$PWD/target/debug/crownsmith" .venv/bin/python -m pytest -q tests/python_client
+echo "== pytest: training and export package (export/)"
 (cd export && ../.venv/bin/python -m pytest -q)
 echo "all tests passed"
