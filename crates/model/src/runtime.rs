@@ -40,7 +40,7 @@ pub struct LibraryLocation {
 /// Resolves the library path without loading it. An explicit path or the environment variable is
 /// taken as given when the file exists; otherwise the error lists every place tried.
 pub fn locate_library(explicit: Option<&Path>) -> Result<LibraryLocation, ModelError> {
-    let mut tried = Vec::new();
+    // A path the user gave explicitly is used or refused, never silently replaced.
     if let Some(p) = explicit {
         if p.is_file() {
             return Ok(LibraryLocation {
@@ -48,7 +48,9 @@ pub fn locate_library(explicit: Option<&Path>) -> Result<LibraryLocation, ModelE
                 source: LibrarySource::Explicit,
             });
         }
-        tried.push(format!("{} (--ort-lib: no such file)", p.display()));
+        return Err(ModelError::RuntimeNotFound {
+            tried: format!("{} (given with --ort-lib: no such file)", p.display()),
+        });
     }
     if let Some(v) = std::env::var_os(ENV_VAR).filter(|v| !v.is_empty()) {
         let p = PathBuf::from(v);
@@ -58,8 +60,14 @@ pub fn locate_library(explicit: Option<&Path>) -> Result<LibraryLocation, ModelE
                 source: LibrarySource::Environment,
             });
         }
-        tried.push(format!("{} ({ENV_VAR}: no such file)", p.display()));
+        return Err(ModelError::RuntimeNotFound {
+            tried: format!(
+                "{} (from {ENV_VAR}: no such file; unset it to use the project default)",
+                p.display()
+            ),
+        });
     }
+    let mut tried = Vec::new();
     let mut roots: Vec<PathBuf> = Vec::new();
     if let Ok(cwd) = std::env::current_dir() {
         roots.push(cwd);
@@ -144,12 +152,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn explicit_missing_path_is_listed_not_panicking() {
-        let r = locate_library(Some(Path::new("/nonexistent/libonnxruntime.so")));
-        // The env var or project default may still resolve; when they do not, the message lists the flag.
-        match r {
-            Ok(loc) => assert_ne!(loc.source, LibrarySource::Explicit),
-            Err(e) => assert!(e.to_string().contains("/nonexistent/libonnxruntime.so")),
-        }
+    fn explicit_missing_path_is_an_error_naming_it_not_a_panic() {
+        let e = locate_library(Some(Path::new("/nonexistent/libonnxruntime.so"))).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("/nonexistent/libonnxruntime.so") && msg.contains("setup-ort.sh"),
+            "{msg}"
+        );
     }
 }

@@ -1,5 +1,28 @@
 //! Flags and helpers shared by the model-using subcommands (generate, batch, eval, model, doctor).
 
+/// `writeln!` into a `String` buffer (printed at the end with [`emit`], so a closed pipe such as
+/// `| head` ends the command quietly instead of panicking in `println!`).
+macro_rules! outln {
+    ($o:expr) => {{
+        $o.push('\n');
+    }};
+    ($o:expr, $($t:tt)*) => {{
+        use std::fmt::Write as _;
+        let _ = writeln!($o, $($t)*);
+    }};
+}
+pub(crate) use outln;
+
+/// Writes `text` to stdout; a closed pipe is not an error.
+pub fn emit(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 

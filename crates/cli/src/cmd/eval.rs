@@ -8,7 +8,7 @@ use crownsmith_pipeline::{Options, compare_to_gt, load_case};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::common::{ModelArgs, SurfaceArgs, case_dirs, write_json};
+use super::common::{ModelArgs, SurfaceArgs, case_dirs, emit, outln, write_json};
 
 /// Options of `crownsmith eval`.
 #[derive(Debug, clap::Args)]
@@ -109,8 +109,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             args.cases.display()
         );
     }
+    let mut out = String::new();
     let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
-    println!(
+    outln!(
+        out,
         "{:<24} {:>9} {:>10} {:>7} {:>7} {:>9} {:>8} {:>9} {:>5} {:>8}",
         "case",
         "CD-L1 mm",
@@ -124,7 +126,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         "ms"
     );
     for r in &ok {
-        println!(
+        outln!(
+            out,
             "{:<24} {:>9.4} {:>10.4} {:>7.3} {:>7.3} {:>9} {:>8} {:>9} {:>5} {:>8.0}",
             r.case,
             r.cd_l1_mm,
@@ -148,7 +151,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         "f_score_0_3": mean(&|r| r.f_score_0_3),
         "watertight_share": mean(&|r| f64::from(u8::from(r.watertight))),
     });
-    println!(
+    outln!(
+        out,
         "{:<24} {:>9.4} {:>10.4} {:>7.3} {:>7.3}   ({} cases)",
         "mean",
         means["cd_l1_mm"].as_f64().unwrap_or(0.0),
@@ -160,5 +164,5 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     if let Some(p) = &args.json {
         write_json(p, &serde_json::json!({ "rows": ok, "mean": means }))?;
     }
-    Ok(())
+    emit(&out)
 }

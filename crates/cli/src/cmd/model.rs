@@ -1,6 +1,6 @@
 //! `crownsmith model info`: the model's manifest, verified against its ONNX file.
 
-use super::common::ModelArgs;
+use super::common::{ModelArgs, emit, outln};
 
 /// `crownsmith model …`.
 #[derive(Debug, clap::Args)]
@@ -32,40 +32,50 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let ModelCommand::Info(a) = &args.command;
     let m = a.model.load(1)?;
     let man = m.manifest();
+    let mut out = String::new();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(man)?);
-        return Ok(());
+        outln!(out, "{}", serde_json::to_string_pretty(man)?);
+        return emit(&out);
     }
-    println!("model      {} {}", man.name, man.version);
-    println!("contract   {}", man.contract);
-    println!("created    {}", man.created);
-    println!(
+    outln!(out, "model      {} {}", man.name, man.version);
+    outln!(out, "contract   {}", man.contract);
+    outln!(out, "created    {}", man.created);
+    outln!(
+        out,
         "onnx       {} (opset {})",
         m.onnx_path().display(),
         man.onnx.opset
     );
-    println!("sha256     {} (verified)", m.sha256());
+    outln!(out, "sha256     {} (verified)", m.sha256());
     for t in m.inputs() {
-        println!("input      {} {} {:?}", t.name, t.dtype, t.shape);
+        outln!(out, "input      {} {} {:?}", t.name, t.dtype, t.shape);
     }
     for t in m.outputs() {
-        println!("output     {} {} {:?}", t.name, t.dtype, t.shape);
+        outln!(out, "output     {} {} {:?}", t.name, t.dtype, t.shape);
     }
-    println!(
+    outln!(
+        out,
         "frame      margin {} pts, antagonist k {}, scale {}/mm",
-        man.frame.margin_points, man.frame.antagonist_nearest_k, man.frame.scale_per_mm
+        man.frame.margin_points,
+        man.frame.antagonist_nearest_k,
+        man.frame.scale_per_mm
     );
-    println!(
+    outln!(
+        out,
         "context    crop {} mm, master {} + die {} + antagonist {} pts",
         man.context.crop_radius_mm,
         man.context.master_points,
         man.context.die_points,
         man.context.antagonist_points
     );
-    println!(
+    outln!(
+        out,
         "dpsr       cube {} mm at {:?} (model units), {}³, σ {}",
-        man.dpsr.cube_side_mm, man.dpsr.cube_center_model, man.dpsr.resolution, man.dpsr.sigma
+        man.dpsr.cube_side_mm,
+        man.dpsr.cube_center_model,
+        man.dpsr.resolution,
+        man.dpsr.sigma
     );
-    println!("runtime    {}", m.runtime_library().display());
-    Ok(())
+    outln!(out, "runtime    {}", m.runtime_library().display());
+    emit(&out)
 }
