@@ -351,3 +351,27 @@ async fn batch_stream_answers_every_item_including_failures() {
     }
     server.shutdown().await.expect("drain");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn message_over_the_size_limit_is_refused_with_the_limit_named() {
+    let cfg = ServerConfig {
+        max_message_bytes: 1 << 20,
+        ..config()
+    };
+    let (server, mut client) = started(cfg).await;
+    // The sample request is ~1.5 MB: over a 1 MiB server limit.
+    let st = client
+        .generate_crown(sample_request())
+        .await
+        .expect_err("too large");
+    // tonic answers an oversized message with OUT_OF_RANGE (gRPC C-core uses RESOURCE_EXHAUSTED).
+    assert!(
+        matches!(
+            st.code(),
+            tonic::Code::OutOfRange | tonic::Code::ResourceExhausted
+        ),
+        "{st:?}"
+    );
+    assert!(st.message().contains("1048576"), "{}", st.message());
+    server.shutdown().await.expect("drain");
+}
