@@ -115,3 +115,30 @@ fn bad_inputs_name_their_field() {
     }
     assert_eq!(field_of(&c), "die");
 }
+
+/// The project's default model (random weights until the trained one lands, then trained) on
+/// the bundled sample case: whatever the model predicts, the crown must be closed and outward.
+#[test]
+fn default_model_on_the_sample_case_gives_a_closed_outward_crown() {
+    let dir = root().join("models/default");
+    if !dir.join("manifest.json").is_file() {
+        eprintln!("skipped: models/default is not present");
+        return;
+    }
+    let model = Model::load(&dir, &ModelOptions::default())
+        .expect("models/default loads and matches its manifest");
+    let p = Pipeline::new(Arc::new(model));
+    let c = load_case(
+        &root().join("tests/data/sample_case"),
+        &ReadLimits::default(),
+    )
+    .expect("sample case");
+    let crown = p.generate(&c, &Options::default()).expect("crown");
+    let r = MeshReport::of(&crown.mesh);
+    assert!(
+        r.watertight && r.closed_oriented && r.signed_volume > 0.0,
+        "{r:?}"
+    );
+    let qa = crown.qa.expect("qa");
+    assert!(qa.margin_fit.is_some() && qa.occlusal.is_some());
+}

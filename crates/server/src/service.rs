@@ -95,8 +95,10 @@ pub(crate) async fn generate_guarded(
     })?;
     let queue_wait = queued_at.elapsed();
     let st = Arc::clone(state);
+    let span = tracing::Span::current();
     let work = tokio::task::spawn_blocking(move || {
         let _slot = slot;
+        let _span = span.entered();
         crate::convert::generate(&st, &pipeline, req, deadline.into_std(), queue_wait)
     });
     match tokio::time::timeout_at(deadline, work).await {
@@ -120,9 +122,8 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
         let req = request.into_inner();
         let id = req.request_id.clone();
         let span = tracing::info_span!("GenerateCrown", request_id = %id);
-        let _e = span.enter();
-        drop(_e);
-        let r = generate_guarded(&self.state, req, deadline).await;
+        let r = tracing::Instrument::instrument(generate_guarded(&self.state, req, deadline), span)
+            .await;
         let code = r.as_ref().map_or_else(|s| s.code(), |_| tonic::Code::Ok);
         self.count("GenerateCrown", code);
         match &r {
