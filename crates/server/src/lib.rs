@@ -20,6 +20,7 @@ pub mod admission;
 pub mod config;
 mod convert;
 pub mod metrics;
+pub mod oversize;
 mod service;
 
 use std::net::SocketAddr;
@@ -328,6 +329,7 @@ pub async fn start(
                 }
             };
             let server = tonic::transport::Server::builder()
+                .layer(oversize::OversizeLayer)
                 .add_service(health_service)
                 .add_service(reflection)
                 .add_service(svc)
