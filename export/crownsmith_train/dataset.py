@@ -55,9 +55,15 @@ class DataSettings:
     ant_dense_points: int = 6000
     dpsr_resolution: int = 32
     seed: int = 0
+    intersection: bool = False  # also compute psi_context, split axis/origin and GT measures
+    context_dense_points: int = 20000
 
     def key(self) -> str:
-        blob = json.dumps({**asdict(self), "v": CACHE_VERSION}, sort_keys=True).encode()
+        d = asdict(self)
+        if not self.intersection:  # keep the keys of caches written before the option existed
+            d.pop("intersection")
+            d.pop("context_dense_points")
+        blob = json.dumps({**d, "v": CACHE_VERSION}, sort_keys=True).encode()
         return hashlib.sha1(blob).hexdigest()[:10]
 
 
@@ -111,7 +117,11 @@ def prepare_case(
     else:
         ap = am.vertices[near]
         an = am.normals[near] if am.normals is not None else np.zeros_like(ap)
+    out_extra: dict[str, np.ndarray] = {}
+    if settings.intersection:
+        out_extra = intersection_targets(case, fr, dq, dnq, settings, cube)
     return {
+        **out_extra,
         "context": mi.context.astype(np.float32),
         "margin": mi.margin.astype(np.float32),
         "gt_points": fr.to_model(gp).astype(np.float32),
@@ -122,6 +132,47 @@ def prepare_case(
         "ant_normals": fr.dirs_to_model(an).astype(np.float32),
         "fdi": np.asarray(case.tooth_fdi, dtype=np.int64),
     }
+
+
+def intersection_targets(
+    case: Case, frame: Any, crown_q: np.ndarray, crown_n: np.ndarray, settings: DataSettings, cube: DpsrCube
+) -> dict[str, np.ndarray]:
+    """Inputs of the intersection loss (thesis ch. 7) for one case, in the DPSR unit cube.
+
+    ``psi_context`` ``(r, r, r)``: σ = 0 field of the master arch surface inside the cube (the die
+    region excluded: master faces within 1 mm of the GT crown are dropped, so the field holds the
+    neighbours); ``split_axis`` ``(3,)``: major principal axis of those samples (≈ along the arch);
+    ``split_origin`` ``(3,)``: GT crown centroid; ``gt_measures`` ``(4,)``: the soft
+    ``(d_L, d_R, A_L, A_R)`` of the GT crown (σ = 2 field, as for predictions).
+    """
+    from scipy.spatial import cKDTree
+
+    from .losses import soft_intersection_measures
+
+    m = case.master
+    if m.is_point_cloud:
+        raise ValueError(f"case {case.case_id}: the intersection targets need a meshed master arch")
+    mq = frame.to_model(m.vertices)
+    u_v = cube.to_unit(mq)
+    inside = np.all((u_v > 0.0) & (u_v < 1.0), axis=1)
+    d_crown, _ = cKDTree(crown_q).query(mq)
+    keep = (inside & (d_crown > 0.1))[m.faces].all(axis=1)
+    if keep.sum() < 10:
+        keep = inside[m.faces].all(axis=1)
+    p, n, _ = sample_surface(m.vertices, m.faces[keep], settings.context_dense_points, settings.seed + 3)
+    u = np.clip(cube.to_unit(frame.to_model(p)), 0.0, 1.0 - 1e-6).astype(np.float32)
+    nq = frame.dirs_to_model(n).astype(np.float32)
+    res = settings.dpsr_resolution
+    with torch.no_grad():
+        psi_ctx = dpsr(torch.from_numpy(u)[None], torch.from_numpy(nq)[None], res, 0.0)
+        uc = np.clip(cube.to_unit(crown_q), 0.0, 1.0 - 1e-6).astype(np.float32)
+        psi_c = dpsr(torch.from_numpy(uc)[None], torch.from_numpy(crown_n)[None], res, 2.0)
+        cen = u - u.mean(0)
+        axis = np.linalg.eigh(cen.T @ cen)[1][:, -1].astype(np.float32)
+        origin = uc.mean(0).astype(np.float32)
+        gt = soft_intersection_measures(psi_c, psi_ctx, torch.from_numpy(axis)[None], torch.from_numpy(origin)[None])
+    return {"psi_context": psi_ctx[0].numpy(), "split_axis": axis, "split_origin": origin,
+            "gt_measures": gt[0].numpy().astype(np.float32)}
 
 
 def random_similarity(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:

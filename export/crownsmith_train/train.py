@@ -228,7 +228,8 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
     dc = cfg["data"]
     settings = DataSettings(gt_points=int(dc["gt_points"]), dense_gt_points=int(dc["dense_gt_points"]),
                             antagonist_points=int(dc["antagonist_points"]),
-                            dpsr_resolution=int(cfg["dpsr"]["loss_resolution"]), seed=seed)
+                            dpsr_resolution=int(cfg["dpsr"]["loss_resolution"]), seed=seed,
+                            intersection=float(cfg["losses"].get("intersection", 0)) > 0)
     t_prep = time.time()
     print(f"preparing data from {data} …", flush=True)
     if val_data is None:
@@ -290,10 +291,12 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
     run_sum: dict[str, float] = {}
     run_n = 0
     stop_reason = "max_steps"
-    while step < int(tc["max_steps"]):
+    stop_at = min(int(tc["max_steps"]), int(tc.get("stop_step") or tc["max_steps"]))
+    while step < stop_at:
         perm = torch.randperm(len(train_ds), generator=gen).tolist()
         for i in range(0, len(perm) - bs + 1 if len(perm) >= bs else 1, bs):
-            if step >= int(tc["max_steps"]):
+            if step >= stop_at:
+                stop_reason = "max_steps" if stop_at == int(tc["max_steps"]) else "stop_step"
                 break
             if (time.time() - t0) / 60 > float(tc["max_minutes"]):
                 stop_reason = "max_minutes"
@@ -369,6 +372,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
     p.add_argument("--max-steps", type=int, default=None, help="override train.max_steps")
     p.add_argument("--max-minutes", type=float, default=None, help="override train.max_minutes")
+    p.add_argument("--stop-step", type=int, default=None,
+                   help="stop at this step without changing the LR schedule (set by max_steps); "
+                        "makes a time-limited run reproducible by steps")
     p.add_argument("--seed", type=int, default=None, help="override seed")
     return p
 
@@ -382,6 +388,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg["train"]["max_minutes"] = args.max_minutes
     if args.seed is not None:
         cfg["seed"] = args.seed
+    if args.stop_step is not None:
+        cfg["train"]["stop_step"] = args.stop_step
     try:
         train(cfg, args.data, args.out, args.resume, args.val_data)
     except FileNotFoundError as exc:

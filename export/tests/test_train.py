@@ -51,3 +51,12 @@ def test_train_resume_and_seed(cases: Path, tmp_path: Path) -> None:
     h1, h2 = first["history"]["train"]["total"], torch.load(again, weights_only=False)["history"]["train"]["total"]
     assert h1 == pytest.approx(h2, rel=1e-4)
     assert second["provenance"]["n_train_cases"] == 4
+
+
+def test_intersection_loss_trains(cases: Path, tmp_path: Path) -> None:
+    cfg = tiny_cfg(2)
+    cfg["losses"].update({"intersection": 1.0, "intersection_start_fraction": 0.0})
+    cfg["data"]["dense_gt_points"] = 3000
+    ck = train(cfg, cases, tmp_path / "run_int", val_data=cases)
+    hist = torch.load(ck, weights_only=False)["history"]["train"]
+    assert "intersection" in hist and all(v == v for v in hist["intersection"])  # present, not NaN
