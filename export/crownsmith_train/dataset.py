@@ -43,6 +43,7 @@ from .manifest import DpsrCube
 __all__ = ["DataSettings", "list_cases", "prepare_case", "load_cached", "CrownDataset", "collate"]
 
 CACHE_VERSION = 2
+ANT_DENSE = 2048
 
 
 @dataclass(frozen=True)
@@ -262,11 +263,18 @@ class CrownDataset(torch.utils.data.Dataset):
 
 
 def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, Any]:
-    """Stack the fixed-size keys; ``ant_points``/``ant_normals`` (variable size) stay lists."""
+    """Stack the fixed-size keys; ``ant_points``/``ant_normals`` (variable size) stay lists, and
+    ``ant_dense``/``ant_dense_n`` ``[B, ≤2048, 3]`` hold equal-size prefixes of them."""
     out: dict[str, Any] = {}
     for k in batch[0]:
         if k in ("ant_points", "ant_normals"):
             out[k] = [b[k] for b in batch]
         else:
             out[k] = torch.stack([b[k] for b in batch])
+    # fixed-size dense antagonist samples (the first ANT_DENSE of the area-weighted random samples
+    # are themselves a uniform sample) for the penetration loss
+    n = min(ANT_DENSE, min(b["ant_points"].shape[0] for b in batch))
+    if n > 0:
+        out["ant_dense"] = torch.stack([b["ant_points"][:n] for b in batch])
+        out["ant_dense_n"] = torch.stack([b["ant_normals"][:n] for b in batch])
     return out

@@ -29,6 +29,7 @@ __all__ = [
     "normal_loss",
     "dpsr_mse",
     "antagonist_loss",
+    "penetration_loss",
     "soft_intersection_measures",
     "intersection_loss",
 ]
@@ -202,6 +203,35 @@ def antagonist_loss(pred: torch.Tensor, gt: torch.Tensor, antagonist: torch.Tens
     _check_pair(pred, antagonist, "pred", "antagonist")
     _check_pair(gt, antagonist, "gt", "antagonist")
     return (_cd_l1_per_case(pred, antagonist) - _cd_l1_per_case(gt, antagonist)).abs().mean()
+
+
+def penetration_loss(
+    pred: torch.Tensor,
+    ant_points: torch.Tensor,
+    ant_normals: torch.Tensor,
+    clearance: float = 0.0,
+    far: float = 0.1,
+) -> torch.Tensor:
+    """Hinge on the signed distance of predicted points to the antagonist surface.
+
+    ``sd = (p − a)·n_a`` with ``a`` the nearest antagonist sample (no gradient through the choice)
+    and ``n_a`` its outward normal; loss = batch mean of ``mean_p relu(clearance − sd)`` over points
+    whose nearest sample is closer than ``far`` (model units; 0.1 = 1 mm).
+
+    Args:
+        pred: ``[B, N, 3]``; ant_points, ant_normals: ``[B, K, 3]`` (dense antagonist samples).
+    """
+    _check_pair(pred, ant_points, "pred", "ant_points")
+    if ant_normals.shape != ant_points.shape:
+        raise ValueError("ant_normals must have the shape of ant_points [B, K, 3]")
+    with torch.no_grad():
+        idx = torch.cdist(pred, ant_points).argmin(dim=2)  # [B, N]
+    a = _gather_points(ant_points, idx)
+    n = _gather_points(ant_normals, idx)
+    diff = pred - a
+    sd = (diff * n).sum(-1)  # [B, N]
+    near = ((diff * diff).sum(-1) < far * far).to(pred.dtype)
+    return (torch.relu(clearance - sd) * near).mean()
 
 
 def _grid_nodes(res: int, device: torch.device) -> torch.Tensor:

@@ -96,6 +96,9 @@ def compute_losses(
         u = cube.to_unit(pred).clamp(0.0, 1.0 - 1e-6)
         psi = dpsr(u, pn, batch["gt_psi"].shape[-1], float(cfg["dpsr"]["sigma_pred"]))
         terms["dpsr"] = w["dpsr"] * L.dpsr_mse(psi, batch["gt_psi"])
+    if w.get("penetration", 0) and "ant_dense" in batch:
+        terms["penetration"] = w["penetration"] * L.penetration_loss(
+            pred, batch["ant_dense"], batch["ant_dense_n"], float(w.get("penetration_clearance", 0.0)))
     if w.get("antagonist", 0):
         terms["antagonist"] = w["antagonist"] * L.antagonist_loss(pred, gt, batch["antagonist"])
     start = float(w.get("intersection_start_fraction", 1.0)) * cfg["train"]["max_steps"]
@@ -302,7 +305,8 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
                 stop_reason = "max_minutes"
                 break
             batch = collate([train_ds[j] for j in perm[i : i + bs]])
-            out_ = model_forward(model, batch)
+            tf = float(tc.get("teacher_forcing", 1.0))
+            out_ = model_forward(model, batch, teacher_forcing=tf >= 1.0 or float(torch.rand(1, generator=gen)) < tf)
             terms = compute_losses(out_, batch, cfg, step)
             opt.zero_grad(set_to_none=True)
             terms["total"].backward()

@@ -6,7 +6,7 @@
 # training trajectory up to floating-point non-determinism of multi-threaded CPU kernels.
 #
 # Usage (from anywhere):  export/scripts/train_default.sh
-# Environment overrides:   N_TRAIN (300) N_TEST (40) MINUTES (30) STEPS (1800) DATA RUN OUT PY VERSION
+# Environment overrides:   N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (phase-2 stop step) DATA RUN OUT PY VERSION
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PY="${PY:-$ROOT/.venv/bin/python}"
@@ -15,8 +15,6 @@ RUN="${RUN:-$ROOT/export/runs/default}"
 OUT="${OUT:-$ROOT/models/default}"
 N_TRAIN="${N_TRAIN:-300}"
 N_TEST="${N_TEST:-40}"
-MINUTES="${MINUTES:-30}"
-STEPS="${STEPS:-1800}"
 VERSION="${VERSION:-1.0.0}"
 CLI=("$PY" -m crownsmith_train.cli)
 cd "$ROOT"
@@ -36,16 +34,23 @@ if [ ! -d "$DATA/train" ] || [ "$(ls "$DATA/train" | grep -c '^ssm-')" -lt "$((N
 fi
 [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source ssm --n "$N_TEST" --seed 900000 --fdi all --crop-mm 16 --out "$DATA/heldout" --quiet
 
-echo "== 2/4 train ($MINUTES min max, $STEPS steps max) → $RUN"
-RESUME=()
-[ -f "$RUN/checkpoint.pt" ] && RESUME=(--resume)
-nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/default.yaml --data "$DATA/train" \
-    --out "$RUN" --max-minutes "$MINUTES" --max-steps "$STEPS" "${RESUME[@]}"
+echo "== 2/4 train → $RUN (phase 1: default.yaml; phase 2: default_ft.yaml, resumed)"
+# Phase 1: 30 min on the reference machine = 1534 steps of the 1800-step cosine schedule.
+# Phase 2: resumed with default_ft.yaml (3200-step schedule, penetration hinge, teacher forcing 0.5).
+# --stop-step makes both phases end at the same steps as the run behind models/default.
+STOP1="${STOP1:-1534}"
+STOP2="${STOP2:-}"
+[ -f "$RUN/phase1/checkpoint.pt" ] || nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/default.yaml \
+    --data "$DATA/train" --out "$RUN/phase1" --max-minutes 600 --stop-step "$STOP1"
+mkdir -p "$RUN/phase2"
+[ -f "$RUN/phase2/checkpoint.pt" ] || cp "$RUN/phase1/checkpoint.pt" "$RUN/phase2/checkpoint.pt"
+nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/default_ft.yaml --data "$DATA/train" \
+    --out "$RUN/phase2" --resume --max-minutes "${MINUTES2:-600}" ${STOP2:+--stop-step "$STOP2"}
 
 echo "== 3/4 evaluate on the held-out split (model vs template baseline)"
-CKPT="$RUN/best.pt"
-[ -f "$CKPT" ] || CKPT="$RUN/checkpoint.pt"
-nice -n 10 "${CLI[@]}" evaluate --model "$CKPT" --data "$DATA/heldout" --train-data "$DATA/train" --out "$RUN/eval_heldout.json"
+CKPT="$RUN/phase2/best.pt"
+[ -f "$CKPT" ] || CKPT="$RUN/phase2/checkpoint.pt"
+nice -n 10 "${CLI[@]}" evaluate --model "$CKPT" --data "$DATA/heldout" --train-data "$DATA/train" --out "$RUN/phase2/eval_heldout.json"
 
 echo "== 4/4 export → $OUT"
 nice -n 10 "${CLI[@]}" export --checkpoint "$CKPT" --out "$OUT" --eval-data "$DATA/heldout" --train-data "$DATA/train" --version "$VERSION"

@@ -183,3 +183,25 @@ def test_normal_loss_matches_naive() -> None:
     (rg,) = torch.autograd.grad(ref, pn)
     assert torch.allclose(g, rg, atol=1e-12)
     assert L.normal_loss(gt, gn, gt, gn).item() == pytest.approx(0.0, abs=1e-12)
+
+
+def test_penetration_loss_matches_naive() -> None:
+    g = torch.Generator().manual_seed(12)
+    ant = torch.rand(2, 30, 3, generator=g, dtype=torch.float64) * torch.tensor([1.0, 1.0, 0.0]) + torch.tensor([0, 0, 0.5])
+    an = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64).expand(2, 30, 3).contiguous()
+    pred = (torch.rand(2, 20, 3, generator=g, dtype=torch.float64) * torch.tensor([1.0, 1.0, 0.2]) + torch.tensor([0, 0, 0.42])).requires_grad_(True)
+    got = L.penetration_loss(pred, ant, an, clearance=0.01, far=0.3)
+    ref = 0
+    for b in range(2):
+        for i in range(20):
+            d = ((ant[b] - pred[b, i]) ** 2).sum(-1)
+            j = int(torch.argmin(d))
+            sd = ((pred[b, i] - ant[b, j]) * an[b, j]).sum()
+            if d[j] < 0.09:
+                ref = ref + torch.relu(0.01 - sd)
+    ref = ref / 40
+    assert got.item() == pytest.approx(ref.item(), rel=1e-10)
+    (gg,) = torch.autograd.grad(got, pred)
+    (rg,) = torch.autograd.grad(ref, pred)
+    assert torch.allclose(gg, rg, atol=1e-12)
+    assert got.item() > 0  # points above z = 0.5 are inside (normals face down)
