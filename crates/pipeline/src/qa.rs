@@ -48,7 +48,7 @@ pub struct Qa {
 
 /// The part of `mesh` within `radius` mm of the frame origin, in model-frame mm (faces whose
 /// three vertices are inside).
-pub(crate) fn local_crop(mesh: &TriMesh, frame: &Frame, radius: f64) -> TriMesh {
+pub fn local_crop(mesh: &TriMesh, frame: &Frame, radius: f64) -> TriMesh {
     let r2 = radius * radius;
     let mut map = vec![u32::MAX; mesh.positions.len()];
     let mut positions = Vec::new();

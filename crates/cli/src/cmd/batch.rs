@@ -40,6 +40,9 @@ pub struct Args {
     /// No progress bar (for logs).
     #[arg(long)]
     pub quiet: bool,
+    /// Also write `crown.png`, a render of each crown in its context (buccal view).
+    #[arg(long)]
+    pub png: bool,
     #[command(flatten)]
     pub surface: SurfaceArgs,
     #[command(flatten)]
@@ -109,18 +112,28 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 let _ = std::fs::remove_dir_all(&partial);
                 std::fs::create_dir_all(&partial)?;
                 let result = load_case(dir, &ReadLimits::default()).and_then(|case| {
-                    pipeline.generate(
-                        &case,
-                        &Options {
-                            dpsr_resolution: args.surface.res,
-                            dpsr_sigma: args.surface.sigma,
-                            ..Options::default()
-                        },
-                    )
+                    pipeline
+                        .generate(
+                            &case,
+                            &Options {
+                                dpsr_resolution: args.surface.res,
+                                dpsr_sigma: args.surface.sigma,
+                                ..Options::default()
+                            },
+                        )
+                        .map(|crown| (case, crown))
                 });
                 let report = match result {
-                    Ok(crown) => {
+                    Ok((case, crown)) => {
                         write_mesh(&partial.join("crown.stl"), &crown.mesh)?;
+                        if args.png {
+                            super::render::render_png(
+                                &partial.join("crown.png"),
+                                &case,
+                                &crown.mesh,
+                                &crown.frame,
+                            )?;
+                        }
                         CaseReport {
                             case: name.clone(),
                             status: "ok".into(),

@@ -39,6 +39,9 @@ pub struct Args {
     /// The JSON report [default: OUT with extension .report.json].
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
+    /// Also write a PNG render of the crown in its context (buccal view).
+    #[arg(long, value_name = "FILE.png")]
+    pub png: Option<PathBuf>,
     /// Also write the model's predicted oriented points (PLY, mm, case frame).
     #[arg(long, value_name = "FILE.ply")]
     pub points: Option<PathBuf>,
@@ -91,6 +94,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("generating the crown of case {:?}", case.case_id))?;
     write_mesh(&args.output, &crown.mesh)
         .with_context(|| format!("writing {}", args.output.display()))?;
+    if let Some(p) = &args.png {
+        super::render::render_png(p, &case, &crown.mesh, &crown.frame)?;
+    }
     if let (Some(p), Some(pc)) = (&args.points, &crown.predicted) {
         write_point_cloud(p, pc).with_context(|| format!("writing {}", p.display()))?;
     }

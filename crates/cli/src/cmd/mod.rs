@@ -8,4 +8,5 @@ pub mod doctor;
 pub mod eval;
 pub mod generate;
 pub mod model;
+pub mod render;
 pub mod serve;

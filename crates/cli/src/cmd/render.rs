@@ -1,0 +1,142 @@
+//! PNG render of a crown in its context (used by `batch --png` and `generate --png`).
+//!
+//! Orthographic view in the model frame (origin at the margin centroid, z toward the
+//! antagonist, x along the arch), looking from the buccal side along −y (falls back to +y):
+//! image right = +x, image up = +z, 20 mm tall. Z-buffered triangles with Lambert shading;
+//! the crown in gold, the master arch in grey, the antagonist in blue; point clouds as dots.
+
+use std::path::Path;
+
+use anyhow::Context;
+use crownsmith_mesh::TriMesh;
+use crownsmith_pipeline::context::Frame;
+use crownsmith_pipeline::{Case, qa::local_crop};
+
+/// Image size, pixels.
+pub const WIDTH: usize = 640;
+/// Image size, pixels.
+pub const HEIGHT: usize = 480;
+const VIEW_MM: f64 = 24.0;
+
+struct Canvas {
+    rgb: Vec<u8>,
+    depth: Vec<f64>,
+}
+
+impl Canvas {
+    fn new() -> Canvas {
+        Canvas {
+            rgb: vec![250; WIDTH * HEIGHT * 3],
+            depth: vec![f64::NEG_INFINITY; WIDTH * HEIGHT],
+        }
+    }
+
+    /// Model-frame mm → (pixel x, pixel y, depth toward the viewer).
+    fn project(p: [f32; 3]) -> (f64, f64, f64) {
+        let s = HEIGHT as f64 / VIEW_MM;
+        let x = WIDTH as f64 / 2.0 + f64::from(p[0]) * s;
+        let y = HEIGHT as f64 * 0.55 - f64::from(p[2]) * s;
+        (x, y, -f64::from(p[1]))
+    }
+
+    fn put(&mut self, x: usize, y: usize, d: f64, c: [u8; 3]) {
+        let i = y * WIDTH + x;
+        if d > self.depth[i] {
+            self.depth[i] = d;
+            self.rgb[i * 3..i * 3 + 3].copy_from_slice(&c);
+        }
+    }
+
+    fn triangle(&mut self, t: [[f32; 3]; 3], base: [f32; 3]) {
+        let p = t.map(Canvas::project);
+        let e1 = [t[1][0] - t[0][0], t[1][1] - t[0][1], t[1][2] - t[0][2]];
+        let e2 = [t[2][0] - t[0][0], t[2][1] - t[0][1], t[2][2] - t[0][2]];
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        if l <= 0.0 {
+            return;
+        }
+        // Light from the viewer (−y) and a bit from above; two-sided.
+        let shade = (0.25 + 0.75 * ((-n[1] * 0.8 + n[2] * 0.6) / l).abs()).min(1.0);
+        let c = base.map(|v| (v * shade * 255.0) as u8);
+        let (minx, maxx) = (
+            p.iter().map(|q| q.0).fold(f64::INFINITY, f64::min),
+            p.iter().map(|q| q.0).fold(f64::NEG_INFINITY, f64::max),
+        );
+        let (miny, maxy) = (
+            p.iter().map(|q| q.1).fold(f64::INFINITY, f64::min),
+            p.iter().map(|q| q.1).fold(f64::NEG_INFINITY, f64::max),
+        );
+        let x0 = minx.floor().max(0.0) as usize;
+        let x1 = (maxx.ceil() as i64).clamp(0, WIDTH as i64 - 1) as usize;
+        let y0 = miny.floor().max(0.0) as usize;
+        let y1 = (maxy.ceil() as i64).clamp(0, HEIGHT as i64 - 1) as usize;
+        if maxx < 0.0 || maxy < 0.0 || x0 > x1 || y0 > y1 {
+            return;
+        }
+        let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
+        if area.abs() < 1e-12 {
+            return;
+        }
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
+                let w0 = ((p[1].0 - px) * (p[2].1 - py) - (p[2].0 - px) * (p[1].1 - py)) / area;
+                let w1 = ((p[2].0 - px) * (p[0].1 - py) - (p[0].0 - px) * (p[2].1 - py)) / area;
+                let w2 = 1.0 - w0 - w1;
+                if w0 >= 0.0 && w1 >= 0.0 && w2 >= 0.0 {
+                    self.put(x, y, w0 * p[0].2 + w1 * p[1].2 + w2 * p[2].2, c);
+                }
+            }
+        }
+    }
+
+    fn mesh(&mut self, m: &TriMesh, base: [f32; 3]) {
+        if m.faces.is_empty() {
+            let c = base.map(|v| (v * 200.0) as u8);
+            for p in &m.positions {
+                let (x, y, d) = Canvas::project(*p);
+                if x >= 0.0 && y >= 0.0 && (x as usize) < WIDTH && (y as usize) < HEIGHT {
+                    self.put(x as usize, y as usize, d, c);
+                }
+            }
+            return;
+        }
+        for f in &m.faces {
+            self.triangle(f.map(|i| m.positions[i as usize]), base);
+        }
+    }
+}
+
+/// Renders `crown` (mm, case frame) over the case's arches to a PNG file.
+pub fn render_png(path: &Path, case: &Case, crown: &TriMesh, frame: &Frame) -> anyhow::Result<()> {
+    let mut cv = Canvas::new();
+    let master = local_crop(&case.master, frame, 16.0);
+    let antagonist = local_crop(&case.antagonist, frame, 16.0);
+    let local = TriMesh {
+        positions: crown
+            .positions
+            .iter()
+            .map(|p| frame.to_local_mm(p.map(f64::from)).map(|v| v as f32))
+            .collect(),
+        faces: crown.faces.clone(),
+    };
+    cv.mesh(&master, [0.75, 0.75, 0.75]);
+    cv.mesh(&antagonist, [0.55, 0.65, 0.85]);
+    cv.mesh(&local, [1.0, 0.8, 0.35]);
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), WIDTH as u32, HEIGHT as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc
+        .write_header()
+        .with_context(|| format!("writing {}", path.display()))?;
+    w.write_image_data(&cv.rgb)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
