@@ -16,6 +16,19 @@
 //!
 //! What it does not do: network or file formats of the API (the server and CLI encode), or
 //! training.
+//!
+//! ```
+//! use crownsmith_pipeline::context::{farthest_point_sampling, resample_closed_polyline};
+//! // The contract's margin resampling (equal arc length, first point kept) and FPS (index 0
+//! // first, then the farthest point; deterministic).
+//! let square = [[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 4.0, 0.0], [0.0, 4.0, 0.0]];
+//! let m = resample_closed_polyline(&square, 8).expect("non-degenerate");
+//! assert_eq!(m[1], [2.0, 0.0, 0.0]);
+//! assert_eq!(farthest_point_sampling(&square, 2), vec![0, 2]);
+//! ```
+//!
+//! A whole run: `Pipeline::new(Arc::new(Model::load(dir, &opts)?)).generate(&load_case(case_dir,
+//! &limits)?, &Options::default())?` gives a [`Crown`] (see `tests/generate.rs`).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 

@@ -284,6 +284,15 @@ mod tests {
     }
 
     #[test]
+    fn the_example_config_file_parses_to_the_defaults() {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("crownsmith.example.toml");
+        assert_eq!(
+            ServerConfig::from_file(&p).expect("example parses"),
+            ServerConfig::default()
+        );
+    }
+
+    #[test]
     fn zero_sessions_is_refused() {
         let cli = Cli::try_parse_from(["x", "--sessions", "0"]).expect("parse");
         let err = cli.serve.resolve().unwrap_err().to_string();
