@@ -39,12 +39,18 @@ fn cpu_seconds() -> f64 {
 
 /// Threads of this process in state R (running or runnable) right now.
 fn runnable_threads() -> usize {
-    let Ok(dir) = std::fs::read_dir("/proc/self/task") else { return 0 };
+    let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
+        return 0;
+    };
     dir.filter_map(Result::ok)
         .filter(|t| {
             std::fs::read_to_string(t.path().join("stat"))
                 .ok()
-                .and_then(|s| s.rsplit(')').next().map(|r| r.trim_start().starts_with('R')))
+                .and_then(|s| {
+                    s.rsplit(')')
+                        .next()
+                        .map(|r| r.trim_start().starts_with('R'))
+                })
                 .unwrap_or(false)
         })
         .count()
@@ -258,7 +264,9 @@ async fn bench() {
     println!("| {clients} clients: mean runnable threads of the process | {runnable:.2} |");
     println!(
         "| machine load average at the end | {} |",
-        std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim()
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
     );
     println!(
         "| {clients} clients: p50 / p99 latency | {:.0} / {:.0} ms |",
