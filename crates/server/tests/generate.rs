@@ -295,6 +295,8 @@ async fn over_the_queue_bound_is_resource_exhausted_and_short_deadline_is_deadli
     let mut req = tonic::Request::new(heavy());
     req.set_timeout(Duration::from_millis(30));
     let st = c.generate_crown(req).await.expect_err("deadline");
+    // tonic's client enforces the deadline itself too (CANCELLED "Timeout expired") and usually
+    // wins the race against the server's DEADLINE_EXCEEDED; both mean the deadline was honoured.
     assert!(
         matches!(
             st.code(),
@@ -302,6 +304,20 @@ async fn over_the_queue_bound_is_resource_exhausted_and_short_deadline_is_deadli
         ),
         "{st:?}"
     );
+    server.shutdown().await.expect("drain");
+
+    // The server's own limit (no client deadline): DEADLINE_EXCEEDED from the server.
+    let cfg = ServerConfig {
+        request_timeout_s: 0.03,
+        ..config()
+    };
+    let (server, mut c) = started(cfg).await;
+    let st = c
+        .generate_crown(heavy())
+        .await
+        .expect_err("server-side deadline");
+    assert_eq!(st.code(), tonic::Code::DeadlineExceeded, "{st:?}");
+    assert!(st.message().contains("deadline"), "{}", st.message());
     server.shutdown().await.expect("drain");
 }
 
