@@ -112,6 +112,46 @@ pub(crate) async fn generate_guarded(
 
 type BatchStream = Pin<Box<dyn Stream<Item = Result<proto::BatchItemResponse, Status>> + Send>>;
 
+/// One batch item: run it and wrap the result (a failure becomes an `ItemError`).
+async fn batch_item(
+    state: &Arc<AppState>,
+    item: proto::BatchItemRequest,
+    deadline: Instant,
+) -> proto::BatchItemResponse {
+    let id = item.request_id.clone();
+    let result = match item.request {
+        None => Err(Status::invalid_argument(format!(
+            "batch item `{id}`: field `request` is missing"
+        ))),
+        Some(r) => generate_guarded(state, r, deadline).await,
+    };
+    let code = result
+        .as_ref()
+        .map_or_else(|s| s.code(), |_| tonic::Code::Ok);
+    let (name, version) = match state.pipeline.get() {
+        Some(p) => (
+            p.model().manifest().name.clone(),
+            p.model().manifest().version.clone(),
+        ),
+        None => ("none".into(), "none".into()),
+    };
+    state
+        .metrics
+        .requests
+        .with_label_values(&["GenerateCrownBatch", &format!("{code:?}"), &name, &version])
+        .inc();
+    proto::BatchItemResponse {
+        request_id: id,
+        result: Some(match result {
+            Ok(r) => proto::batch_item_response::Result::Response(r),
+            Err(s) => proto::batch_item_response::Result::Error(proto::ItemError {
+                code: s.code() as i32,
+                message: s.message().to_string(),
+            }),
+        }),
+    }
+}
+
 #[tonic::async_trait]
 impl proto::crownsmith_server::Crownsmith for CrownsmithService {
     async fn generate_crown(
@@ -150,8 +190,12 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
         let state = Arc::clone(&self.state);
         let (tx, rx) = tokio::sync::mpsc::channel::<Result<proto::BatchItemResponse, Status>>(4);
         tokio::spawn(async move {
-            // Items run one at a time per stream (the server's concurrency limit applies across
-            // streams); responses go out as they complete.
+            // Up to `max_concurrent` items of one stream run at once (the server-wide admission
+            // limit still applies across streams); responses go out as they complete.
+            let per_stream = Arc::new(tokio::sync::Semaphore::new(
+                state.config.max_concurrent.max(1),
+            ));
+            let mut running = tokio::task::JoinSet::new();
             while let Some(item) = incoming.next().await {
                 let item = match item {
                     Ok(i) => i,
@@ -160,47 +204,19 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
                         break;
                     }
                 };
-                let id = item.request_id.clone();
-                let result = match item.request {
-                    None => Err(Status::invalid_argument(format!(
-                        "batch item `{id}`: field `request` is missing"
-                    ))),
-                    Some(r) => generate_guarded(&state, r, deadline).await,
+                let Ok(permit) = Arc::clone(&per_stream).acquire_owned().await else {
+                    break;
                 };
-                let code = result
-                    .as_ref()
-                    .map_or_else(|s| s.code(), |_| tonic::Code::Ok);
-                let (name, version) = match state.pipeline.get() {
-                    Some(p) => (
-                        p.model().manifest().name.clone(),
-                        p.model().manifest().version.clone(),
-                    ),
-                    None => ("none".into(), "none".into()),
-                };
-                state
-                    .metrics
-                    .requests
-                    .with_label_values(&[
-                        "GenerateCrownBatch",
-                        &format!("{code:?}"),
-                        &name,
-                        &version,
-                    ])
-                    .inc();
-                let out = proto::BatchItemResponse {
-                    request_id: id,
-                    result: Some(match result {
-                        Ok(r) => proto::batch_item_response::Result::Response(r),
-                        Err(s) => proto::batch_item_response::Result::Error(proto::ItemError {
-                            code: s.code() as i32,
-                            message: s.message().to_string(),
-                        }),
-                    }),
-                };
-                if tx.send(Ok(out)).await.is_err() {
-                    break; // client went away
-                }
+                let (state, tx) = (Arc::clone(&state), tx.clone());
+                running.spawn(async move {
+                    let _permit = permit;
+                    let out = batch_item(&state, item, deadline).await;
+                    let _ = tx.send(Ok(out)).await;
+                });
+                // Reap finished items so the set stays small.
+                while running.try_join_next().is_some() {}
             }
+            while running.join_next().await.is_some() {}
         });
         Ok(Response::new(Box::pin(
             tokio_stream::wrappers::ReceiverStream::new(rx),
