@@ -4,16 +4,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use crownsmith_dpsr::Dpsr;
 
 fn sphere(n: usize) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
-    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-    (0..n)
-        .map(|i| {
-            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
-            let r = (1.0 - z * z).sqrt();
-            let t = golden * i as f64;
-            let d = [r * t.cos(), r * t.sin(), z];
-            (d.map(|v| (0.5 + 0.3 * v) as f32), d.map(|v| v as f32))
-        })
-        .unzip()
+    crownsmith_dpsr::fibonacci_sphere(n, [0.5; 3], 0.3)
 }
 
 fn bench(c: &mut Criterion) {

@@ -10,16 +10,7 @@ use std::time::Instant;
 use crownsmith_dpsr::{Dpsr, marching_cubes};
 
 fn sphere(n: usize) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
-    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-    (0..n)
-        .map(|i| {
-            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
-            let r = (1.0 - z * z).sqrt();
-            let t = golden * i as f64;
-            let d = [r * t.cos(), r * t.sin(), z];
-            (d.map(|v| (0.5 + 0.3 * v) as f32), d.map(|v| v as f32))
-        })
-        .unzip()
+    crownsmith_dpsr::fibonacci_sphere(n, [0.5; 3], 0.3)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -59,6 +59,27 @@ pub use grid::{Grid3, UnitCube};
 pub use marching_cubes::{marching_cubes, marching_cubes_with};
 pub use spectral::{Dpsr, DpsrTimings};
 
+/// `n` oriented points on a sphere (Fibonacci lattice: deterministic, near-uniform), with exact
+/// outward unit normals; positions in the caller's unit (`center`, `radius`). Used by the
+/// benchmarks, the timing probe and tests as the standard input.
+pub fn fibonacci_sphere(n: usize, center: [f64; 3], radius: f64) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|i| {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let t = golden * i as f64;
+            let d = [r * t.cos(), r * t.sin(), z];
+            let p = [
+                center[0] + radius * d[0],
+                center[1] + radius * d[1],
+                center[2] + radius * d[2],
+            ];
+            (p.map(|v| v as f32), d.map(|v| v as f32))
+        })
+        .unzip()
+}
+
 /// Smallest accepted resolution.
 pub const MIN_RESOLUTION: usize = 8;
 /// Largest accepted resolution (memory ≈ 3.7 GB at 512³).
