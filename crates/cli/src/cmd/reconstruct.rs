@@ -1,5 +1,6 @@
 //! `crownsmith reconstruct`: oriented points → mesh (DPSR + marching cubes), with step timings.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -86,36 +87,48 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     write_mesh(&args.output, &mesh)?;
     let write_time = t1.elapsed();
     let report = MeshReport::of(&mesh);
-    println!(
-        "points        {} read, {} inside the {:.2} mm cube",
-        cloud.len(),
-        kept,
-        side
-    );
-    println!("read          {:>8.1} ms", ms(read_time));
-    println!("rasterize     {:>8.1} ms", ms(t.rasterize));
-    println!(
-        "forward FFT   {:>8.1} ms  (3 transforms + divergence)",
-        ms(t.forward_fft)
-    );
-    println!(
-        "inverse FFT   {:>8.1} ms  (Poisson filter + 1 transform)",
-        ms(t.inverse_fft)
-    );
-    println!("normalize     {:>8.1} ms", ms(t.normalize));
-    println!("march cubes   {:>8.1} ms", ms(mc_time));
-    println!("write         {:>8.1} ms", ms(write_time));
-    println!("total         {:>8.1} ms", ms(t0.elapsed()));
-    println!(
-        "mesh          {} vertices, {} triangles, watertight {}, components {}, volume {:.2} mm³ -> {}",
-        report.vertices,
-        report.faces,
-        report.watertight,
-        report.components,
-        report.signed_volume,
-        args.output.display()
-    );
-    Ok(())
+    // Write the summary through a handle, so that a closed pipe (`| head`) is not a panic.
+    let summary = || -> std::io::Result<()> {
+        let mut out = std::io::stdout().lock();
+        writeln!(
+            out,
+            "points        {} read, {} inside the {:.2} mm cube",
+            cloud.len(),
+            kept,
+            side
+        )?;
+        writeln!(out, "read          {:>8.1} ms", ms(read_time))?;
+        writeln!(out, "rasterize     {:>8.1} ms", ms(t.rasterize))?;
+        writeln!(
+            out,
+            "forward FFT   {:>8.1} ms  (3 transforms + divergence)",
+            ms(t.forward_fft)
+        )?;
+        writeln!(
+            out,
+            "inverse FFT   {:>8.1} ms  (Poisson filter + 1 transform)",
+            ms(t.inverse_fft)
+        )?;
+        writeln!(out, "normalize     {:>8.1} ms", ms(t.normalize))?;
+        writeln!(out, "march cubes   {:>8.1} ms", ms(mc_time))?;
+        writeln!(out, "write         {:>8.1} ms", ms(write_time))?;
+        writeln!(out, "total         {:>8.1} ms", ms(t0.elapsed()))?;
+        writeln!(
+            out,
+            "mesh          {} vertices, {} triangles, watertight {}, components {}, volume {:.2} mm³ -> {}",
+            report.vertices,
+            report.faces,
+            report.watertight,
+            report.components,
+            report.signed_volume,
+            args.output.display()
+        )?;
+        Ok(())
+    };
+    match summary() {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
 }
 
 fn ms(d: std::time::Duration) -> f64 {
