@@ -241,6 +241,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", default="0.1.0", help="model version (semver)")
     p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset (≥ 17)")
     p.add_argument("--seed", type=int, default=0, help="seed of a --random-init model")
+    p.add_argument("--notes", default="", help="free text recorded in the manifest's notes")
     return p
 
 
@@ -254,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         model, ckpt = load_checkpoint(args.checkpoint)
         training = dict(ckpt.get("provenance", {}))
         training.update({"steps": ckpt.get("step", 0), "seed": ckpt["config"].get("seed"), "config": ckpt["config"]})
-        trained, notes = True, ""
+        trained, notes = True, args.notes
         model_info = {"architecture": ckpt["model_name"], "params": ckpt["model_params"]}
     else:
         from .train import load_config

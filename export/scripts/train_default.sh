@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Reproduce models/default: SSM-generated cases → train → held-out evaluation → ONNX export.
 #
-# Runs on CPU (≈ 30 min of training on 2 cores; the step loop would be much faster on a GPU, but
-# the code keeps to CPU by default). Every step is seeded; rerunning gives the same data and the same
-# training trajectory up to floating-point non-determinism of multi-threaded CPU kernels.
+# Runs on CPU: about 55 min of training on a shared 2-core machine (30 min phase 1 + 25 min phase 2,
+# 1 torch thread); the step loop would be far faster on a GPU, but the code keeps to CPU by default.
+# Every step is seeded and both phases stop at fixed steps, so a rerun gives the same data and the
+# same trajectory up to floating-point non-determinism of CPU kernels.
 #
 # Usage (from anywhere):  export/scripts/train_default.sh
-# Environment overrides:   N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (phase-2 stop step) DATA RUN OUT PY VERSION
+# Environment overrides:   N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (2905) DATA RUN OUT PY VERSION
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PY="${PY:-$ROOT/.venv/bin/python}"
@@ -39,7 +40,7 @@ echo "== 2/4 train → $RUN (phase 1: default.yaml; phase 2: default_ft.yaml, re
 # Phase 2: resumed with default_ft.yaml (3200-step schedule, penetration hinge, teacher forcing 0.5).
 # --stop-step makes both phases end at the same steps as the run behind models/default.
 STOP1="${STOP1:-1534}"
-STOP2="${STOP2:-}"
+STOP2="${STOP2:-2905}"
 [ -f "$RUN/phase1/checkpoint.pt" ] || nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/default.yaml \
     --data "$DATA/train" --out "$RUN/phase1" --max-minutes 600 --stop-step "$STOP1"
 mkdir -p "$RUN/phase2"
