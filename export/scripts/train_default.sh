@@ -16,7 +16,7 @@ RUN="${RUN:-$ROOT/export/runs/default}"
 OUT="${OUT:-$ROOT/models/default}"
 N_TRAIN="${N_TRAIN:-300}"
 N_TEST="${N_TEST:-40}"
-VERSION="${VERSION:-1.0.0}"
+VERSION="${VERSION:-1.1.0}"
 CLI=("$PY" -m crownsmith_train.cli)
 cd "$ROOT"
 
