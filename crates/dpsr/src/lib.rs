@@ -18,8 +18,9 @@
 //!
 //! # Performance and memory
 //! Real-to-complex transforms (`realfft`) along z and complex transforms along y and x, each pass
-//! parallel over lines with rayon: 3 forward and 1 inverse 3-D transforms per solve. Memory is
-//! about `4 r³ + 24 r² (r/2 + 1)` bytes (≈ 270 MB at 256³, 34 MB at 128³); see `spectral.rs`.
+//! parallel over lines with rayon: 3 forward and 1 inverse 3-D transforms per solve (the y and z
+//! components share their last pass). Memory is about `8 r³ + 32 r² (r/2 + 1)` bytes (≈ 400 MB at
+//! 256³, 50 MB at 128³); see `spectral.rs`.
 //! Resolutions from [`MIN_RESOLUTION`] to [`MAX_RESOLUTION`] (even) are accepted; 64–384 is the
 //! useful range.
 //!

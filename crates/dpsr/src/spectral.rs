@@ -7,10 +7,11 @@
 //! reorderings happen per slab/plane inside the parallel passes (no global transpose).
 //!
 //! # Memory
-//! For resolution `r`: one real grid (`4 r³` bytes) plus three complex buffers of `8 r² h` bytes
-//! (work, transposed work, accumulated spectrum): at 256³ about 64 + 3 × 68 MB ≈ 270 MB, at 128³
-//! about 34 MB, at 384³ about 0.9 GB. The ψ grid returned reuses the real buffer; the complex
-//! buffers are kept by the solver for the next solve (up to [`KEPT_WORKSPACES`] sets).
+//! For resolution `r`: a raster grid and the returned ψ grid (`4 r³` bytes each) plus four
+//! complex buffers of `8 r² h` bytes (two work buffers, the z component's spectrum, the
+//! accumulated divergence): at 256³ about 2 × 64 + 4 × 68 MB ≈ 400 MB (measured peak 413 MB), at
+//! 128³ about 50 MB, at 384³ about 1.3 GB. The raster and complex buffers are kept by the solver
+//! for the next solve (up to [`KEPT_WORKSPACES`] sets).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -64,13 +65,28 @@ pub struct Dpsr {
     workspaces: std::sync::Mutex<Vec<Workspace>>,
 }
 
-/// Workspaces a solver keeps for reuse (each `24 r² (r/2 + 1)` bytes).
+/// Workspaces a solver keeps for reuse (each `4 r³ + 32 r² (r/2 + 1)` bytes).
 pub const KEPT_WORKSPACES: usize = 2;
 
+/// Buffers of one solve. `raster` is all zeros between solves (only the nodes a solve touched
+/// are reset), the complex buffers hold garbage.
 struct Workspace {
+    raster: Vec<f32>,
     work: Vec<Complex32>,
     work_t: Vec<Complex32>,
+    extra: Vec<Complex32>,
     acc: Vec<Complex32>,
+}
+
+/// What the x pass does with each transformed plane.
+#[derive(Clone, Copy)]
+enum XSink {
+    /// Store the spectrum.
+    Store,
+    /// Add `−i ω_x V̂` (the x component of the divergence).
+    AddDivX,
+    /// Add `−i V̂` (for input already weighted by ω_y, ω_z).
+    AddDiv,
 }
 
 impl std::fmt::Debug for Dpsr {
@@ -167,50 +183,73 @@ impl Dpsr {
 
         let start = Instant::now();
         let corners_of: Vec<_> = points.iter().map(|p| corners(*p, r)).collect();
-        let mut real = vec![0f32; r * r * r];
-        t.rasterize += start.elapsed();
-
         let pooled = self.workspaces.lock().ok().and_then(|mut v| v.pop());
+        let zero = Complex32::new(0.0, 0.0);
         let Workspace {
+            mut raster,
             mut work,
             mut work_t,
+            mut extra,
             mut acc,
         } = match pooled {
             Some(mut ws) => {
-                ws.acc
-                    .par_iter_mut()
-                    .for_each(|v| *v = Complex32::new(0.0, 0.0));
+                ws.acc.par_iter_mut().for_each(|v| *v = zero);
                 ws
             }
             None => Workspace {
-                work: vec![Complex32::new(0.0, 0.0); r * r * h],
-                work_t: vec![Complex32::new(0.0, 0.0); r * r * h],
-                acc: vec![Complex32::new(0.0, 0.0); r * r * h],
+                raster: vec![0f32; r * r * r],
+                work: vec![zero; r * r * h],
+                work_t: vec![zero; r * r * h],
+                extra: vec![zero; r * r * h],
+                acc: vec![zero; r * r * h],
             },
         };
+        t.rasterize += start.elapsed();
+
+        // Forward transforms. The x pass of component x accumulates −i ω_x V̂_x into `acc`;
+        // the y and z components are weighted by ω_y, ω_z after their y pass (those factors are
+        // constant along x) and summed, so that they share one x pass.
         for d in 0..3 {
             let s = Instant::now();
-            if d > 0 {
-                real.par_iter_mut().for_each(|v| *v = 0.0);
-            }
-            scatter(&mut real, r, &corners_of, |n| normals[n][d]);
+            scatter(&mut raster, r, &corners_of, |n| normals[n][d]);
             t.rasterize += s.elapsed();
-
-            // Forward transform; the last pass accumulates −i ω_d V̂_d straight into `acc`.
             let s = Instant::now();
-            self.pass_z_y(&mut real, &mut work, &mut work_t)?;
-            self.pass_x(&work_t, &mut acc, Some(d));
+            let out = if d == 2 { &mut extra } else { &mut work_t };
+            self.pass_z_y(&raster, &mut work, out)?;
             t.forward_fft += s.elapsed();
+            let s = Instant::now();
+            for (idx, _) in &corners_of {
+                for &i in idx {
+                    raster[i] = 0.0;
+                }
+            }
+            t.rasterize += s.elapsed();
+            if d == 0 {
+                let s = Instant::now();
+                self.pass_x(&work_t, &mut acc, XSink::AddDivX);
+                t.forward_fft += s.elapsed();
+            }
         }
+        let s = Instant::now();
+        self.weight_yz(&mut work_t, &extra);
+        self.pass_x(&work_t, &mut acc, XSink::AddDiv);
+        t.forward_fft += s.elapsed();
 
         // The filter G(k) / (−|ω|² + 1e−6) and Φ̂(0) = 0 are applied inside the inverse's
         // first pass.
         let s = Instant::now();
+        let mut real = vec![0f32; r * r * r];
         self.inverse(&mut acc, &mut work, &mut real, true)?;
         t.inverse_fft += s.elapsed();
         if let Ok(mut kept) = self.workspaces.lock() {
             if kept.len() < KEPT_WORKSPACES {
-                kept.push(Workspace { work, work_t, acc });
+                kept.push(Workspace {
+                    raster,
+                    work,
+                    work_t,
+                    extra,
+                    acc,
+                });
             }
         }
 
@@ -243,24 +282,25 @@ impl Dpsr {
 
     /// Passes 1–2 of the forward transform: r2c along z (into `a`, order `(x, y, kz)`), then per
     /// x-slab a transpose to `(kz, y)` and complex FFTs along y (into `b`, order `(x, kz, ky)`).
-    /// `real` is used as scratch.
+    /// `real` is left unchanged (each line is copied to a scratch line first).
     fn pass_z_y(
         &self,
-        real: &mut [f32],
+        real: &[f32],
         a: &mut [Complex32],
         b: &mut [Complex32],
     ) -> Result<(), DpsrError> {
         let r = self.res;
         let h = r / 2 + 1;
-        real.par_chunks_mut(r * r)
+        real.par_chunks(r * r)
             .zip(a.par_chunks_mut(r * h))
             .with_min_len(min_len(self.res))
             .try_for_each_init(
-                || self.r2c.make_scratch_vec(),
-                |scratch, (slab, spec)| -> Result<(), DpsrError> {
-                    for (line, sline) in slab.chunks_mut(r).zip(spec.chunks_mut(h)) {
+                || (self.r2c.make_scratch_vec(), vec![0f32; r]),
+                |(scratch, buf), (slab, spec)| -> Result<(), DpsrError> {
+                    for (line, sline) in slab.chunks(r).zip(spec.chunks_mut(h)) {
+                        buf.copy_from_slice(line);
                         self.r2c
-                            .process_with_scratch(line, sline, scratch)
+                            .process_with_scratch(buf, sline, scratch)
                             .map_err(|e| DpsrError::Fft(e.to_string()))?;
                     }
                     Ok(())
@@ -280,10 +320,9 @@ impl Dpsr {
     }
 
     /// Pass 3 of the forward transform: per kz-plane, gather the `(x, ky)` rows of `src`
-    /// (order `(x, kz, ky)`), transpose to `(ky, x)` and FFT along x. With `component = None` the
-    /// spectrum is stored in `dst` (order `(kz, ky, kx)`); with `Some(d)` the term `−i ω_d V̂`
-    /// (= `ω_d (b − i a)` for `V̂ = a + i b`) is added to `dst` instead.
-    fn pass_x(&self, src: &[Complex32], dst: &mut [Complex32], component: Option<usize>) {
+    /// (order `(x, kz, ky)`), transpose to `(ky, x)` and FFT along x; then store or accumulate
+    /// into `dst` (order `(kz, ky, kx)`) as `sink` says. `−i w V̂ = w (b − i a)` for `V̂ = a + i b`.
+    fn pass_x(&self, src: &[Complex32], dst: &mut [Complex32], sink: XSink) {
         let r = self.res;
         let h = r / 2 + 1;
         dst.par_chunks_mut(r * r)
@@ -302,25 +341,50 @@ impl Dpsr {
                         let row = (i * h + kz) * r;
                         rows[i * r..(i + 1) * r].copy_from_slice(&src[row..row + r]);
                     }
-                    let target: &mut [Complex32] = if component.is_some() { plane } else { out };
+                    let target: &mut [Complex32] = match sink {
+                        XSink::Store => out,
+                        _ => plane,
+                    };
                     transpose(rows, target, r);
                     self.fwd.process_with_scratch(target, scratch);
-                    let Some(d) = component else { return };
-                    let (om_full, oz) = (&self.omega_full, self.omega_half[kz] as f32);
-                    for (j, (a_row, v_row)) in out.chunks_mut(r).zip(plane.chunks(r)).enumerate() {
-                        let oy = om_full[j] as f32;
-                        for (i, (a, v)) in a_row.iter_mut().zip(v_row).enumerate() {
-                            let w = match d {
-                                0 => om_full[i] as f32,
-                                1 => oy,
-                                _ => oz,
-                            };
-                            a.re += w * v.im;
-                            a.im -= w * v.re;
+                    match sink {
+                        XSink::Store => {}
+                        XSink::AddDivX => {
+                            for (a_row, v_row) in out.chunks_mut(r).zip(plane.chunks(r)) {
+                                for ((a, v), w) in a_row.iter_mut().zip(v_row).zip(&self.omega_full)
+                                {
+                                    let w = *w as f32;
+                                    a.re += w * v.im;
+                                    a.im -= w * v.re;
+                                }
+                            }
+                        }
+                        XSink::AddDiv => {
+                            for (a, v) in out.iter_mut().zip(plane.iter()) {
+                                a.re += v.im;
+                                a.im -= v.re;
+                            }
                         }
                     }
                 },
             );
+    }
+
+    /// `y ← ω_y y + ω_z z` for two spectra in `(x, kz, ky)` order (after their y pass).
+    fn weight_yz(&self, y: &mut [Complex32], z: &[Complex32]) {
+        let r = self.res;
+        let h = r / 2 + 1;
+        y.par_chunks_mut(r * h)
+            .zip(z.par_chunks(r * h))
+            .for_each(|(ys, zs)| {
+                for kz in 0..h {
+                    let oz = self.omega_half[kz] as f32;
+                    let (yl, zl) = (&mut ys[kz * r..(kz + 1) * r], &zs[kz * r..(kz + 1) * r]);
+                    for ((yv, zv), oy) in yl.iter_mut().zip(zl).zip(&self.omega_full) {
+                        *yv = *yv * (*oy as f32) + *zv * oz;
+                    }
+                }
+            });
     }
 
     /// Spectrum in `(kz, ky, kx)` order → real grid (x, y, z) in `real`. `spec` is destroyed.
@@ -481,7 +545,7 @@ pub fn fft_floor(dpsr: &Dpsr, real: &mut [f32]) -> Result<(), DpsrError> {
     let mut tmp = vec![Complex32::new(0.0, 0.0); r * r * h];
     for _ in 0..3 {
         dpsr.pass_z_y(real, &mut work, &mut tmp)?;
-        dpsr.pass_x(&tmp, &mut work, None);
+        dpsr.pass_x(&tmp, &mut work, XSink::Store);
     }
     dpsr.inverse(&mut work, &mut tmp, real, false)
 }

@@ -22,7 +22,7 @@ pub struct Args {
     /// Output mesh; the format follows the extension (.stl binary, .ply binary, .obj).
     #[arg(short = 'o', long, value_name = "OUT.{stl,ply,obj}")]
     pub output: PathBuf,
-    /// DPSR grid resolution (even, 64–384 in practice; memory ≈ 270 MB at 256).
+    /// DPSR grid resolution (even, 64–384 in practice; memory ≈ 400 MB at 256).
     #[arg(long, default_value_t = 128)]
     pub res: usize,
     /// Gaussian smoothing σ in SAP units (2 for predicted points, 0 for dense clean samples).
