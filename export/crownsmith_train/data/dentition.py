@@ -407,10 +407,20 @@ def bite_offset(upper: list[Tooth], lower: list[Tooth], gap_mm: float = 0.075,
         return -dmin if inside else dmin
 
     lo_dy, hi_dy = dy_contact - 0.3, dy_contact + 0.5
-    while signed_gap(hi_dy) < gap_mm:
+    # Bracket the contact; bounded so that a degenerate draw (e.g. teeth that never separate)
+    # fails with a ValueError, which the generators answer by redrawing, instead of looping.
+    for _ in range(40):
+        if signed_gap(hi_dy) >= gap_mm:
+            break
         hi_dy += 0.5
-    while signed_gap(lo_dy) > gap_mm:
+    else:
+        raise ValueError("bite construction: the jaws do not separate within 20 mm")
+    for _ in range(40):
+        if signed_gap(lo_dy) <= gap_mm:
+            break
         lo_dy -= 0.3
+    else:
+        raise ValueError("bite construction: the jaws do not come into contact within 12 mm")
     for _ in range(8):  # bracket 0.8 mm / 2^8 -> 0.003 mm
         mid = 0.5 * (lo_dy + hi_dy)
         if signed_gap(mid) > gap_mm:

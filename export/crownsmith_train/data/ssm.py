@@ -274,12 +274,12 @@ def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_i
     cid = case_id or f"ssm-{fdi}-{seed}"
     last_error: ValueError | None = None
     for attempt in range(4):  # a rare degenerate draw (e.g. a spiky margin) is redrawn, deterministically
-        upper, lower = make_dentition(seed if attempt == 0 else seed * 7919 + attempt, ssm_dir, pose_scale)
         rng = np.random.default_rng([seed, fdi, 1, attempt])
         prov = (f"crownsmith SSM generator v1 (seed {seed}, tooth {fdi}, attempt {attempt}) from teeth-ssm "
                 "(CHEN Yizhou 2023, MIT; statistical shape model of ~130 orthodontic patients); synthetic bite, "
                 "gingiva and preparation")
         try:
+            upper, lower = make_dentition(seed if attempt == 0 else seed * 7919 + attempt, ssm_dir, pose_scale)
             return assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=tooth_grid)
         except ValueError as exc:
             last_error = exc
