@@ -33,6 +33,15 @@ DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 __all__ = ["deep_merge", "load_config", "compute_losses", "train", "main"]
 
 
+def _portable(path: Path) -> str:
+    """A path for provenance records: relative to the working directory when below it, so that
+    manifests carry no machine-specific prefix."""
+    resolved = Path(path).resolve()
+    try:
+        return str(resolved.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
 def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     """``over`` layered on ``base``: nested dicts merge, everything else replaces."""
     out = copy.deepcopy(base)
@@ -267,12 +276,12 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
         print(f"resumed from {ckpt_path} at step {step} ({elapsed / 60:.1f} min)", flush=True)
     (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     provenance = {
-        "data_dir": str(data.resolve()),
+        "data_dir": _portable(data),
         "data_source": _data_source(train_ds.folders),
         "n_train_cases": len(train_ds.folders),
         "n_train_items": len(train_ds),
         "n_val_cases": len(val_ds),
-        "val_data_dir": str(val_data.resolve()) if val_data else None,
+        "val_data_dir": _portable(val_data) if val_data else None,
         "device": "cpu",
         "torch": torch.__version__,
     }
