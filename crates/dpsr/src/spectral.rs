@@ -78,15 +78,16 @@ struct Workspace {
     acc: Vec<Complex32>,
 }
 
-/// What the x pass does with each transformed plane.
+/// What the x pass reads and does with each transformed plane.
 #[derive(Clone, Copy)]
-enum XSink {
+enum XSink<'a> {
     /// Store the spectrum.
     Store,
-    /// Add `−i ω_x V̂` (the x component of the divergence).
-    AddDivX,
-    /// Add `−i V̂` (for input already weighted by ω_y, ω_z).
-    AddDiv,
+    /// Store `−i ω_x V̂` (the x term of the divergence).
+    SetDivX,
+    /// `src` holds the y component, this the z component (both after their y pass): transform
+    /// `ω_y Y + ω_z Z` (those factors are constant along x) and add `−i` times it.
+    AddDivYZ(&'a [Complex32]),
 }
 
 impl std::fmt::Debug for Dpsr {
@@ -192,10 +193,7 @@ impl Dpsr {
             mut extra,
             mut acc,
         } = match pooled {
-            Some(mut ws) => {
-                ws.acc.par_iter_mut().for_each(|v| *v = zero);
-                ws
-            }
+            Some(ws) => ws,
             None => Workspace {
                 raster: vec![0f32; r * r * r],
                 work: vec![zero; r * r * h],
@@ -206,9 +204,9 @@ impl Dpsr {
         };
         t.rasterize += start.elapsed();
 
-        // Forward transforms. The x pass of component x accumulates −i ω_x V̂_x into `acc`;
-        // the y and z components are weighted by ω_y, ω_z after their y pass (those factors are
-        // constant along x) and summed, so that they share one x pass.
+        // Forward transforms. The x pass of component x stores −i ω_x V̂_x in `acc`; the y and
+        // z components are weighted by ω_y, ω_z after their y pass (those factors are constant
+        // along x) and summed while gathered, so that they share one x pass that adds to `acc`.
         for d in 0..3 {
             let s = Instant::now();
             scatter(&mut raster, r, &corners_of, |n| normals[n][d]);
@@ -226,13 +224,12 @@ impl Dpsr {
             t.rasterize += s.elapsed();
             if d == 0 {
                 let s = Instant::now();
-                self.pass_x(&work_t, &mut acc, XSink::AddDivX);
+                self.pass_x(&work_t, &mut acc, XSink::SetDivX);
                 t.forward_fft += s.elapsed();
             }
         }
         let s = Instant::now();
-        self.weight_yz(&mut work_t, &extra);
-        self.pass_x(&work_t, &mut acc, XSink::AddDiv);
+        self.pass_x(&work_t, &mut acc, XSink::AddDivYZ(&extra));
         t.forward_fft += s.elapsed();
 
         // The filter G(k) / (−|ω|² + 1e−6) and Φ̂(0) = 0 are applied inside the inverse's
@@ -339,7 +336,18 @@ impl Dpsr {
                 |(scratch, rows, plane), (kz, out)| {
                     for i in 0..r {
                         let row = (i * h + kz) * r;
-                        rows[i * r..(i + 1) * r].copy_from_slice(&src[row..row + r]);
+                        let dst_row = &mut rows[i * r..(i + 1) * r];
+                        if let XSink::AddDivYZ(z) = sink {
+                            let oz = self.omega_half[kz] as f32;
+                            let (ys, zs) = (&src[row..row + r], &z[row..row + r]);
+                            for (((o, y), zv), oy) in
+                                dst_row.iter_mut().zip(ys).zip(zs).zip(&self.omega_full)
+                            {
+                                *o = *y * (*oy as f32) + *zv * oz;
+                            }
+                        } else {
+                            dst_row.copy_from_slice(&src[row..row + r]);
+                        }
                     }
                     let target: &mut [Complex32] = match sink {
                         XSink::Store => out,
@@ -349,17 +357,16 @@ impl Dpsr {
                     self.fwd.process_with_scratch(target, scratch);
                     match sink {
                         XSink::Store => {}
-                        XSink::AddDivX => {
+                        XSink::SetDivX => {
                             for (a_row, v_row) in out.chunks_mut(r).zip(plane.chunks(r)) {
                                 for ((a, v), w) in a_row.iter_mut().zip(v_row).zip(&self.omega_full)
                                 {
                                     let w = *w as f32;
-                                    a.re += w * v.im;
-                                    a.im -= w * v.re;
+                                    *a = Complex32::new(w * v.im, -w * v.re);
                                 }
                             }
                         }
-                        XSink::AddDiv => {
+                        XSink::AddDivYZ(_) => {
                             for (a, v) in out.iter_mut().zip(plane.iter()) {
                                 a.re += v.im;
                                 a.im -= v.re;
@@ -368,23 +375,6 @@ impl Dpsr {
                     }
                 },
             );
-    }
-
-    /// `y ← ω_y y + ω_z z` for two spectra in `(x, kz, ky)` order (after their y pass).
-    fn weight_yz(&self, y: &mut [Complex32], z: &[Complex32]) {
-        let r = self.res;
-        let h = r / 2 + 1;
-        y.par_chunks_mut(r * h)
-            .zip(z.par_chunks(r * h))
-            .for_each(|(ys, zs)| {
-                for kz in 0..h {
-                    let oz = self.omega_half[kz] as f32;
-                    let (yl, zl) = (&mut ys[kz * r..(kz + 1) * r], &zs[kz * r..(kz + 1) * r]);
-                    for ((yv, zv), oy) in yl.iter_mut().zip(zl).zip(&self.omega_full) {
-                        *yv = *yv * (*oy as f32) + *zv * oz;
-                    }
-                }
-            });
     }
 
     /// Spectrum in `(kz, ky, kx)` order → real grid (x, y, z) in `real`. `spec` is destroyed.
