@@ -1,6 +1,7 @@
 """Command line entry point: ``crownsmith-train <command> [args]``.
 
-Each command lives in its own module exposing ``main(argv: list[str]) -> int``; modules are
+Each command lives in its own module exposing ``main(argv: list[str]) -> int`` (or the function named
+after ``module:``); modules are
 imported lazily so that ``generate-data`` does not pay for importing torch.
 """
 
@@ -15,6 +16,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("crownsmith_train.evaluate", "evaluate a checkpoint or ONNX model against the template baseline"),
     "export": ("crownsmith_train.export", "export a checkpoint to ONNX + manifest and check parity"),
     "render": ("crownsmith_train.data.render", "render case folders to PNG"),
+    "sheet": ("crownsmith_train.data.sheet", "PNG sheets of anatomical training crowns per FDI"),
+    "heldout-data": ("crownsmith_train.heldout:main_data", "write the real held-out set (reference dentition 1)"),
+    "heldout-eval": ("crownsmith_train.heldout:main_eval", "template baseline (and a model) per tooth group on it"),
 }
 
 
@@ -36,8 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"error: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[name][0])
-    return int(module.main(rest) or 0)
+    target, _, func = COMMANDS[name][0].partition(":")
+    module = importlib.import_module(target)
+    return int(getattr(module, func or "main")(rest) or 0)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,11 @@ thesis augmentation (``augment.py``).
 Examples:
     crownsmith-train generate-data --source procedural --n 20 --seed 0 --fdi all --out generated/proc
     crownsmith-train generate-data --source ssm --n 200 --seed 1000 --fdi 36,46 --out generated/ssm --augment 2
+    crownsmith-train generate-data --source ssm --shape-source ssm --n 300 --seed 1000 --out generated/v1  # model 1.1.0's data
+
+``--source ssm`` builds crowns by ``--shape-source``: ``anatomical`` (default) carries the real crown
+meshes of reference dentition 0 through SSM deformations (``anatomical.py``; dentition 1 is the real
+held-out set, never used here); ``ssm`` rebuilds crowns from the SSM's 1,500 points (model 1.1.0).
 """
 
 from __future__ import annotations
@@ -65,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seed of the first case (case i uses seed+i; default 0)")
     ap.add_argument("--fdi", type=parse_fdi, default=list(ALL_FDI), help="'all' (default) or a list like 36,46")
     ap.add_argument("--out", required=True, help="output folder (created)")
+    ap.add_argument("--shape-source", choices=("anatomical", "ssm"), default="anatomical",
+                    help="with --source ssm: anatomical (default; the real crown meshes of reference dentition 0 "
+                         "varied by the SSM, model 2.0) or ssm (crowns rebuilt from the 1,500 SSM points on a "
+                         "72 x 48 radial grid; reproduces the data of model 1.1.0)")
     ap.add_argument("--ssm-dir", default=None, help="teeth-ssm folder (default: ../shared/data/teeth-ssm from the repo root)")
     ap.add_argument("--augment", type=int, default=0, metavar="K",
                     help="also write K augmented copies of each case (translation ±0.2 mm, scale 0.8–1.2, rotation ±0.35 rad)")
@@ -91,8 +100,14 @@ def main(argv: list[str]) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 1
 
-        def make(fdi: int, seed: int) -> Case:
-            return ssm.generate_case(fdi, seed, ssm_dir=args.ssm_dir, crop_mm=args.crop_mm)
+        if args.shape_source == "anatomical":
+            from crownsmith_train.data import anatomical
+
+            def make(fdi: int, seed: int) -> Case:
+                return anatomical.generate_case(fdi, seed, ssm_dir=args.ssm_dir, crop_mm=args.crop_mm)
+        else:
+            def make(fdi: int, seed: int) -> Case:
+                return ssm.generate_case(fdi, seed, ssm_dir=args.ssm_dir, crop_mm=args.crop_mm)
     else:
         from crownsmith_train.data import procedural
 
@@ -100,6 +115,9 @@ def main(argv: list[str]) -> int:
             return procedural.generate_case(fdi, seed, crop_mm=args.crop_mm)
 
     from crownsmith_train.data.augment import augment_case
+
+    # "ssm" keeps the index of model 1.1.0's data unchanged; the anatomical data says so
+    source_name = "ssm-anatomical" if args.source == "ssm" and args.shape_source == "anatomical" else args.source
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -116,18 +134,18 @@ def main(argv: list[str]) -> int:
             print(f"[{i + 1}/{args.n}] tooth {fdi} seed {seed}: skipped ({exc})", file=sys.stderr)
             continue
         write_case(case, out / case.case_id)
-        index.append({"case_id": case.case_id, "tooth_fdi": fdi, "source": args.source, "seed": seed, "augment": None})
+        index.append({"case_id": case.case_id, "tooth_fdi": fdi, "source": source_name, "seed": seed, "augment": None})
         for k in range(args.augment):
             aseed = seed * 1000 + k
             aug = augment_case(case, seed=aseed)
             aug.case_id = f"{case.case_id}-aug{k}"
             write_case(aug, out / aug.case_id)
-            index.append({"case_id": aug.case_id, "tooth_fdi": fdi, "source": args.source, "seed": seed,
+            index.append({"case_id": aug.case_id, "tooth_fdi": fdi, "source": source_name, "seed": seed,
                           "augment": {"seed": aseed, **aug.extra.get("augmentation", {})}})
         if not args.quiet:
             el = time.time() - t0
             print(f"[{i + 1}/{args.n}] {case.case_id}  ({el / (i + 1):.2f} s/case, {el:.0f} s)", flush=True)
-    (out / "index.json").write_text(json.dumps({"source": args.source, "cases": index}, indent=1) + "\n")
+    (out / "index.json").write_text(json.dumps({"source": source_name, "cases": index}, indent=1) + "\n")
     print(f"wrote {len(index)} cases to {out} in {time.time() - t0:.1f} s" + (f" ({failures} skipped)" if failures else ""))
     return 0 if index else 1
 

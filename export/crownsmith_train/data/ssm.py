@@ -143,13 +143,18 @@ _BARY = np.array([[i, j, 5 - i - j] for i in range(6) for j in range(6 - i)], dt
 
 
 def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F64, seed: int,
-                    n_theta: int = 72, n_phi: int = 48, taper: float = 0.18, root_mm: float = 4.0):
+                    n_theta: int = 72, n_phi: int = 48, taper: float = 0.18, root_mm: float = 4.0,
+                    sigma: float = 0.8, pole_arc_mm: float = 0.0):
     """Radial function of an open crown surface around ``origin`` in the frame ``axes`` (rows e1 e2 e3).
 
     ``seed`` is unused (the surface coverage is a deterministic barycentric grid); kept for API
     stability. Returns ``(radius(theta, phi), rim_h)``: a vectorised callable, and the height (along e3, relative
     to ``origin``) of the cervical rim per azimuth ``(n_theta,)``. Below the rim the surface continues
     as a root stump converging by ``taper`` (horizontal mm per vertical mm), ``root_mm`` deep.
+    ``sigma`` (bins) is the Gaussian smoothing of the grid (0.8 for the SSM points; the detailed
+    anatomical crowns use a finer grid and less smoothing, ``anatomical.py``). ``pole_arc_mm`` > 0
+    additionally smooths each row along theta over at least that arc length (mm), which removes the
+    noise of the tiny bins near the poles of a fine grid (0 = off, the SSM path).
     """
     # dense deterministic coverage of every triangle (a barycentric grid; area weighting is not needed
     # for a per-bin maximum)
@@ -185,7 +190,13 @@ def radial_function(points: F64, faces: NDArray[np.int64], origin: F64, axes: F6
     stump = np.minimum(wall, np.where(cp < 0, bottom, np.inf))
     grid = np.where(below, stump, grid)
     # light smoothing: removes the noise of the per-bin maximum and the step at the rim
-    grid = gaussian_filter1d(gaussian_filter1d(grid, 0.8, axis=0, mode="nearest"), 0.8, axis=1, mode="wrap")
+    grid = gaussian_filter1d(gaussian_filter1d(grid, sigma, axis=0, mode="nearest"), sigma, axis=1, mode="wrap")
+    if pole_arc_mm > 0:
+        dth = 2 * np.pi / n_theta
+        for i in range(n_phi):
+            bins = pole_arc_mm / max(float(np.mean(grid[i])) * np.sin(phi_c[i]) * dth, 1e-6)
+            if bins > sigma:
+                grid[i] = gaussian_filter1d(grid[i], min(bins, n_theta / 4), mode="wrap")
     # periodic padding in theta for the spline
     pad = 4
     th = np.concatenate([theta_c[-pad:] - 2 * np.pi, theta_c, theta_c[:pad] + 2 * np.pi])

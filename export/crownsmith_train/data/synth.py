@@ -7,6 +7,8 @@ optional crop around the die.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -47,6 +49,8 @@ def assemble_case(
     crop_mm: float = 0.0,
     tooth_grid: tuple[int, int] = (48, 32),
     scan_noise_mm: float = 0.01,
+    prep_grid: tuple[int, int] | None = None,
+    close: bool = True,
 ) -> Case:
     """Build a :class:`Case` with the tooth ``fdi`` prepared.
 
@@ -59,10 +63,14 @@ def assemble_case(
         tooth_grid: (n_theta, n_phi) of the tooth meshes of the arches.
         scan_noise_mm: std of Gaussian noise added to the scan vertices (master, antagonist, die; the
             die shares the master's noisy vertices), not to the ground truth.
+        prep_grid: (n_theta, n_rows) of the ground-truth crown grid (default: ``PrepParams``' 128 × 40;
+            the anatomical crowns use a finer grid so that fissures survive the resampling).
+        close: close the proximal contacts along each arch (``False`` keeps a real arrangement).
     """
     gap = float(rng.uniform(0.05, 0.1)) if gap_mm is None else gap_mm
-    upper = close_contacts(upper)
-    lower = close_contacts(lower)
+    if close:
+        upper = close_contacts(upper)
+        lower = close_contacts(lower)
     dy = bite_offset(upper, lower, gap)
     upper = [t.translated(np.array([0.0, dy, 0.0])) for t in upper]
     upper = settle_teeth(upper, lower, gap)
@@ -74,7 +82,10 @@ def assemble_case(
     tooth = next((t for t in master_teeth if t.fdi == fdi), None)
     if tooth is None:
         raise ValueError(f"tooth {fdi} is not part of the generated dentition")
-    prep = prepare(tooth, master_curve, PrepParams.sample(rng))
+    params = PrepParams.sample(rng)
+    if prep_grid is not None:
+        params = replace(params, n_theta=prep_grid[0], n_rows=prep_grid[1])
+    prep = prepare(tooth, master_curve, params)
     band_m, teeth_m = arch_surface_mesh(master_teeth, master_curve, *tooth_grid, skip_fdi=fdi)
     band_a, teeth_a = arch_surface_mesh(antag_teeth, antag_curve, *tooth_grid)
     master = merge_meshes([band_m, teeth_m, prep.die])
