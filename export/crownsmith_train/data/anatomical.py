@@ -457,3 +457,61 @@ def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_i
             last_error = exc
     assert last_error is not None
     raise last_error
+
+
+def v1_tooth(model: ToothModel, e3: F64, e1: F64) -> Tooth:
+    """The SSM mean as the model-1.1.0 generator builds a tooth (1,500 points, 72 × 48, σ 0.8), for
+    comparison with the anatomical crowns."""
+    pts = model.mean
+    e3 = e3 / np.linalg.norm(e3)
+    axes = np.stack([e1, np.cross(e3, e1), e3])
+    origin = pts.mean(axis=0)
+    hz = (pts - origin) @ e3
+    origin = origin + (hz.min() + 0.2 * (hz.max() - hz.min())) * e3
+    radius, _ = radial_function(pts, model.faces, origin, axes, seed=0)
+    return Tooth(model.fdi, origin, axes, radius)
+
+
+def detail_change_rms_mm(vertices: F64, displacement: F64, radius_mm: float = 1.5) -> float:
+    """RMS (mm) of the part of a displacement field finer than ``radius_mm``: the field minus its
+    Gaussian-weighted mean (σ = radius / 2) over the vertices within ``radius_mm``. Near 0 means the
+    deformation moves every cusp and fissure with its neighbourhood (their shape is kept)."""
+    tree = cKDTree(vertices)
+    pairs = tree.query_ball_point(vertices, radius_mm)
+    sm = np.empty_like(displacement)
+    s2 = 2.0 * (0.5 * radius_mm) ** 2
+    for i, nb in enumerate(pairs):
+        nb = np.asarray(nb)
+        w = np.exp(-np.sum((vertices[nb] - vertices[i]) ** 2, axis=1) / s2)
+        sm[i] = w @ displacement[nb] / w.sum()
+    return float(np.sqrt(np.mean(np.sum((displacement - sm) ** 2, axis=1))))
+
+
+def detail_check(fdi: int, n: int = 5, seed: int = 0, ssm_dir: str | None = None) -> dict[str, float]:
+    """Cusp-scale occlusal relief (mm, :func:`occlusal_relief_mm`) of: the source mesh of dentition 0
+    (``source_mesh``), its radial tooth (``source_tooth``), ``n`` SSM-deformed teeth (``samples_mean``,
+    ``samples_min``) and the model-1.1.0 SSM tooth (``v1_ssm_mean``), all in the mean frame; and of the
+    displacement fields: their RMS size (``displacement_rms_mm``) and the largest RMS of their
+    sub-1.5 mm part (``detail_change_rms_mm``, :func:`detail_change_rms_mm`)."""
+    data = load_ssm(ssm_dir)
+    m = data.teeth[fdi]
+    reg = registration(0, fdi, ssm_dir)
+    sign = -1.0 if is_upper(fdi) else 1.0
+    e3, e1 = sign * UP, m.tangent
+    axes = np.stack([e1, np.cross(e3, e1), e3])
+    src = occlusal_relief_mm(surface_samples(reg.vertices, reg.faces), axes)
+    src_t = tooth_from_mesh(fdi, reg.vertices, reg.faces, e3, e1)
+    rel, hp, mag = [], [], []
+    for k in range(n):
+        rng = np.random.default_rng([seed, fdi, k])
+        v = deform(reg, m, rng)
+        hp.append(detail_change_rms_mm(reg.vertices, v - reg.vertices))
+        mag.append(float(np.sqrt(np.mean(np.sum((v - reg.vertices) ** 2, axis=1)))))
+        t = tooth_from_mesh(fdi, v, reg.faces, e3, e1)
+        rel.append(occlusal_relief_mm(tooth_crown_points(t), t.axes))
+    return {"source_mesh": src, "source_tooth": occlusal_relief_mm(tooth_crown_points(src_t), src_t.axes),
+            "samples_mean": float(np.mean(rel)) if rel else float("nan"),
+            "samples_min": float(np.min(rel)) if rel else float("nan"),
+            "v1_ssm_mean": occlusal_relief_mm(tooth_crown_points(v1_tooth(m, e3, e1)), axes),
+            "displacement_rms_mm": float(np.mean(mag)) if mag else float("nan"),
+            "detail_change_rms_mm": float(np.max(hp)) if hp else float("nan")}

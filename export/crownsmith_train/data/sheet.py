@@ -1,11 +1,12 @@
 """``crownsmith-train sheet``: PNG sheets of anatomical training crowns, one per FDI, to check by eye.
 
 Each sheet shows the source mesh (reference dentition 0, cervical cap removed), the same crown as the
-generator sees it (the fine radial function of ``anatomical.tooth_from_mesh``) and ``--n`` sampled variations (SSM shape, scale and
+generator sees it (the fine radial function of ``anatomical.tooth_from_mesh``), the SSM mean as model
+1.1.0's generator built its teeth (for comparison) and ``--n`` sampled variations (SSM shape, scale and
 pose), each from the occlusal side and obliquely from the side, shaded (Lambert, a light off the view
 axis so that cusps and fissures cast shading). The title of each panel gives the cusp-scale occlusal
-relief (``anatomical.occlusal_relief_mm``). ``overview.png`` puts the real crown and three variations
-of all 28 teeth on one page.
+relief (``anatomical.occlusal_relief_mm``). ``overview.png`` puts the real crown and one variation of
+all 28 teeth on one page.
 
 Drawing is an orthographic painter's algorithm on a matplotlib ``PolyCollection`` (2-D, depth-sorted
 triangles): much faster than matplotlib's 3-D axes for ~20k triangles, and enough for one convex-ish
@@ -81,8 +82,10 @@ VIEWS = {
 }
 
 
-def sample_teeth(fdi: int, n: int, seed: int, ssm_dir: str | None = None) -> list[tuple[str, Tooth]]:
-    """The real source crown of ``fdi`` (dentition 0) and ``n`` anatomical variations of it."""
+def sample_teeth(fdi: int, n: int, seed: int, ssm_dir: str | None = None,
+                 with_v1: bool = False) -> list[tuple[str, Tooth]]:
+    """The real source crown of ``fdi`` (dentition 0), optionally the SSM mean as model 1.1.0's generator
+    built it, and ``n`` anatomical variations of the real crown."""
     from crownsmith_train.data import anatomical as A
     from crownsmith_train.data.dentition import ALL_FDI
     from crownsmith_train.data.ssm import load_ssm
@@ -93,6 +96,8 @@ def sample_teeth(fdi: int, n: int, seed: int, ssm_dir: str | None = None) -> lis
     sign = -1.0 if is_upper(fdi) else 1.0
     e3, e1 = sign * UP, m.tangent
     out = [("real ref0", A.tooth_from_mesh(fdi, reg.vertices, reg.faces, e3, e1, meta={"raw": (reg.vertices, reg.faces)}))]
+    if with_v1:
+        out.append(("v1 SSM mean (1.1.0)", A.v1_tooth(m, e3, e1)))
     for k in range(n):
         rng = np.random.default_rng([seed, fdi, k])
         s_eps = float(rng.multivariate_normal(np.zeros(len(ALL_FDI)), data.scale_cov, method="eigh")[ALL_FDI.index(fdi)])
@@ -119,7 +124,7 @@ def render_fdi_sheet(fdi: int, teeth: list[tuple[str, Tooth]], out: str | Path, 
     meshes = [crown_mesh(t) for _, t in teeth]
     if raw is not None:
         meshes[0] = ((raw[0] - teeth[0][1].origin) @ teeth[0][1].axes.T, raw[1])
-    half = 0.55 * max(np.ptp(v[:, :2], axis=0).max() for v, _ in meshes) + 0.3
+    half = 0.6 * max(np.ptp(v[:, :2], axis=0).max() for v, _ in meshes) + 0.3
     for c, ((label, tooth), (v, f)) in enumerate(zip(teeth, meshes)):
         if c == 0 and raw is not None:
             from crownsmith_train.data.anatomical import surface_samples
@@ -143,29 +148,35 @@ def render_fdi_sheet(fdi: int, teeth: list[tuple[str, Tooth]], out: str | Path, 
     return out
 
 
-def render_overview(rows: dict[int, list[tuple[str, Tooth]]], out: str | Path, dpi: int = 70) -> Path:
-    """All FDIs on one page (occlusal view): one row per FDI, columns = the given crowns."""
+def render_overview(rows: dict[int, list[tuple[str, Tooth]]], out: str | Path, dpi: int = 80,
+                    per_tooth: int = 2) -> Path:
+    """All FDIs on one page, occlusal view: per quadrant ``per_tooth`` rows (the real crown, then
+    variations), columns = positions 1–7."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fdis = sorted(rows)
-    cols = max(len(v) for v in rows.values())
-    fig, axes = plt.subplots(len(fdis), cols, figsize=(1.6 * cols, 1.6 * len(fdis)), squeeze=False)
+    quads = sorted({f // 10 for f in rows})
+    fig, axes = plt.subplots(len(quads) * per_tooth, 7, figsize=(1.7 * 7, 1.7 * len(quads) * per_tooth),
+                             squeeze=False)
     view, up, light = VIEWS["occlusal"]
-    for r, fdi in enumerate(fdis):
-        for c in range(cols):
-            ax = axes[r][c]
-            if c >= len(rows[fdi]):
-                ax.axis("off")
-                continue
-            v, f = crown_mesh(rows[fdi][c][1], 160, 60)
-            half = 0.55 * np.ptp(v[:, :2], axis=0).max() + 0.3
-            draw_mesh(ax, v - v.mean(axis=0), f, view, up, light, half)
-        axes[r][0].set_ylabel(str(fdi), fontsize=9)
-    for c in range(cols):
-        axes[0][c].set_title("real ref0" if c == 0 else f"sample {c}", fontsize=8)
+    for qi, q in enumerate(quads):
+        for k in range(per_tooth):
+            r = qi * per_tooth + k
+            for pos in range(1, 8):
+                ax = axes[r][pos - 1]
+                crowns = rows.get(10 * q + pos, [])
+                if k >= len(crowns):
+                    ax.axis("off")
+                    continue
+                label, tooth = crowns[k]
+                v, f = crown_mesh(tooth, 160, 60)
+                half = 0.6 * np.ptp(v[:, :2], axis=0).max() + 0.3
+                draw_mesh(ax, v - v.mean(axis=0), f, view, up, light, half)
+                ax.set_title(f"{10 * q + pos} {label}", fontsize=7)
+    fig.suptitle("anatomical training crowns, occlusal view (real crown of reference dentition 0, then SSM variations)",
+                 fontsize=9)
     fig.tight_layout()
     out = Path(out)
     fig.savefig(out, dpi=dpi)
@@ -202,9 +213,9 @@ def main(argv: list[str]) -> int:
     t0 = time.time()
     overview = {}
     for fdi in fdis:
-        teeth = sample_teeth(fdi, args.n, args.seed, args.ssm_dir)
+        teeth = sample_teeth(fdi, args.n, args.seed, args.ssm_dir, with_v1=True)
         p = render_fdi_sheet(fdi, teeth, out / f"fdi_{fdi}.png")
-        overview[fdi] = teeth[:4]
+        overview[fdi] = [teeth[0]] + teeth[2:3]
         print(f"wrote {p}", flush=True)
     if not args.no_overview and len(fdis) > 1:
         print(f"wrote {render_overview(overview, out / 'overview.png')}")
