@@ -153,7 +153,7 @@ class Registration:
     coverage_p95_mm: float
 
 
-def _similarity_icp(src: F64, tree: cKDTree, samples: F64, iters: int = 30) -> tuple[float, F64, F64]:
+def _similarity_icp(src: F64, tree: cKDTree, samples: F64, iters: int = 20) -> tuple[float, F64, F64]:
     s, rot, t = 1.0, np.eye(3), samples.mean(0) - src.mean(0)
     for _ in range(iters):
         x = s * apply_linear(src, rot) + t
@@ -185,8 +185,9 @@ def register_crown(model: ToothModel, crown: RealCrown, ssm_dir: str | Path | No
                    lam: float = 5.0, cap_mm: float = 0.8) -> Registration:
     """Register ``crown`` to ``model`` (see the module docstring). Deterministic."""
     mean = model.mean
-    samples_own = surface_samples(crown.vertices, crown.faces)
-    s, rot, t = _similarity_icp(mean, cKDTree(samples_own), samples_own)
+    # similarity on vertices + face centroids (enough for a rigid fit, 7x fewer than the dense samples)
+    coarse = np.concatenate([crown.vertices, crown.vertices[crown.faces].mean(axis=1)])
+    s, rot, t = _similarity_icp(mean, cKDTree(coarse), coarse)
     # mesh into the mean frame: x = R^T (p - t) / s
     verts = apply_linear(crown.vertices - t, rot.T) / s
     samples = surface_samples(verts, crown.faces)

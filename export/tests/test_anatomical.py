@@ -1,0 +1,115 @@
+"""Anatomical training crowns, the real held-out set and the sample sheets.
+
+They need ``../shared/data/teeth-ssm`` (read at run time, never committed) and skip with a message
+otherwise.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from crownsmith_train.data import anatomical as A
+from crownsmith_train.data import ssm
+from crownsmith_train.data.case_io import read_case, write_case
+from crownsmith_train.data.dentition import UP
+
+try:
+    ssm.resolve_ssm_dir()
+    HAVE_SSM = True
+except ssm.SsmMissing:  # pragma: no cover - depends on the machine
+    HAVE_SSM = False
+
+pytestmark = pytest.mark.skipif(
+    not HAVE_SSM, reason="teeth SSM with ref_mesh/ not found at ../shared/data/teeth-ssm (read-only data, never committed)")
+
+
+def test_registration_of_a_real_molar_is_within_a_tenth_of_a_millimetre():
+    reg = A.registration(0, 36)
+    assert reg.corr.shape == (1500, 3)
+    # registered SSM points → detailed mesh, before the snap
+    assert reg.residual_mean_mm < 0.08
+    assert reg.residual_p95_mm < 0.15
+    # and every part of the crown has a registered point near it (the point spacing is ~0.35 mm)
+    assert reg.coverage_p95_mm < 0.5
+    s = reg.similarity[0]
+    assert 0.85 < s < 1.15
+    # the weights interpolate: rows sum to one
+    np.testing.assert_allclose(np.asarray(reg.weights.sum(axis=1)).ravel(), 1.0, rtol=1e-9)
+
+
+@pytest.mark.parametrize("fdi", [36, 14])
+def test_transfer_deforms_the_crown_but_keeps_its_relief(fdi):
+    r = A.detail_check(fdi, n=3, seed=1)
+    assert r["displacement_rms_mm"] > 0.15  # the SSM sample really changes the shape …
+    assert r["detail_change_rms_mm"] < 0.12  # … by a smooth field (sub-1.5 mm part small)
+    # cusp-scale relief kept: by the radial resampling and by the transfer
+    assert r["source_tooth"] >= 0.9 * r["source_mesh"]
+    assert r["samples_min"] >= 0.7 * r["source_mesh"]
+
+
+def test_training_cannot_draw_the_heldout_dentition():
+    assert A.HELDOUT_SOURCE not in A.TRAIN_SOURCES
+    with pytest.raises(A.LeakageError, match="held-out"):
+        A.real_crown(A.HELDOUT_SOURCE, 36, allowed=A.TRAIN_SOURCES)
+    with pytest.raises(A.LeakageError):
+        A.registration(A.HELDOUT_SOURCE, 36)  # the cached entry point defaults to the training sources
+    with pytest.raises(A.LeakageError):
+        A.generate_case(36, 0, sources=(A.HELDOUT_SOURCE,))
+    with pytest.raises(A.LeakageError):
+        A.make_dentition(0, source=A.HELDOUT_SOURCE)
+
+
+def test_anatomical_training_case_is_valid_and_from_dentition_zero(tmp_path):
+    case = A.generate_case(46, seed=3, crop_mm=16.0)
+    assert case.extra["generator"]["real_source"] == "ref0"
+    assert "dentition 0" in case.provenance
+    back = read_case(write_case(case, tmp_path / case.case_id))
+    assert back.tooth_fdi == 46 and back.crown_gt is not None
+    # the ground-truth crown keeps occlusal relief (not a smooth dome)
+    e3 = UP  # lower jaw: occlusal = +y; pose noise tilts it by a few degrees only
+    e1 = np.cross(UP, [0.0, 0.0, 1.0])
+    e1 = e1 / np.linalg.norm(e1)
+    axes = np.stack([e1, np.cross(e3, e1), e3])
+    relief = A.occlusal_relief_mm(A.surface_samples(back.crown_gt.vertices, back.crown_gt.faces), axes)
+    source = A.detail_check(46, n=0)["source_mesh"]
+    assert relief >= 0.6 * source, (relief, source)
+
+
+def test_heldout_set_is_dentition_one_only(tmp_path):
+    from crownsmith_train.heldout import fdi_group, generate_heldout
+
+    rows = generate_heldout(tmp_path / "ho", fdis=[36], quiet=True)
+    assert [r["tooth_fdi"] for r in rows] == [36]
+    case = read_case(tmp_path / "ho" / "real-ref1-36")
+    assert case.extra["generator"]["real_source"] == "ref1" and case.extra["generator"]["split"] == "heldout"
+    index = json.loads((tmp_path / "ho" / "index.json").read_text())
+    assert index["source"] == "real-ref1"
+    # the held-out crown is the real crown of dentition 1, not dentition 0's: its GT lies on ref 1's mesh
+    from scipy.spatial import cKDTree
+
+    own = A.real_crown(1, 36, allowed=(1,))
+    other = A.real_crown(0, 36)
+    gt = case.crown_gt.vertices
+
+    def fit_distance(mesh) -> float:  # translation-only ICP: the bite moved the jaw, nothing else
+        tree = cKDTree(A.surface_samples(mesh.vertices, mesh.faces))
+        p = gt - gt.mean(0) + mesh.vertices.mean(0)
+        for _ in range(15):
+            d, j = tree.query(p)
+            p = p + (tree.data[j] - p).mean(0)
+        return float(np.median(tree.query(p)[0]))
+
+    d_own, d_other = fit_distance(own), fit_distance(other)
+    assert d_own < 0.1, d_own  # the real crown of dentition 1 (radial resampling error only)
+    assert d_other > 2 * d_own, (d_own, d_other)
+    assert [fdi_group(f) for f in (11, 13, 15, 17, 42, 33, 44, 36)] == [
+        "incisors", "canines", "premolars", "molars", "incisors", "canines", "premolars", "molars"]
+
+
+def test_sheet_is_written(tmp_path):
+    from crownsmith_train.data.sheet import render_fdi_sheet, sample_teeth
+
+    out = render_fdi_sheet(11, sample_teeth(11, 1, 0, with_v1=True), tmp_path / "fdi_11.png")
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
