@@ -20,10 +20,38 @@ try:
 except ssm.SsmMissing:  # pragma: no cover - depends on the machine
     HAVE_SSM = False
 
-pytestmark = pytest.mark.skipif(
+needs_ssm = pytest.mark.skipif(
     not HAVE_SSM, reason="teeth SSM with ref_mesh/ not found at ../shared/data/teeth-ssm (read-only data, never committed)")
 
 
+def test_shape_source_defaults_to_anatomical_and_keeps_the_v1_path():
+    from crownsmith_train.data.generate import build_parser
+
+    args = build_parser().parse_args(["--source", "ssm", "--n", "1", "--out", "x"])
+    assert args.shape_source == "anatomical"
+    args = build_parser().parse_args(["--source", "ssm", "--shape-source", "ssm", "--n", "1", "--out", "x"])
+    assert args.shape_source == "ssm"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--source", "ssm", "--shape-source", "blob", "--n", "1", "--out", "x"])
+
+
+def test_fdi_groups():
+    from crownsmith_train.heldout import fdi_group
+
+    assert [fdi_group(f) for f in (11, 13, 15, 17, 42, 33, 44, 36)] == [
+        "incisors", "canines", "premolars", "molars", "incisors", "canines", "premolars", "molars"]
+    with pytest.raises(ValueError, match="FDI 10"):
+        fdi_group(10)
+
+
+def test_heldout_eval_without_data_says_what_to_do(tmp_path, capsys):
+    from crownsmith_train.heldout import main_eval
+
+    assert main_eval(["--data", str(tmp_path)]) == 2
+    assert "heldout-data" in capsys.readouterr().err
+
+
+@needs_ssm
 def test_registration_of_a_real_molar_is_within_a_tenth_of_a_millimetre():
     reg = A.registration(0, 36)
     assert reg.corr.shape == (1500, 3)
@@ -38,6 +66,7 @@ def test_registration_of_a_real_molar_is_within_a_tenth_of_a_millimetre():
     np.testing.assert_allclose(np.asarray(reg.weights.sum(axis=1)).ravel(), 1.0, rtol=1e-9)
 
 
+@needs_ssm
 @pytest.mark.parametrize("fdi", [36, 14])
 def test_transfer_deforms_the_crown_but_keeps_its_relief(fdi):
     r = A.detail_check(fdi, n=3, seed=1)
@@ -48,6 +77,7 @@ def test_transfer_deforms_the_crown_but_keeps_its_relief(fdi):
     assert r["samples_min"] >= 0.7 * r["source_mesh"]
 
 
+@needs_ssm
 def test_training_cannot_draw_the_heldout_dentition():
     assert A.HELDOUT_SOURCE not in A.TRAIN_SOURCES
     with pytest.raises(A.LeakageError, match="held-out"):
@@ -60,6 +90,7 @@ def test_training_cannot_draw_the_heldout_dentition():
         A.make_dentition(0, source=A.HELDOUT_SOURCE)
 
 
+@needs_ssm
 def test_anatomical_training_case_is_valid_and_from_dentition_zero(tmp_path):
     case = A.generate_case(46, seed=3, crop_mm=16.0)
     assert case.extra["generator"]["real_source"] == "ref0"
@@ -76,6 +107,7 @@ def test_anatomical_training_case_is_valid_and_from_dentition_zero(tmp_path):
     assert relief >= 0.6 * source, (relief, source)
 
 
+@needs_ssm
 def test_heldout_set_is_dentition_one_only(tmp_path):
     from crownsmith_train.heldout import fdi_group, generate_heldout
 
@@ -103,10 +135,10 @@ def test_heldout_set_is_dentition_one_only(tmp_path):
     d_own, d_other = fit_distance(own), fit_distance(other)
     assert d_own < 0.1, d_own  # the real crown of dentition 1 (radial resampling error only)
     assert d_other > 2 * d_own, (d_own, d_other)
-    assert [fdi_group(f) for f in (11, 13, 15, 17, 42, 33, 44, 36)] == [
-        "incisors", "canines", "premolars", "molars", "incisors", "canines", "premolars", "molars"]
+    assert fdi_group(36) == "molars"
 
 
+@needs_ssm
 def test_sheet_is_written(tmp_path):
     from crownsmith_train.data.sheet import render_fdi_sheet, sample_teeth
 

@@ -10,8 +10,9 @@ the generator cannot leak the held-out teeth.
 
 Per crown, once (:func:`register_crown`, cached per process):
 
-1. similarity ICP of the FDI's SSM mean (1,500 points) onto dense surface samples of the mesh
-   (closed-form Umeyama steps, the worst 10 % of pairs trimmed);
+1. similarity ICP of the FDI's SSM mean (1,500 points) onto the mesh's vertices and face centroids
+   (20 closed-form Umeyama steps, the worst 10 % of pairs trimmed); the later steps use dense
+   surface samples (vertices + 10 barycentric points per face);
 2. the mesh is mapped into the mean's frame (inverse similarity: the SSM's size, the real shape);
 3. SSM fit: the first ``fit_modes`` (40) mode weights by regularised least squares against the
    nearest mesh samples, alternated with the nearest-neighbour search;
@@ -20,8 +21,10 @@ Per crown, once (:func:`register_crown`, cached per process):
    mesh sample: 1,500 correspondences ``C`` on the detailed surface. The residual (distance before
    the snap) and the coverage (mesh → points) are kept in :class:`Registration`.
 
-The cervical cap that closes each mesh (no SSM point there) is dropped: faces whose centroid is more
-than ``cap_mm`` (0.8) from every registered point.
+Faces whose centroid is more than ``cap_mm`` (0.8) from every registered point are dropped (on the
+reference meshes none are: the SSM points cover their closed cervical side too, which therefore stays,
+as in the SSM path; removing the cap by its normals was tried and made more held-out margins
+degenerate, 13 of 28 instead of 1).
 
 Sampling (:func:`deform`): shape weights ``b ~ N(0, 1)`` truncated to ±3 on the first ``n_modes``
 modes; the correspondences move by ``d = Σ (b_i − b_real,i) σ_i v_i`` (to the sampled SSM shape, the
@@ -34,8 +37,10 @@ are computed once per crown and reused for every sample (a sparse product per sa
 Pose and scale are drawn as in ``ssm.py`` (per-tooth pose covariance, joint scale covariance).
 
 The deformed mesh becomes a :class:`~crownsmith_train.data.dentition.Tooth` through a fine radial
-function (``ssm.radial_function`` at 180 × 120 bins, smoothing σ 0.35 bins instead of 72 × 48 and
-0.8), so dies, margins, gingiva, neighbours and the bite are built by the shared code as before.
+function (``ssm.radial_function`` at 180 × 120 bins, smoothing σ 0.35 bins and at least 0.12 mm of
+arc near the poles, instead of 72 × 48 and σ 0.8), so dies, margins, gingiva, neighbours and the bite
+are built by the shared code as before (:func:`generate_case`). :func:`real_jaw` gives the real teeth of
+a dentition unvaried, in their own positions (the held-out set).
 """
 
 from __future__ import annotations
@@ -265,25 +270,8 @@ def deform(reg: Registration, model: ToothModel, rng: np.random.Generator, trunc
     return reg.vertices + reg.weights @ d
 
 
-def drop_cervical_cap(verts: F64, faces: I64, e3: F64, level: float = 0.4, cos_max: float = -0.5) -> I64:
-    """The faces of a closed crown mesh without its cervical cap: faces facing away from the occlusal
-    direction (``n · e3 < cos_max``) whose centroid lies in the lowest ``level`` of the crown height.
-
-    The reference meshes close the cervical opening with a cap (the SSM points cover it too); seen from
-    a centre inside the crown an oblique cap would be taken for the crown wall, so it is removed and the
-    radial function continues below the rim as a root stump instead (``ssm.radial_function``).
-    """
-    tri = verts[faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    h = verts @ e3
-    hc = tri.mean(axis=1) @ e3
-    cap = (n @ e3 < cos_max) & (hc < h.min() + level * np.ptp(h))
-    return faces[~cap]
-
-
 def tooth_from_mesh(fdi: int, verts: F64, faces: I64, e3: F64, e1: F64, meta: dict | None = None,
-                    grid: tuple[int, int] = RADIAL_GRID, sigma: float = RADIAL_SIGMA, drop_cap: bool = False) -> Tooth:
+                    grid: tuple[int, int] = RADIAL_GRID, sigma: float = RADIAL_SIGMA) -> Tooth:
     """A :class:`Tooth` (fine radial function) of an open crown mesh with occlusal axis ``e3``.
 
     ``e1`` is projected orthogonal to ``e3``; the origin is on the crown's centroid at 20 % of its height
@@ -296,8 +284,6 @@ def tooth_from_mesh(fdi: int, verts: F64, faces: I64, e3: F64, e1: F64, meta: di
     origin = verts.mean(axis=0)
     hz = (verts - origin) @ e3
     origin = origin + (hz.min() + 0.2 * (hz.max() - hz.min())) * e3
-    if drop_cap:
-        faces = drop_cervical_cap(verts, faces, e3)
     radius, z_rim = radial_function(verts, faces, origin, axes, seed=0, n_theta=grid[0], n_phi=grid[1],
                                     sigma=sigma, pole_arc_mm=POLE_ARC_MM)
     sign = -1.0 if is_upper(fdi) else 1.0
