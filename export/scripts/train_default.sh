@@ -42,8 +42,8 @@ if [ "$SHAPE_SOURCE" = ssm ]; then
     fi
 else
     # Model 2.x: anatomical crowns — the real crown meshes of reference dentition 0 varied by the SSM
-    # (export/README.md). About 1.7 s per case on one core after ~15 s of registration: 300 cases ≈ 9 min,
-    # 600 ≈ 17 min; ~4 MB per case on disk. index.json is written last, so its presence marks a
+    # (export/README.md). About 1.9 s CPU per case after ~15 s of registration: 300 cases ≈ 10 min,
+    # 600 ≈ 19 min on one free core (4-5x longer wall time on a loaded machine); ~4 MB per case on disk. index.json is written last, so its presence marks a
     # finished run (a degenerate draw is redrawn; one that still fails is skipped and reported).
     [ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source ssm --shape-source anatomical \
         --n "$N_TRAIN" --seed 1000 --fdi all --crop-mm 16 --out "$DATA/train" --quiet

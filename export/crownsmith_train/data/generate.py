@@ -102,6 +102,13 @@ def main(argv: list[str]) -> int:
 
         if args.shape_source == "anatomical":
             from crownsmith_train.data import anatomical
+            from crownsmith_train.data.case_io import CaseError
+
+            try:  # the reference crowns must be there (else every case would be skipped one by one)
+                anatomical.real_crown(anatomical.TRAIN_SOURCES[0], args.fdi[0], args.ssm_dir)
+            except CaseError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 1
 
             def make(fdi: int, seed: int) -> Case:
                 return anatomical.generate_case(fdi, seed, ssm_dir=args.ssm_dir, crop_mm=args.crop_mm)
