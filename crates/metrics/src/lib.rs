@@ -19,9 +19,14 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod anatomy;
 mod distance;
 mod validity;
 
+pub use anatomy::{
+    Anatomy, AnatomyParams, BadFdi, ToothFrame, anatomy, masked_vertices, mesial_sign,
+    outer_face_mask,
+};
 pub use distance::{SurfaceIndex, closest_point_on_triangle, point_polyline_distance};
 pub use validity::{MeshValidity, mesh_validity};
 
@@ -60,13 +65,22 @@ pub struct Chamfer {
     pub l2: f64,
 }
 
-fn nn_distances(from: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f64> {
+/// Euclidean nearest-neighbour distances (mm) from every point of `from` to `to`: an f32 k-d
+/// search for candidates, then the exact f64 distance (spec §1), so the result does not depend
+/// on the float32 rounding of the search.
+pub fn nn_distances(from: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f64> {
     let index = PointIndex::new(to);
     from.iter()
         .map(|p| {
+            let a = p.map(f64::from);
             index
-                .nearest(*p)
-                .map_or(f64::INFINITY, |(_, d)| f64::from(d))
+                .knn(*p, 4)
+                .into_iter()
+                .map(|(i, _)| {
+                    let b = to[i].map(f64::from);
+                    (((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)) + (a[2] - b[2]).powi(2)).sqrt()
+                })
+                .fold(f64::INFINITY, f64::min)
         })
         .collect()
 }
@@ -288,6 +302,59 @@ pub fn occlusal_report(
         penetration_depth_mm: (-min).max(0.0),
         contact_share: contact as f64 / sd.len() as f64,
     })
+}
+
+/// Crown points against another surface (spec §5), mm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Penetration {
+    /// Smallest signed distance, mm (negative = inside the other surface).
+    pub min_signed_distance_mm: f64,
+    /// Deepest penetration, mm (≥ 0).
+    pub penetration_depth_mm: f64,
+    /// Share of points with signed distance < 0, 0–1.
+    pub penetrating_share: f64,
+    /// Share of points with signed distance ≤ [`tol::CONTACT_MM`], 0–1.
+    pub contact_share: f64,
+    /// False when the surface is a point cloud: distances are unsigned and no point can be
+    /// inside (callers warn).
+    pub signed: bool,
+}
+
+/// Spec §5: the penetration summary of signed distances `sd` (mm) of crown points to another
+/// surface; `signed` is false when that surface is a point cloud (then nothing is ever inside).
+///
+/// # Errors
+/// [`EmptyInput`] when `sd` is empty.
+pub fn penetration_summary(sd: &[f64], signed: bool) -> Result<Penetration, EmptyInput> {
+    if sd.is_empty() {
+        return Err(EmptyInput {
+            what: "crown points",
+        });
+    }
+    let n = sd.len() as f64;
+    let min = sd.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok(Penetration {
+        min_signed_distance_mm: min,
+        penetration_depth_mm: (-min).max(0.0),
+        penetrating_share: sd.iter().filter(|&&d| d < 0.0).count() as f64 / n,
+        contact_share: sd.iter().filter(|&&d| d <= tol::CONTACT_MM).count() as f64 / n,
+        signed,
+    })
+}
+
+/// Spec §5 against an open scan: [`penetration_summary`] of [`SurfaceIndex::signed_distance`]
+/// (inside deeper than [`tol::SIGN_TRUST_MM`] counts as outside).
+///
+/// # Errors
+/// [`EmptyInput`] when there are no points or the surface is empty.
+pub fn penetration(points: &[[f64; 3]], surface: &SurfaceIndex) -> Result<Penetration, EmptyInput> {
+    if surface.is_empty() {
+        return Err(EmptyInput {
+            what: "other surface",
+        });
+    }
+    let sd: Vec<f64> = points.iter().map(|p| surface.signed_distance(*p)).collect();
+    penetration_summary(&sd, true)
 }
 
 /// Minimum signed distance of `points` to `surface`, mm (`+∞` when `points` is empty).
