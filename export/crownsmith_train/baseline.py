@@ -12,7 +12,7 @@ cervical ring ``(R, 3)``, all model frame):
   what a lab's library would hold for the population the data comes from.
 * ``from_ssm(dir)`` — the SSM mean shapes (``../shared/data/teeth-ssm``), brought into a
   canonical model frame of the mean arch (z occlusal, y toward the arch centre, origin at the
-  ring centroid, 0.1 / mm).
+  ring centroid, ``scale_per_mm`` of the context spec).
 
 The cervical ring of a template is the lowest point (min z) in each of ``ring_bins`` angular bins
 around the template's vertical axis.
@@ -28,6 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from .context import ContextSpec
+
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 
@@ -41,7 +43,6 @@ __all__ = [
 ]
 
 SSM_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "teeth-ssm"
-SCALE_PER_MM = 0.1
 
 
 def cervical_ring(points: F64, bins: int = 48, outer: float = 0.75) -> F64:
@@ -177,7 +178,8 @@ class TemplateLibrary:
         return lib
 
     @classmethod
-    def from_ssm(cls, ssm_dir: str | Path = SSM_DIR, ring_bins: int = 48) -> "TemplateLibrary":
+    def from_ssm(cls, ssm_dir: str | Path = SSM_DIR, ring_bins: int = 48,
+                 scale_per_mm: float = ContextSpec().scale_per_mm) -> "TemplateLibrary":
         """From the SSM mean shapes (``ssm/eigValVec/meanAlignedPG_<fdi>.npy``, mm, SSM frame:
         x patient left, y vertical, z anterior). Normals are estimated from the points (PCA of 16
         neighbours, oriented away from the tooth centroid)."""
@@ -199,7 +201,7 @@ class TemplateLibrary:
             rot = np.stack([x, y, z])
             local = (pts - pts.mean(0)) @ rot.T
             ring_mm = cervical_ring(local, ring_bins)
-            local = (local - ring_mm.mean(0)) * SCALE_PER_MM
+            local = (local - ring_mm.mean(0)) * scale_per_mm
             nrm = _estimate_normals(local)
             lib.templates[fdi] = Template(local, nrm, cervical_ring(local, ring_bins), 0)
         return lib

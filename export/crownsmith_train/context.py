@@ -27,6 +27,12 @@ from crownsmith_train.geometry import (
 F64 = NDArray[np.float64]
 
 BLOCKS = ("master", "die", "antagonist")
+LINGUAL_REFERENCES = ("master_all", "crop_tangent")
+"""Values of ``frame.lingual_reference`` (contract §1.4). ``master_all``: the lingual axis points at the
+centroid of all master vertices (models up to 1.x, and the value when a manifest lacks the field); how
+far the user cropped the arch turns the frame. ``crop_tangent`` (default of new exports): the arch
+tangent is the major principal axis of the master crop and the lingual axis is perpendicular to it, on
+the side of the whole-master centroid; only that binary side depends on the rest of the arch."""
 
 
 class ContextError(ValueError):
@@ -41,10 +47,15 @@ class ContextSpec:
     antagonist_nearest_k: int = 64
     min_lingual_projection_mm: float = 1.0
     scale_per_mm: float = 0.1
+    lingual_reference: str = "crop_tangent"
     crop_radius_mm: float = 14.0
     master_points: int = 1280
     die_points: int = 256
     antagonist_points: int = 512
+
+    def __post_init__(self) -> None:
+        if self.lingual_reference not in LINGUAL_REFERENCES:
+            raise ValueError(f"frame.lingual_reference {self.lingual_reference!r}: expected one of {LINGUAL_REFERENCES}")
 
     @property
     def context_points(self) -> int:
@@ -52,7 +63,8 @@ class ContextSpec:
 
     @classmethod
     def from_manifest(cls, manifest: Mapping[str, Any]) -> "ContextSpec":
-        """Read the ``frame`` and ``context`` objects of a model manifest (dict)."""
+        """Read the ``frame`` and ``context`` objects of a model manifest (dict); a manifest without
+        ``frame.lingual_reference`` (models ≤ 1.x) means ``"master_all"``."""
         fr = manifest["frame"]
         cx = manifest["context"]
         return cls(
@@ -60,6 +72,7 @@ class ContextSpec:
             antagonist_nearest_k=int(fr["antagonist_nearest_k"]),
             min_lingual_projection_mm=float(fr["min_lingual_projection_mm"]),
             scale_per_mm=float(fr["scale_per_mm"]),
+            lingual_reference=str(fr.get("lingual_reference", "master_all")),
             crop_radius_mm=float(cx["crop_radius_mm"]),
             master_points=int(cx["master_points"]),
             die_points=int(cx["die_points"]),
@@ -74,6 +87,7 @@ class ContextSpec:
                 "antagonist_nearest_k": self.antagonist_nearest_k,
                 "min_lingual_projection_mm": self.min_lingual_projection_mm,
                 "scale_per_mm": self.scale_per_mm,
+                "lingual_reference": self.lingual_reference,
             },
             "context": {
                 "crop_radius_mm": self.crop_radius_mm,
@@ -165,6 +179,20 @@ def crop_indices(points: F64, centre: F64, radius_mm: float) -> NDArray[np.int64
     return np.nonzero(d2 <= radius_mm * radius_mm)[0].astype(np.int64)
 
 
+def _crop_major_axis(case: Case, c: F64, z: F64, spec: ContextSpec) -> F64:
+    """Unit major principal axis of the master crop (§2.1 with centre ``c``) projected ⊥ ``z`` (sign as numpy gives it)."""
+    idx = crop_indices(case.master.vertices, c, spec.crop_radius_mm)
+    if idx.size == 0:
+        raise ContextError(
+            "master arch: no vertex within crop_radius_mm of the margin centroid; "
+            "check that the master arch and the margin line are in the same frame"
+        )
+    _, mvecs = _principal_axes(case.master.vertices[idx])
+    major = mvecs[:, 2]
+    xp = major - float(np.dot(major, z)) * z
+    return xp / np.linalg.norm(xp)
+
+
 def compute_frame(case: Case, spec: ContextSpec = ContextSpec()) -> tuple[Frame, F64]:
     """Contract §1: the model frame and the resampled, oriented margin ``(M, 3)`` float64 mm.
 
@@ -183,7 +211,18 @@ def compute_frame(case: Case, spec: ContextSpec = ContextSpec()) -> tuple[Frame,
     gc = g - c
     h = gc - float(np.dot(gc, z)) * z
     hn = float(np.linalg.norm(h))
-    if hn >= spec.min_lingual_projection_mm:
+    if spec.lingual_reference == "crop_tangent":
+        xp = _crop_major_axis(case, c, z, spec)
+        u = np.cross(z, xp)
+        u /= np.linalg.norm(u)
+        side = float(np.dot(gc, u))
+        if abs(side) >= spec.min_lingual_projection_mm:
+            y = u if side > 0.0 else -u
+        else:  # the whole arch does not tell the side: the deterministic sign rule of the fallback
+            y = np.cross(z, _positive_first_component(xp))
+            y /= np.linalg.norm(y)
+        x = np.cross(y, z)
+    elif hn >= spec.min_lingual_projection_mm:
         y = h / hn
         x = np.cross(y, z)
     else:

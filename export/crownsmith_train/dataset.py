@@ -1,7 +1,7 @@
 """Training / evaluation tensors of case folders, cached to ``.npz``.
 
 For every case folder under ``root`` (``*/case.json``, sorted by folder name) :func:`prepare_case`
-computes, in the **model frame** of the contract (0.1 units per mm):
+computes, in the **model frame** of the contract (``settings.spec.scale_per_mm`` units per mm):
 
 ==================  ==================  ==========================================================
 key                 shape, dtype        meaning
@@ -43,6 +43,8 @@ from .manifest import DpsrCube
 __all__ = ["DataSettings", "list_cases", "prepare_case", "load_cached", "CrownDataset", "collate"]
 
 CACHE_VERSION = 2
+LEGACY_SPEC = ContextSpec(lingual_reference="master_all")
+"""The context spec every cache was computed with before ``DataSettings.spec`` existed."""
 ANT_DENSE = 2048
 
 
@@ -58,12 +60,15 @@ class DataSettings:
     seed: int = 0
     intersection: bool = False  # also compute psi_context, split axis/origin and GT measures
     context_dense_points: int = 20000
+    spec: ContextSpec = ContextSpec()  # the model contract's frame / context numbers (one source of truth)
 
     def key(self) -> str:
         d = asdict(self)
         if not self.intersection:  # keep the keys of caches written before the option existed
             d.pop("intersection")
             d.pop("context_dense_points")
+        if self.spec == LEGACY_SPEC:  # caches written before the spec was part of the key used it
+            d.pop("spec")
         blob = json.dumps({**d, "v": CACHE_VERSION}, sort_keys=True).encode()
         return hashlib.sha1(blob).hexdigest()[:10]
 
@@ -91,10 +96,14 @@ def _surface_samples(mesh: Mesh, count: int, seed: int) -> tuple[np.ndarray, np.
 def prepare_case(
     case: Case,
     settings: DataSettings = DataSettings(),
-    spec: ContextSpec = ContextSpec(),
-    cube: DpsrCube = DpsrCube(),
+    spec: ContextSpec | None = None,
+    cube: DpsrCube | None = None,
 ) -> dict[str, np.ndarray]:
-    """All tensors of one case (see the module table). Raises ``ValueError`` without ``crown_gt``."""
+    """All tensors of one case (see the module table). Raises ``ValueError`` without ``crown_gt``.
+
+    ``spec`` defaults to ``settings.spec``; ``cube`` to the contract cube at that spec's scale."""
+    spec = settings.spec if spec is None else spec
+    cube = DpsrCube(scale_per_mm=spec.scale_per_mm) if cube is None else cube
     if case.crown_gt is None:
         raise ValueError(f"case {case.case_id}: no crown_gt (needed for training / evaluation)")
     mi = build_context(case, spec)
@@ -157,7 +166,7 @@ def intersection_targets(
     u_v = cube.to_unit(mq)
     inside = np.all((u_v > 0.0) & (u_v < 1.0), axis=1)
     d_crown, _ = cKDTree(crown_q).query(mq)
-    keep = (inside & (d_crown > 0.1))[m.faces].all(axis=1)
+    keep = (inside & (d_crown > 1.0 * settings.spec.scale_per_mm))[m.faces].all(axis=1)  # 1 mm
     if keep.sum() < 10:
         keep = inside[m.faces].all(axis=1)
     p, n, _ = sample_surface(m.vertices, m.faces[keep], settings.context_dense_points, settings.seed + 3)

@@ -257,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
         training.update({"steps": ckpt.get("step", 0), "seed": ckpt["config"].get("seed"), "config": ckpt["config"]})
         trained, notes = True, args.notes
         model_info = {"architecture": ckpt["model_name"], "params": ckpt["model_params"]}
+        # the frame the model was trained in: recorded by the checkpoint; older ones used the legacy frame
+        cs = ckpt.get("context_spec")
+        spec = ContextSpec.from_manifest(cs) if cs else ContextSpec(lingual_reference="master_all")
     else:
         from .train import load_config
 
@@ -267,20 +270,22 @@ def main(argv: list[str] | None = None) -> int:
         trained = False
         notes = "UNTRAINED: random weights, for developing against the contract only; outputs are meaningless."
         model_info = {"architecture": cfg["model"]["name"], "params": cfg["model"].get("params", {})}
+        spec = ContextSpec()
     metrics: dict[str, Any] = {}
     baseline: dict[str, Any] = {}
     if args.eval_data is not None:
         from .evaluate import evaluate_dir
 
         train_dir = args.train_data or (Path(training["data_dir"]) if training.get("data_dir") else None)
-        report = evaluate_dir(model, args.eval_data, train_data=train_dir, templates=args.templates)
+        report = evaluate_dir(model, args.eval_data, train_data=train_dir, templates=args.templates, spec=spec)
         metrics = {**report["model"], "data": str(args.eval_data), "template_source": report["template_source"],
                    "gt_reference": report["gt_reference"]}
         baseline = {**report["baseline"], "method": "template: " + report["template_source"] +
                     ", similarity ICP of the cervical ring to the margin"}
     manifest = export_model(model, args.out, name=name, version=args.version, training=training,
                             metrics=metrics, baseline_metrics=baseline, model_info=model_info,
-                            trained=trained, notes=notes, opset=args.opset)
+                            trained=trained, notes=notes, opset=args.opset, spec=spec,
+                            cube=DpsrCube(scale_per_mm=spec.scale_per_mm))
     chk = manifest["export_checks"]
     print(f"wrote {args.out / 'model.onnx'} ({manifest['onnx']['size_bytes'] / 1e6:.2f} MB, sha256 {manifest['onnx']['sha256'][:12]}…)")
     print(f"parity max abs error {chk['parity']['max_abs_error']:.2e}; latency median {chk['latency']['median_ms']} ms (batch 1, 2 threads)")

@@ -1,7 +1,8 @@
 """Training losses (pure functions; each checks its input shapes).
 
 All point sets are ``[B, N, 3]`` float tensors in the same frame (normally the model frame,
-0.1 units per mm). Conventions (``../shared/design/ANCHORS.md``, thesis ch. 6–7):
+``frame.scale_per_mm`` of the context spec units per mm: 0.1 in crown-completion-v1; thresholds given in
+model units below assume that scale). Conventions (``../shared/design/ANCHORS.md``, thesis ch. 6–7):
 
 * ``d(x, Y) = min_y |x − y|₂`` (Euclidean nearest-neighbour distance);
 * **CD-L1** ``= ½ (mean_x d(x, Y) + mean_y d(y, X))`` (the PoinTr / InfoCD convention);

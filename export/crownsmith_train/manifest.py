@@ -50,7 +50,15 @@ class DpsrCube:
     cube_center_model: tuple[float, float, float] = (0.0, 0.0, 0.3)
     resolution: int = 128
     sigma: float = 2.0
-    scale_per_mm: float = 0.1
+    scale_per_mm: float = ContextSpec().scale_per_mm  # a copy of frame.scale_per_mm, not a second source
+
+    @classmethod
+    def from_manifest(cls, manifest: dict[str, Any]) -> "DpsrCube":
+        """The ``dpsr`` object of a manifest, at its ``frame.scale_per_mm``."""
+        d = manifest["dpsr"]
+        return cls(cube_side_mm=float(d["cube_side_mm"]), cube_center_model=tuple(float(v) for v in d["cube_center_model"]),
+                   resolution=int(d["resolution"]), sigma=float(d["sigma"]),
+                   scale_per_mm=float(manifest["frame"]["scale_per_mm"]))
 
     @property
     def side_model(self) -> float:
@@ -144,6 +152,9 @@ def build_manifest(
         trained: ``False`` for a random-weight development model (also stated in ``notes``).
     """
     onnx_path = Path(onnx_path)
+    if cube.scale_per_mm != spec.scale_per_mm:
+        raise ValueError(f"DPSR cube scale {cube.scale_per_mm} ≠ frame.scale_per_mm {spec.scale_per_mm}: "
+                         "build the cube from the context spec (DpsrCube(scale_per_mm=spec.scale_per_mm))")
     frame_ctx = spec.to_manifest()
     man: dict[str, Any] = {
         "schema": SCHEMA_ID,

@@ -173,13 +173,14 @@ def _data_source(folders: list[Path]) -> str:
 
 
 @torch.no_grad()
-def validate(model: torch.nn.Module, ds: Any, batch_size: int) -> dict[str, float]:
-    """Mean CD-L1 / CD-L2 in mm and margin-loss of a dataset (model in eval mode)."""
+def validate(model: torch.nn.Module, ds: Any, batch_size: int, scale_per_mm: float) -> dict[str, float]:
+    """Mean CD-L1 / CD-L2 in mm and margin-loss of a dataset (model in eval mode); the model frame has
+    ``scale_per_mm`` units per mm (the context spec's)."""
     from . import losses as L
     from .dataset import collate
 
     model.eval()
-    s = 0.1  # model units per mm (contract)
+    s = scale_per_mm
     cd1, cd2, n, hit = 0.0, 0.0, 0, 0.0
     for i in range(0, len(ds), batch_size):
         b = collate([ds[j] for j in range(i, min(len(ds), i + batch_size))])
@@ -229,7 +230,8 @@ def _save(path: Path, obj: dict[str, Any]) -> None:
 
 def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_data: Path | None = None) -> Path:
     """Run training; returns the path of the final checkpoint."""
-    from .dataset import CrownDataset, DataSettings, collate
+    from .context import ContextSpec
+    from .dataset import LEGACY_SPEC, CrownDataset, DataSettings, collate
     from .models import build_model
 
     out.mkdir(parents=True, exist_ok=True)
@@ -238,10 +240,15 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
     seed = int(cfg["seed"])
     seed_everything(seed)
     dc = cfg["data"]
+    ckpt_path = out / "checkpoint.pt"
+    spec = ContextSpec()  # new runs: the current contract default (frame.lingual_reference = crop_tangent)
+    if resume and ckpt_path.exists():  # a resumed run keeps the frame it started with
+        prev = torch.load(ckpt_path, map_location="cpu", weights_only=False).get("context_spec")
+        spec = ContextSpec.from_manifest(prev) if prev else LEGACY_SPEC
     settings = DataSettings(gt_points=int(dc["gt_points"]), dense_gt_points=int(dc["dense_gt_points"]),
                             antagonist_points=int(dc["antagonist_points"]),
                             dpsr_resolution=int(cfg["dpsr"]["loss_resolution"]), seed=seed,
-                            intersection=float(cfg["losses"].get("intersection", 0)) > 0)
+                            intersection=float(cfg["losses"].get("intersection", 0)) > 0, spec=spec)
     t_prep = time.time()
     print(f"preparing data from {data} …", flush=True)
     if val_data is None:
@@ -264,7 +271,6 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg))
     history: dict[str, Any] = {"step": [], "train": {}, "val": {"step": [], "cd_l1_mm": [], "cd_l2_mm2": []}}
     step, elapsed, best = 0, 0.0, float("inf")
-    ckpt_path = out / "checkpoint.pt"
     if resume and ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         model.load_state_dict(ck["state_dict"])
@@ -294,6 +300,7 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
             "state_dict": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
             "step": step, "elapsed_s": elapsed, "history": history, "best_val": best, "config": cfg,
             "provenance": provenance, "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
+            "context_spec": spec.to_manifest(),
         })
 
     bs = int(tc["batch_size"])
@@ -341,7 +348,7 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
                       f"| {elapsed / 60:.1f} min ({step / max(elapsed, 1e-9):.2f} steps/s)", flush=True)
                 run_sum, run_n = {}, 0
             if step % int(tc["val_every"]) == 0 and len(val_ds):
-                v = validate(model, val_ds, bs)
+                v = validate(model, val_ds, bs, spec.scale_per_mm)
                 history["val"]["step"].append(step)
                 history["val"]["cd_l1_mm"].append(v["cd_l1_mm"])
                 history["val"]["cd_l2_mm2"].append(v["cd_l2_mm2"])
@@ -357,7 +364,7 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
             continue
         break
     if len(val_ds) and (not history["val"]["step"] or history["val"]["step"][-1] != step):
-        v = validate(model, val_ds, bs)
+        v = validate(model, val_ds, bs, spec.scale_per_mm)
         history["val"]["step"].append(step)
         history["val"]["cd_l1_mm"].append(v["cd_l1_mm"])
         history["val"]["cd_l2_mm2"].append(v["cd_l2_mm2"])

@@ -255,3 +255,53 @@ def test_fixture_generation_is_deterministic(tmp_path: Path):
     assert (tmp_path / "a" / "master_arch.ply").read_bytes() == (tmp_path / "b" / "master_arch.ply").read_bytes()
     size = sum(p.stat().st_size for p in (tmp_path / "a").iterdir())
     assert size < 600_000
+
+
+@pytest.mark.skipif(not (FIXTURE / "expected.json").is_file(), reason="tests/data/context_fixture is absent")
+def test_fixture_variants_are_reproduced():
+    """Both lingual references and the STL case (die welded on reading)."""
+    exp = json.loads((FIXTURE / "expected.json").read_text())
+    names = [v["name"] for v in exp["variants"]]
+    assert names == ["crop_tangent", "stl_die_crop_tangent"]
+    for v in exp["variants"]:
+        case = read_case(FIXTURE / v["case"])
+        spec = ContextSpec.from_manifest(v["spec"])
+        assert spec.lingual_reference == "crop_tangent"
+        mi = build_context(case, spec)
+        for name in ("master", "die", "antagonist"):
+            assert mi.indices[name].tolist() == v["indices"][name], (v["name"], name)
+        np.testing.assert_allclose(mi.frame.rotation, v["frame"]["rotation_rows_xyz"], atol=1e-9)
+        np.testing.assert_allclose(mi.margin, np.array(v["margin"], dtype=np.float32), atol=1e-6)
+        assert v["robustness"]["lingual_projection_mm"] > 1.5
+    # the two references give different frames on this cropped arch (the point of the field)
+    r0 = np.array(exp["frame"]["rotation_rows_xyz"])
+    r1 = np.array(exp["variants"][0]["frame"]["rotation_rows_xyz"])
+    assert np.degrees(np.arccos(np.clip(r0[1] @ r1[1], -1, 1))) > 5.0
+    stl = exp["variants"][1]
+    assert stl["die_vertices_welded"] < stl["die_stl_corners"]
+
+
+def test_manifest_without_lingual_reference_means_the_legacy_frame():
+    m = sample_manifest()
+    del m["frame"]["lingual_reference"]
+    assert ContextSpec.from_manifest(m).lingual_reference == "master_all"
+    assert list(_validator().iter_errors(m)) == []
+    assert ContextSpec().lingual_reference == "crop_tangent"
+    with pytest.raises(ValueError, match="lingual_reference"):
+        ContextSpec(lingual_reference="master_within")
+
+
+def test_stl_corners_are_welded_like_the_rust_reader(tmp_path: Path):
+    """Two triangles sharing an edge: 6 STL corners → 4 vertices, first-occurrence order; −0.0 = +0.0."""
+    from crownsmith_train.data.case_io import read_mesh
+    from crownsmith_train.data.fixture import write_stl
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    write_stl(v, np.array([[0, 1, 2], [2, 1, 3]]), tmp_path / "two.stl")
+    m = read_mesh(tmp_path / "two.stl")
+    assert m.vertices.shape == (4, 3) and m.faces.tolist() == [[0, 1, 2], [2, 1, 3]]
+    v2 = v.copy()
+    v2[0] = [-0.0, 0.0, -0.0]
+    write_stl(np.concatenate([v, v2[:1]]), np.array([[0, 1, 2], [4, 2, 1]]), tmp_path / "zero.stl")
+    m2 = read_mesh(tmp_path / "zero.stl")
+    assert m2.vertices.shape == (3, 3) and m2.faces.tolist() == [[0, 1, 2], [0, 2, 1]]

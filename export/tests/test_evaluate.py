@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from crownsmith_train.context import ContextSpec
 from crownsmith_train.evaluate import aggregate, crown_metrics, margin_region, signed_distance
+
+S = ContextSpec().scale_per_mm
 
 
 def item(seed: int = 0) -> dict[str, np.ndarray]:
@@ -23,7 +26,7 @@ def item(seed: int = 0) -> dict[str, np.ndarray]:
 
 def test_perfect_prediction() -> None:
     it = item()
-    m = crown_metrics(it["gt_points"], it)
+    m = crown_metrics(it["gt_points"], it, S)
     assert m["cd_l1_mm"] == 0.0 and m["cd_l2_mm2"] == 0.0 and m["fscore_0.3mm"] == 1.0
     assert m["penetration"] == 0.0
     assert m["min_clearance_mm"] == pytest.approx(1.0, abs=0.05)  # 0.1 units from 0.6 to 0.7
@@ -32,7 +35,7 @@ def test_perfect_prediction() -> None:
 def test_shift_gives_known_chamfer_and_penetration() -> None:
     it = item()
     pred = it["gt_points"] + np.array([0.0, 0.0, 0.15])  # 1.5 mm up: top at 0.75 > antagonist 0.7
-    m = crown_metrics(pred, it)
+    m = crown_metrics(pred, it, S)
     assert 0.3 < m["cd_l1_mm"] < 1.5
     assert m["penetration"] == 1.0 and m["heavy_penetration"] == 1.0
     assert -0.75 < m["min_clearance_mm"] < -0.45  # nearest sample of a sampled plane
@@ -40,11 +43,11 @@ def test_shift_gives_known_chamfer_and_penetration() -> None:
 
 def test_margin_region_and_fit() -> None:
     it = item()
-    reg = margin_region(it["gt_points"], it["margin"])
+    reg = margin_region(it["gt_points"], it["margin"], S)
     assert (reg[:, 2] <= 0.05 + 1e-12).all() and len(reg) > 100
     lifted = it["gt_points"].copy()
     lifted[:, 2] += 0.02  # crown starts 0.2 mm above the margin
-    m = crown_metrics(lifted, it)
+    m = crown_metrics(lifted, it, S)
     assert m["margin_min_mm"] == pytest.approx(0.2, abs=0.02)
 
 

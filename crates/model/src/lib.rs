@@ -35,7 +35,7 @@ use ort::value::{TensorRef, ValueType};
 use sha2::{Digest, Sha256};
 
 pub use error::ModelError;
-pub use manifest::{Dim, Manifest, TensorDecl};
+pub use manifest::{Dim, LingualReference, Manifest, TensorDecl};
 use pool::Pool;
 pub use runtime::{LibraryLocation, LibrarySource, Runtime, locate_library};
 

@@ -110,6 +110,23 @@ pub struct FrameParams {
     pub min_lingual_projection_mm: f64,
     /// Model units per mm (0.1).
     pub scale_per_mm: f64,
+    /// How the lingual axis is found (§1.4); absent in manifests before it existed, which
+    /// means [`LingualReference::MasterAll`].
+    #[serde(default)]
+    pub lingual_reference: LingualReference,
+}
+
+/// How the lingual axis is found (models-spec §1.4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LingualReference {
+    /// Toward the centroid of all master-arch vertices (models up to 1.x; how far the arch is
+    /// cropped turns the frame).
+    #[default]
+    MasterAll,
+    /// Perpendicular to the master crop's major principal axis (the arch tangent), on the side
+    /// of the whole-master centroid.
+    CropTangent,
 }
 
 /// `context` section (models-spec §2).

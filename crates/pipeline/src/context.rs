@@ -2,7 +2,7 @@
 //! `models-spec/crown-completion-v1.md` §1–2 state (float64 throughout, float32 at the end).
 //! `tests/context_fixture.rs` proves it reproduces the Python builder.
 
-use crownsmith_model::Manifest;
+use crownsmith_model::{LingualReference, Manifest};
 
 use crate::linalg::{V3, covariance, cross, dist2, dot, mean, norm, scale, sub, sym_eigen};
 use crate::{Case, PipelineError};
@@ -214,10 +214,7 @@ pub fn compute_frame(case: &Case, manifest: &Manifest) -> Result<(Frame, Vec<V3>
     let gc = sub(g, c);
     let h = sub(gc, scale(z, dot(gc, z)));
     let hn = norm(h);
-    let (mut x, y) = if hn >= fp.min_lingual_projection_mm {
-        let y = scale(h, 1.0 / hn);
-        (cross(y, z), y)
-    } else {
+    let crop_major_axis = || -> Result<V3, PipelineError> {
         let idx = crop_indices(&master, c, manifest.context.crop_radius_mm);
         if idx.is_empty() {
             return Err(PipelineError::invalid(
@@ -228,9 +225,27 @@ pub fn compute_frame(case: &Case, manifest: &Manifest) -> Result<(Frame, Vec<V3>
         let crop: Vec<V3> = idx.iter().map(|&i| master[i]).collect();
         let (_, mvecs) = sym_eigen(covariance(&crop));
         let major = mvecs[2];
-        let mut xp = sub(major, scale(z, dot(major, z)));
-        xp = scale(xp, 1.0 / norm(xp));
-        xp = positive_first_component(xp);
+        let xp = sub(major, scale(z, dot(major, z)));
+        Ok(scale(xp, 1.0 / norm(xp)))
+    };
+    let (mut x, y) = if fp.lingual_reference == LingualReference::CropTangent {
+        // §1.4 crop_tangent: y ⊥ the crop's arch tangent, on the whole-master centroid's side.
+        let xp = crop_major_axis()?;
+        let u = cross(z, xp);
+        let u = scale(u, 1.0 / norm(u));
+        let side = dot(gc, u);
+        let y = if side.abs() >= fp.min_lingual_projection_mm {
+            if side > 0.0 { u } else { scale(u, -1.0) }
+        } else {
+            let y = cross(z, positive_first_component(xp));
+            scale(y, 1.0 / norm(y))
+        };
+        (cross(y, z), y)
+    } else if hn >= fp.min_lingual_projection_mm {
+        let y = scale(h, 1.0 / hn);
+        (cross(y, z), y)
+    } else {
+        let xp = positive_first_component(crop_major_axis()?);
         let mut y = cross(z, xp);
         y = scale(y, 1.0 / norm(y));
         (cross(y, z), y)

@@ -110,3 +110,88 @@ fn rust_context_equals_python_fixture() {
     }
     assert!(worst < 1e-6, "context max abs difference {worst}");
 }
+
+/// The other cases of the fixture: `frame.lingual_reference = "crop_tangent"` on the same PLY
+/// case, and the STL case whose die is a binary STL triangle soup (welded on reading, so the
+/// die indices refer to welded vertices in first-occurrence order, as in Python).
+#[test]
+fn rust_context_equals_python_fixture_variants() {
+    let dir = fixture_dir();
+    let expected: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("expected.json")).expect("expected.json"),
+    )
+    .expect("json");
+    let variants = expected["variants"].as_array().expect("variants");
+    assert_eq!(variants.len(), 2);
+    for v in variants {
+        let name = v["name"].as_str().expect("name");
+        let manifest = manifest_with(&v["spec"]);
+        assert_eq!(
+            manifest.frame.lingual_reference,
+            crownsmith_model::LingualReference::CropTangent
+        );
+        let case = load_case(
+            &dir.join(v["case"].as_str().expect("case")),
+            &ReadLimits::default(),
+        )
+        .expect("fixture case");
+        if let Some(n) = v["die_vertices_welded"].as_u64() {
+            assert_eq!(
+                case.die.positions.len() as u64,
+                n,
+                "{name}: welded die vertices"
+            );
+        }
+        let ctx = context::build_context(&case, &manifest).expect("context");
+        let rot = rows(&v["frame"]["rotation_rows_xyz"]);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!(
+                    (ctx.frame.rotation[i][j] - rot[i][j]).abs() < 1e-9,
+                    "{name}: rotation row {i}: {:?} vs {:?}",
+                    ctx.frame.rotation[i],
+                    rot[i]
+                );
+            }
+        }
+        for (b, block) in ["master", "die", "antagonist"].iter().enumerate() {
+            let want: Vec<usize> = v["indices"][block]
+                .as_array()
+                .expect("indices")
+                .iter()
+                .map(|x| x.as_u64().expect("index") as usize)
+                .collect();
+            let first_diff = ctx.indices[b].iter().zip(&want).position(|(a, b)| a != b);
+            assert_eq!(ctx.indices[b].len(), want.len(), "{name} {block} count");
+            assert_eq!(
+                first_diff, None,
+                "{name} {block}: first differing FPS index"
+            );
+        }
+        let margin = rows(&v["margin"]);
+        for (i, m) in margin.iter().enumerate() {
+            for k in 0..3 {
+                let a = f64::from(ctx.margin[i * 3 + k]);
+                assert!((a - m[k]).abs() < 1e-6, "{name}: margin row {i}");
+            }
+        }
+    }
+}
+
+/// A manifest written before `lingual_reference` existed means the legacy frame.
+#[test]
+fn a_manifest_without_lingual_reference_is_master_all() {
+    let expected: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(fixture_dir().join("expected.json")).expect("expected.json"),
+    )
+    .expect("json");
+    let mut spec = expected["spec"].clone();
+    spec["frame"]
+        .as_object_mut()
+        .expect("frame")
+        .remove("lingual_reference");
+    assert_eq!(
+        manifest_with(&spec).frame.lingual_reference,
+        crownsmith_model::LingualReference::MasterAll
+    );
+}

@@ -3,7 +3,8 @@
 A case folder holds ``case.json``, the master arch, the antagonist arch, the die, the margin line
 (``.xyz``) and optionally the ground-truth crown. Coordinates are millimetres in the scanner frame.
 Meshes are read from PLY (binary little-endian triangle meshes / point clouds with a numpy fast path,
-anything else via ``plyfile``), STL and OBJ (via ``trimesh``, vertex order kept) and written as binary
+anything else via ``plyfile``), STL and OBJ (via ``trimesh``; OBJ vertex order kept, STL corners welded by
+:func:`weld_stl` like the Rust reader) and written as binary
 little-endian PLY (float32 coordinates and normals, int32 faces).
 
 Every rejection raises :class:`CaseError` with a message that names the file, the problem and what to do.
@@ -115,7 +116,8 @@ def _fail(path: Path, problem: str, todo: str) -> CaseError:
 
 
 def read_mesh(path: str | Path) -> Mesh:
-    """Read a PLY, STL or OBJ file as a :class:`Mesh` (vertex order as in the file).
+    """Read a PLY, STL or OBJ file as a :class:`Mesh` (vertex order as in the file; STL corners welded, see
+    :func:`weld_stl`).
 
     Raises:
         CaseError: missing or unreadable file, unknown suffix, no vertices, non-finite coordinates,
@@ -253,7 +255,27 @@ def _read_trimesh(path: Path) -> Mesh:
     loaded = trimesh.load(str(path), process=False, force="mesh", skip_materials=True)
     v = np.asarray(loaded.vertices, dtype=np.float64)
     f = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if path.suffix.lower() == ".stl" and len(f):
+        v, f = weld_stl(v, f)
     return Mesh(v, f if len(f) else None, None)
+
+
+def weld_stl(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Contract §1 STL rule: corners with bit-identical float32 positions (+0.0 and −0.0 equal) become one
+    vertex, numbered in order of first occurrence over the facets' corners (facet order, corner order).
+
+    ``vertices`` (3F, 3) are the STL corners as read (float32 values), ``faces`` (F, 3) index them.
+    Returns the welded ``(V, 3)`` float64 vertices and ``(F, 3)`` int64 faces.
+    """
+    corners = np.asarray(vertices, dtype=np.float32)[np.asarray(faces, dtype=np.int64).ravel()]
+    corners = corners + np.float32(0.0)  # −0.0 + 0.0 = +0.0: one key for both zeros
+    keys = np.ascontiguousarray(corners).view(np.uint32).reshape(-1, 3)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # unique groups by first occurrence
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    welded = corners[first[order]].astype(np.float64)
+    return welded, rank[np.asarray(inverse).ravel()].reshape(-1, 3).astype(np.int64)
 
 
 def validate_mesh(mesh: Mesh, path: Path | str, extent_mm: tuple[float, float] | None = None) -> None:

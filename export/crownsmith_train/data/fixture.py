@@ -1,5 +1,8 @@
 """Write the cross-language context fixture ``tests/data/context_fixture/``.
 
+Cases: the PLY case under both ``frame.lingual_reference`` values, and an STL variant (``stl/``) whose die
+is a binary STL triangle soup (welded on reading, contract §1).
+
 The folder holds a small procedural case (``crownsmith-case/1``, arches cropped around the die, all
 three scans written as PLY point clouds — vertices only — to keep it small; no ground truth) and
 ``expected.json``: the model frame, the chosen vertex indices per block (into the original vertex
@@ -32,7 +35,7 @@ from crownsmith_train.data.case_io import read_case, write_case
 from crownsmith_train.geometry import squared_distances_to
 
 DEFAULT_OUT = Path(__file__).resolve().parents[3] / "tests" / "data" / "context_fixture"
-FIXTURE_FDI = 46
+FIXTURE_FDI = 43  # a canine: both lingual references sit far from their 1 mm threshold on a 22 mm crop
 FIXTURE_SEED = 7
 CROP_MM = 22.0
 
@@ -69,37 +72,29 @@ def robustness(case, spec: ContextSpec) -> dict:
     g = case.master.vertices.mean(axis=0)
     z = mi.frame.rotation[2]
     h = (g - c) - np.dot(g - c, z) * z
-    out["lingual_projection_mm"] = float(np.linalg.norm(h))
+    if spec.lingual_reference == "crop_tangent":
+        # the side test |(g − c)·y| against the threshold, and the eigen-gap of the crop's PCA
+        out["lingual_projection_mm"] = float(abs(np.dot(g - c, mi.frame.rotation[1])))
+        idx = crop_indices(case.master.vertices, c, spec.crop_radius_mm)
+        p = case.master.vertices[idx]
+        w = np.linalg.eigvalsh(np.cov((p - p.mean(0)).T, bias=True))
+        out["crop_pca_major_relative_gap"] = float((w[2] - w[1]) / w[2])
+    else:
+        out["lingual_projection_mm"] = float(np.linalg.norm(h))
     return out
 
 
-def write_fixture(out: Path, fdi: int = FIXTURE_FDI, seed: int = FIXTURE_SEED) -> dict:
-    """Generate the case, write it and ``expected.json`` to ``out`` (replaced); return the expectation."""
-    from crownsmith_train.data.procedural import generate_case
-
-    spec = ContextSpec()
-    case = generate_case(fdi, seed, case_id="context-fixture", crop_mm=CROP_MM)
-    case.provenance = (f"crownsmith procedural generator v1 (seed {seed}, tooth {fdi}), arches cropped to "
-                       f"{CROP_MM:g} mm around the margin centroid; cross-language context fixture")
-    # point clouds keep the folder small; the context uses vertices only
-    for m in (case.master, case.antagonist, case.die):
-        m.faces = None
-        m.normals = None
-    case.crown_gt = None
-    if out.exists():
-        shutil.rmtree(out)
-    write_case(case, out)
-    case = read_case(out)  # what the Rust side reads: float32 vertices, float64 margin
+def _expectation(case, spec: ContextSpec) -> dict:
+    """Frame, indices, tensors and robustness of ``case`` under ``spec`` (raises near a decision threshold)."""
     mi = build_context(case, spec)
     rob = robustness(case, spec)
     if rob["lingual_projection_mm"] < spec.min_lingual_projection_mm + 0.5:
         raise RuntimeError("fixture too close to the lingual-axis fallback threshold; pick another seed")
     for name in BLOCKS:
-        if rob[f"{name}_min_distance_to_crop_sphere_mm"] < 1e-6 or rob[f"{name}_fps_min_relative_win"] < 1e-9:
+        if rob[f"{name}_min_distance_to_crop_sphere_mm"] < 1e-6 or rob[f"{name}_fps_min_relative_win"] < 1e-9 \
+                or rob.get("crop_pca_major_relative_gap", 1.0) < 1e-3:
             raise RuntimeError(f"fixture {name} block too close to a tie; pick another seed")
-    expected = {
-        "contract": "crown-completion-v1",
-        "case": ".",
+    return {
         "spec": {**spec.to_manifest()},
         "frame": {
             "origin_mm": [float(v) for v in mi.frame.origin],
@@ -110,8 +105,83 @@ def write_fixture(out: Path, fdi: int = FIXTURE_FDI, seed: int = FIXTURE_SEED) -
         "margin_mm": [[float(v) for v in row] for row in mi.margin_mm],
         "context": [[float(v) for v in row] for row in mi.context],
         "margin": [[float(v) for v in row] for row in mi.margin],
-        "tolerance": {"indices": "exact", "context": 1e-6, "margin": 1e-6, "frame": 1e-9},
         "robustness": rob,
+    }
+
+
+def write_stl(vertices: np.ndarray, faces: np.ndarray, path: Path) -> None:
+    """Binary STL (float32, facet normals from the corners), as a CAD export writes it: 3 corners per facet."""
+    t = np.asarray(vertices, np.float32)[np.asarray(faces, np.int64)]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(ln > 0, n / np.where(ln > 0, ln, 1), 0).astype(np.float32)
+    rec = np.zeros(len(t), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    rec["n"], rec["v"] = n, t
+    with open(path, "wb") as fh:
+        fh.write(b"crownsmith context fixture (binary STL)".ljust(80, b" "))
+        fh.write(np.uint32(len(t)).tobytes())
+        fh.write(rec.tobytes())
+
+
+def write_fixture(out: Path, fdi: int = FIXTURE_FDI, seed: int = FIXTURE_SEED) -> dict:
+    """Generate the case, write it and ``expected.json`` to ``out`` (replaced); return the expectation.
+
+    The top level of ``expected.json`` is the PLY case under ``lingual_reference = master_all`` (the frame
+    of models ≤ 1.x); ``variants`` holds the same case under ``crop_tangent`` and an STL case
+    (``stl/``: the die as a binary STL triangle soup, welded on reading) under ``crop_tangent``.
+    """
+    from dataclasses import replace
+
+    from crownsmith_train.data.procedural import generate_case
+
+    spec_all = ContextSpec(lingual_reference="master_all")
+    spec_crop = replace(spec_all, lingual_reference="crop_tangent")
+    case = generate_case(fdi, seed, case_id="context-fixture", crop_mm=CROP_MM)
+    case.provenance = (f"crownsmith procedural generator v1 (seed {seed}, tooth {fdi}), arches cropped to "
+                       f"{CROP_MM:g} mm around the margin centroid; cross-language context fixture")
+    die_faces = case.die.faces
+    die_vertices = case.die.vertices.copy()
+    # point clouds keep the folder small; the context uses vertices only
+    for m in (case.master, case.antagonist, case.die):
+        m.faces = None
+        m.normals = None
+    case.crown_gt = None
+    if out.exists():
+        shutil.rmtree(out)
+    write_case(case, out)
+    # the STL variant: same master / antagonist point clouds and margin, the die as an STL soup
+    stl_dir = out / "stl"
+    stl_dir.mkdir()
+    for name in ("master_arch.ply", "antagonist_arch.ply", "margin_line.xyz"):
+        shutil.copyfile(out / name, stl_dir / name)
+    meta = json.loads((out / "case.json").read_text())
+    meta["die"] = "die.stl"
+    meta["case_id"] = "context-fixture-stl"
+    (stl_dir / "case.json").write_text(json.dumps(meta, indent=2) + "\n")
+    # the first 1500 die facets keep the folder small (the crop and FPS need no closed die)
+    write_stl(die_vertices, np.asarray(die_faces)[:1500], stl_dir / "die.stl")
+
+    case = read_case(out)  # what the Rust side reads: float32 vertices, float64 margin
+    main = _expectation(case, spec_all)
+    stl_case = read_case(stl_dir)
+    n_corners = 3 * min(1500, int(np.asarray(die_faces).shape[0]))
+    # variants carry no ``context`` tensor (it is the frame applied to the indexed vertices; the top level
+    # checks that step) to keep the folder small
+    variants = [
+        {"name": "crop_tangent", "case": ".", **_expectation(case, spec_crop)},
+        {"name": "stl_die_crop_tangent", "case": "stl", **_expectation(stl_case, spec_crop),
+         "die_vertices_welded": int(stl_case.die.vertices.shape[0]), "die_stl_corners": n_corners},
+    ]
+    for v in variants:
+        del v["context"]
+    if not stl_case.die.vertices.shape[0] < n_corners:
+        raise RuntimeError("the STL die did not weld: no shared corners")
+    expected = {
+        "contract": "crown-completion-v1",
+        "case": ".",
+        **main,
+        "variants": variants,
+        "tolerance": {"indices": "exact", "context": 1e-6, "margin": 1e-6, "frame": 1e-9},
         "regenerate": "python -m crownsmith_train.data.fixture --out tests/data/context_fixture",
     }
     (out / "expected.json").write_text(json.dumps(expected) + "\n")
