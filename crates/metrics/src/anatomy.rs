@@ -262,6 +262,7 @@ pub fn anatomy(
 
 /// Least squares `min |A c − z|` for `A` with 6 columns (Householder QR); `None` when rank
 /// deficient.
+#[allow(clippy::needless_range_loop)] // row/column index loops of a small dense matrix
 fn least_squares6(a: &[[f64; 6]], z: &[f64]) -> Option<[f64; 6]> {
     let m = a.len();
     if m < 6 {
