@@ -27,7 +27,7 @@ pub use anatomy::{
     Anatomy, AnatomyParams, BadFdi, ToothFrame, anatomy, masked_vertices, mesial_sign,
     outer_face_mask,
 };
-pub use distance::{SurfaceIndex, closest_point_on_triangle, point_polyline_distance};
+pub use distance::{Closest, SurfaceIndex, closest_point_on_triangle, point_polyline_distance};
 pub use validity::{MeshValidity, mesh_validity};
 
 use crownsmith_mesh::spatial::PointIndex;
