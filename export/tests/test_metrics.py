@@ -112,6 +112,13 @@ def test_fixture_signed_distance_matches_brute_force(fx: dict) -> None:
         cp, _ = M._closest_on_triangles(np.broadcast_to(p, (len(f), 3)), t[:, 0], t[:, 1], t[:, 2])
         assert abs(np.linalg.norm(p - cp, axis=1).min() - abs(d)) < 1e-12
     assert (sd < 0).any() and (sd > 0).any()
+    box = M.Surface(fx["box"]["vertices"], fx["box"]["faces"])
+    bq = np.array(fx["box"]["queries"])
+    e = fx["expected"]
+    np.testing.assert_allclose(box.signed_distance(bq, None), e["box_signed_distance_unbounded_mm"], rtol=1e-6, atol=1e-9)
+    trust = box.signed_distance(bq, M.SIGN_TRUST_MM)
+    np.testing.assert_allclose(trust, e["box_signed_distance_trust_mm"], rtol=1e-6, atol=1e-9)
+    assert (trust != box.signed_distance(bq, None)).any()
 
 
 def test_fixture_anatomy_on_outer_surface(fx: dict) -> None:

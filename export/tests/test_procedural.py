@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from crownsmith_train.context import build_context
+from crownsmith_train.context import ContextSpec, build_context
 from crownsmith_train.data.case_io import Case, read_case, write_case
 from crownsmith_train.data.dentition import bite_offset, occlusal_samples
 from crownsmith_train.data.procedural import generate_case, make_dentition
@@ -137,7 +137,16 @@ def test_augmentation_ranges_and_similarity(cases):
     # normals stay unit and rotate with the setup
     assert np.allclose(np.linalg.norm(a.crown_gt.normals, axis=1), 1.0)
     # the model-frame margin is the original one scaled by s (frame is similarity-invariant)
-    np.testing.assert_allclose(build_context(a).margin, s * build_context(c).margin, atol=2e-5)
+    # the legacy frame is similarity-covariant; crop_tangent is not under scaling (the 14 mm crop then holds
+    # other vertices, so the crop's principal axis moves)
+    legacy = ContextSpec(lingual_reference="master_all")
+    np.testing.assert_allclose(build_context(a, legacy).margin, s * build_context(c, legacy).margin, atol=2e-5)
+    # crop_tangent is covariant under rigid motions (the crop moves with the case)
+    from crownsmith_train.geometry import rotation_matrix
+
+    r = c.transformed(rotation_matrix(np.array([0.3, -0.2, 0.5])), np.array([4.0, -2.0, 7.0]), 1.0)
+    np.testing.assert_allclose(build_context(r).margin, build_context(c).margin, atol=2e-5)
+    np.testing.assert_allclose(build_context(r).context, build_context(c).context, atol=2e-5)
     # different seeds differ
     assert not np.allclose(augment_case(c, seed=10).margin, a.margin)
 

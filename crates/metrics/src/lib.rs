@@ -342,19 +342,35 @@ pub fn penetration_summary(sd: &[f64], signed: bool) -> Result<Penetration, Empt
     })
 }
 
-/// Spec §5 against an open scan: [`penetration_summary`] of [`SurfaceIndex::signed_distance`]
-/// (inside deeper than [`tol::SIGN_TRUST_MM`] counts as outside).
+/// Spec §5: [`penetration_summary`] of the signed distances of `points` (mm) to `surface`.
+/// `bounded` applies the open-scan rule of [`SurfaceIndex::signed_distance`] (inside deeper than
+/// [`tol::SIGN_TRUST_MM`] counts as outside: antagonist and neighbour scans); otherwise
+/// [`SurfaceIndex::signed_distance_unbounded`] (closed surfaces). A point-cloud surface gives
+/// unsigned distances and `signed = false`.
 ///
 /// # Errors
 /// [`EmptyInput`] when there are no points or the surface is empty.
-pub fn penetration(points: &[[f64; 3]], surface: &SurfaceIndex) -> Result<Penetration, EmptyInput> {
+pub fn penetration(
+    points: &[[f64; 3]],
+    surface: &SurfaceIndex,
+    bounded: bool,
+) -> Result<Penetration, EmptyInput> {
     if surface.is_empty() {
         return Err(EmptyInput {
             what: "other surface",
         });
     }
-    let sd: Vec<f64> = points.iter().map(|p| surface.signed_distance(*p)).collect();
-    penetration_summary(&sd, true)
+    let sd: Vec<f64> = points
+        .iter()
+        .map(|p| {
+            if bounded {
+                surface.signed_distance(*p)
+            } else {
+                surface.signed_distance_unbounded(*p)
+            }
+        })
+        .collect();
+    penetration_summary(&sd, surface.is_signed())
 }
 
 /// Minimum signed distance of `points` to `surface`, mm (`+∞` when `points` is empty).

@@ -6,8 +6,8 @@ use std::path::Path;
 
 use crownsmith_mesh::TriMesh;
 use crownsmith_metrics::{
-    AnatomyParams, ToothFrame, anatomy, chamfer, f_score, margin_fit, masked_vertices,
-    outer_face_mask,
+    AnatomyParams, SurfaceIndex, ToothFrame, anatomy, chamfer, f_score, margin_fit,
+    masked_vertices, outer_face_mask, penetration,
 };
 use serde_json::Value;
 
@@ -89,6 +89,105 @@ fn point_sets_and_margin_fit_match_python() {
     check("margin std", s.std, num(&m["std"]));
     check("margin median", s.median, num(&m["median"]));
     assert_eq!(s.count as u64, m["count"].as_u64().expect("count"));
+}
+
+#[test]
+fn signed_distance_and_penetration_match_python() {
+    let fx = fixture();
+    let e = &fx["expected"];
+    let mesh = crown(&fx);
+    let q = v3(&fx["queries"]);
+    let surf = SurfaceIndex::new(&mesh, |_| true);
+    assert!(surf.is_signed());
+    let mut worst = 0.0f64;
+    for (name, key, bounded) in [
+        ("unbounded", "signed_distance_unbounded_mm", false),
+        ("trust", "signed_distance_trust_mm", true),
+    ] {
+        let want: Vec<f64> = e[key].as_array().expect("sd").iter().map(num).collect();
+        assert_eq!(want.len(), q.len());
+        for (p, w) in q.iter().zip(&want) {
+            let got = if bounded {
+                surf.signed_distance(*p)
+            } else {
+                surf.signed_distance_unbounded(*p)
+            };
+            worst = worst.max(check(
+                &format!("signed distance ({name}) at {p:?}"),
+                got,
+                *w,
+            ));
+        }
+        let pen = penetration(&q, &surf, bounded).expect("points");
+        let pe = &e[if bounded {
+            "penetration_trust"
+        } else {
+            "penetration_unbounded"
+        }];
+        check(
+            "min sd",
+            pen.min_signed_distance_mm,
+            num(&pe["min_signed_distance_mm"]),
+        );
+        check(
+            "depth",
+            pen.penetration_depth_mm,
+            num(&pe["penetration_depth_mm"]),
+        );
+        check(
+            "penetrating share",
+            pen.penetrating_share,
+            num(&pe["penetrating_share"]),
+        );
+        check(
+            "contact share",
+            pen.contact_share,
+            num(&pe["contact_share"]),
+        );
+    }
+    // A closed box with queries deep inside: the open-scan rule changes some signs.
+    let boxm = TriMesh {
+        positions: f32s(&fx["box"]["vertices"]),
+        faces: fx["box"]["faces"]
+            .as_array()
+            .expect("faces")
+            .iter()
+            .map(|f| {
+                let f = f.as_array().expect("face");
+                [0, 1, 2].map(|k| f[k].as_u64().expect("index") as u32)
+            })
+            .collect(),
+    };
+    let bs = SurfaceIndex::new(&boxm, |_| true);
+    let bq = v3(&fx["box"]["queries"]);
+    let mut changed = 0;
+    for (i, p) in bq.iter().enumerate() {
+        let u = num(&e["box_signed_distance_unbounded_mm"][i]);
+        let t = num(&e["box_signed_distance_trust_mm"][i]);
+        worst = worst.max(check("box unbounded", bs.signed_distance_unbounded(*p), u));
+        worst = worst.max(check("box trust", bs.signed_distance(*p), t));
+        changed += usize::from(u != t);
+    }
+    assert!(changed > 0, "the fixture must exercise the open-scan rule");
+    // A point cloud (no faces): unsigned distance to the nearest vertex.
+    let cloud = SurfaceIndex::new(
+        &TriMesh {
+            positions: mesh.positions.clone(),
+            faces: Vec::new(),
+        },
+        |_| true,
+    );
+    assert!(!cloud.is_signed());
+    let want: Vec<f64> = e["unsigned_distance_cloud_mm"]
+        .as_array()
+        .expect("ud")
+        .iter()
+        .map(num)
+        .collect();
+    for (p, w) in q.iter().zip(&want) {
+        worst = worst.max(check("cloud distance", cloud.signed_distance(*p), *w));
+    }
+    eprintln!("signed distance: worst relative difference {worst:.2e}");
 }
 
 #[test]

@@ -84,8 +84,11 @@ pub(crate) fn assess(
     let ant = SurfaceIndex::new(antagonist, |_| true);
     let occlusal = occlusal_report(&finished.outer, &ant).ok();
     if occlusal.is_none() {
+        warnings.push("antagonist has nothing near the crown: occlusal QA skipped".into());
+    } else if !ant.is_signed() {
+        // metrics-v1 §4: a point cloud gives unsigned distances; penetration cannot be seen.
         warnings.push(
-            "antagonist has no triangles near the crown (a point cloud?): occlusal QA skipped"
+            "antagonist is a point cloud (no faces): occlusal distances are unsigned, penetration cannot be measured; supply a meshed antagonist scan"
                 .into(),
         );
     }
