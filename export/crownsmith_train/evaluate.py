@@ -116,20 +116,25 @@ def aggregate(rows: list[dict[str, float]]) -> dict[str, float]:
     return agg
 
 
-Predictor = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+Predictor = Callable[..., tuple[np.ndarray, np.ndarray]]
 
 
 def predictor_from_path(path: str | Path, threads: int = 2) -> tuple[Predictor, str]:
-    """Batch predictor ``(context [B,2048,6], margin [B,128,3]) → (points, normals)`` of a
-    ``.onnx`` file (onnxruntime) or a training checkpoint (torch)."""
+    """Batch predictor ``(context [B,2048,6], margin [B,128,3], fdi [B] | None) → (points, normals)``
+    of a ``.onnx`` file (onnxruntime) or a training checkpoint (torch). ``fdi`` (the case's FDI,
+    0 = unknown) reaches models of contract v2; v1 models ignore it."""
     path = Path(path)
     if path.suffix == ".onnx":
         from .export import onnx_session
 
         sess = onnx_session(path, threads)
+        wants_fdi = any(i.name == "fdi" for i in sess.get_inputs())
 
-        def run(ctx: np.ndarray, mg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            p, n = sess.run(["points", "normals"], {"context": ctx.astype(np.float32), "margin": mg.astype(np.float32)})
+        def run(ctx: np.ndarray, mg: np.ndarray, fdi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+            feed = {"context": ctx.astype(np.float32), "margin": mg.astype(np.float32)}
+            if wants_fdi:
+                feed["fdi"] = np.zeros(ctx.shape[0], np.int64) if fdi is None else np.asarray(fdi, np.int64)
+            p, n = sess.run(["points", "normals"], feed)
             return p, n
 
         return run, f"onnx:{path}"
@@ -147,9 +152,14 @@ def torch_predictor(model: Any) -> Predictor:
 
     model.eval()
 
-    def run(ctx: np.ndarray, mg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    from .models import takes_fdi
+
+    def run(ctx: np.ndarray, mg: np.ndarray, fdi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        slot = None
+        if fdi is not None and takes_fdi(model):
+            slot = model.fdi_slot(torch.from_numpy(np.asarray(fdi, np.int64)))
         with torch.no_grad():
-            out = model(torch.from_numpy(np.asarray(ctx, np.float32)), torch.from_numpy(np.asarray(mg, np.float32)))
+            out = model(torch.from_numpy(np.asarray(ctx, np.float32)), torch.from_numpy(np.asarray(mg, np.float32)), slot)
         return out["points"].numpy(), out["normals"].numpy()
 
     return run
@@ -204,7 +214,7 @@ def evaluate_dir(
         ctx = np.stack([it["context"] for it in items])
         mg = np.stack([it["margin"] for it in items])
         t0 = time.perf_counter()
-        pts, _ = predict(ctx, mg)
+        pts, _ = predict(ctx, mg, np.stack([np.asarray(it["fdi"], np.int64) for it in items]))
         t_model += time.perf_counter() - t0
         for k, it in enumerate(items):
             m = crown_metrics(pts[k], it)

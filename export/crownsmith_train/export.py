@@ -6,7 +6,9 @@ CLI::
     crownsmith-train export --random-init configs/default.yaml --out models/NAME   # untrained dev model
 
 Writes ``model.onnx`` (opset ≥ 17, TorchScript exporter ``dynamo=False``, dynamic axis ``batch``)
-and ``manifest.json`` (``models-spec/crown-completion-v1.md`` §5).
+and ``manifest.json`` (``models-spec/crown-completion-v1.md`` §5). A model with ``fdi_input``
+exports the ``crown-completion-v2`` graph (extra input ``fdi [batch]`` int64,
+``models-spec/crown-completion-v2.md``); parity is then checked with known and unknown (0) FDIs.
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ from torch import nn
 
 from .context import ContextSpec
 from .manifest import DpsrCube, build_manifest, validate_manifest, write_manifest
-from .models import EvalGraph, build_model
+from .models import EvalGraph, build_model, takes_fdi
 
 __all__ = [
     "load_checkpoint",
     "example_inputs",
+    "example_fdi",
     "export_onnx",
     "onnx_session",
     "parity_check",
@@ -78,20 +81,42 @@ def example_inputs(batch: int = 1, seed: int = 0, spec: ContextSpec = ContextSpe
     return context.float(), margin.float()
 
 
+def example_fdi(batch: int, seed: int = 0) -> torch.Tensor:
+    """``[B]`` int64 FDI numbers for the v2 graph: a mix of known teeth, 0 (unknown) and third
+    molars (no template slot → the classifier decides)."""
+    pool = torch.tensor([36, 0, 11, 47, 23, 0, 15, 38, 44, 0, 21, 26])
+    return pool[(torch.arange(batch) + seed) % pool.numel()].long()
+
+
+def _graph_inputs(model: nn.Module, item: tuple[torch.Tensor, ...], seed: int = 0) -> tuple[torch.Tensor, ...]:
+    """``(context, margin[, fdi])`` for the model's graph (an FDI is made up when missing)."""
+    if takes_fdi(model):
+        return item if len(item) == 3 else (item[0], item[1], example_fdi(item[0].shape[0], seed))
+    return item[:2]
+
+
+def _feed(inputs: tuple[torch.Tensor, ...]) -> dict[str, np.ndarray]:
+    names = ("context", "margin", "fdi")
+    return {n: t.numpy() for n, t in zip(names, inputs)}
+
+
 def export_onnx(model: nn.Module, path: str | Path, opset: int = DEFAULT_OPSET) -> Path:
-    """Export the eval graph ``(context, margin) → (points, normals)`` with a dynamic batch axis."""
+    """Export the eval graph ``(context, margin[, fdi]) → (points, normals)`` with a dynamic
+    batch axis (``fdi`` for a ``fdi_input`` model, contract v2)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     graph = EvalGraph(model).eval()
     ctx, mg = example_inputs(2)
+    args = _graph_inputs(model, (ctx, mg))
+    in_names = ["context", "margin", "fdi"][: len(args)]
     with torch.no_grad():
         torch.onnx.export(
             graph,
-            (ctx, mg),
+            args,
             str(path),
-            input_names=["context", "margin"],
+            input_names=in_names,
             output_names=["points", "normals"],
-            dynamic_axes={n: {0: "batch"} for n in ("context", "margin", "points", "normals")},
+            dynamic_axes={n: {0: "batch"} for n in (*in_names, "points", "normals")},
             opset_version=opset,
             do_constant_folding=True,
             dynamo=False,
@@ -104,7 +129,8 @@ def export_onnx(model: nn.Module, path: str | Path, opset: int = DEFAULT_OPSET) 
     n_out = int(getattr(getattr(model, "cfg", None), "output_points", 2048))
     for value in list(proto.graph.output) + list(proto.graph.input):
         dims = value.type.tensor_type.shape.dim
-        static = {"points": [n_out, 3], "normals": [n_out, 3], "context": [ctx.shape[1], 6], "margin": [mg.shape[1], 3]}[value.name]
+        static = {"points": [n_out, 3], "normals": [n_out, 3], "context": [ctx.shape[1], 6], "margin": [mg.shape[1], 3],
+                  "fdi": []}[value.name]
         dims[0].ClearField("dim_value")
         dims[0].dim_param = "batch"
         for d, v in zip(list(dims)[1:], static):
@@ -127,15 +153,17 @@ def onnx_session(path: str | Path, threads: int = 2) -> Any:
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
-def parity_check(model: nn.Module, onnx_path: str | Path, inputs: list[tuple[torch.Tensor, torch.Tensor]]) -> dict[str, float]:
-    """Max abs difference torch vs onnxruntime over ``inputs`` (each ``(context, margin)``)."""
+def parity_check(model: nn.Module, onnx_path: str | Path, inputs: list[tuple[torch.Tensor, ...]]) -> dict[str, float]:
+    """Max abs difference torch vs onnxruntime over ``inputs`` (each ``(context, margin)`` or
+    ``(context, margin, fdi)``; a v2 model without ``fdi`` gets :func:`example_fdi`)."""
     sess = onnx_session(onnx_path)
     graph = EvalGraph(model).eval()
     worst = {"points": 0.0, "normals": 0.0}
-    for ctx, mg in inputs:
+    for i, item in enumerate(inputs):
+        args = _graph_inputs(model, item, seed=i)
         with torch.no_grad():
-            tp, tn = graph(ctx, mg)
-        op, on = sess.run(["points", "normals"], {"context": ctx.numpy(), "margin": mg.numpy()})
+            tp, tn = graph(*args)
+        op, on = sess.run(["points", "normals"], _feed(args))
         worst["points"] = max(worst["points"], float(np.abs(op - tp.numpy()).max()))
         worst["normals"] = max(worst["normals"], float(np.abs(on - tn.numpy()).max()))
     worst["max_abs_error"] = max(worst["points"], worst["normals"])
@@ -149,6 +177,8 @@ def measure_latency(onnx_path: str | Path, threads: int = 2, runs: int = 20, war
     sess = onnx_session(onnx_path, threads)
     ctx, mg = example_inputs(1, seed=1)
     feed = {"context": ctx.numpy(), "margin": mg.numpy()}
+    if any(i.name == "fdi" for i in sess.get_inputs()):
+        feed["fdi"] = np.array([36], dtype=np.int64)
     for _ in range(warmup):
         sess.run(None, feed)
     times = []
@@ -183,7 +213,7 @@ def export_model(
     trained: bool = True,
     notes: str = "",
     opset: int = DEFAULT_OPSET,
-    parity_inputs: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
+    parity_inputs: list[tuple[torch.Tensor, ...]] | None = None,
     cube: DpsrCube = DpsrCube(),
     spec: ContextSpec = ContextSpec(),
 ) -> dict[str, Any]:
@@ -216,6 +246,7 @@ def export_model(
         model=info,
         export_checks={"parity": {**parity, "tolerance": PARITY_TOL, "cases": len(inputs)}, "latency": latency},
         output_points=out_points,
+        fdi_input=takes_fdi(model),
         trained=trained,
         notes=notes,
     )

@@ -15,18 +15,21 @@ Batch reductions: every loss returns a scalar; "mean" means the mean over the ba
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from .dpsr import dpsr
 
 __all__ = [
     "pairwise_sq_dist",
+    "nn_index",
     "nn_sq_dist",
     "chamfer_l1",
     "chamfer_l2",
     "infocd",
     "margin_line_loss",
     "normal_loss",
+    "local_smoothness",
     "dpsr_mse",
     "antagonist_loss",
     "penetration_loss",
@@ -63,20 +66,43 @@ def _gather_points(y: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(y, 1, idx.unsqueeze(-1).expand(-1, -1, y.shape[-1]))
 
 
+KDTREE_MIN_PAIRS = 1 << 20  # N·M from which nearest neighbours come from a k-d tree
+
+
+def nn_index(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Index of the nearest ``y`` point of every ``x`` point, ``[B, N]`` int64, no gradient.
+
+    Small problems use one ``torch.cdist`` matrix; from ``N·M ≥ 2²⁰`` a SciPy k-d tree per batch
+    item (exact, float64): on 2 CPU cores it is ~50× faster than the dense ``[N, M]`` matrix for
+    the 8,192-point outputs of crown-completion-v2 and needs no ``N·M`` memory. Ties may resolve
+    differently between the two paths (both are exact nearest neighbours).
+    """
+    _check_pair(x, y)
+    with torch.no_grad():
+        if x.shape[1] * y.shape[1] < KDTREE_MIN_PAIRS:
+            return torch.cdist(x, y).argmin(dim=2)
+        from scipy.spatial import cKDTree
+
+        xs = x.detach().to("cpu", torch.float64).numpy()
+        ys = y.detach().to("cpu", torch.float64).numpy()
+        idx = [cKDTree(ys[b]).query(xs[b], k=1)[1] for b in range(xs.shape[0])]
+        return torch.as_tensor(np.stack(idx), dtype=torch.long, device=x.device)
+
+
 def nn_sq_dist(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Nearest-neighbour squared distances both ways.
 
-    The neighbour indices come from ``torch.cdist`` without gradient (one ``[B, N, M]`` matrix
-    per direction, no ``×3`` difference tensor), then the distances to the chosen neighbours are
-    recomputed exactly, so values and gradients equal a naive loop (up to exact ties).
+    The neighbour indices come from :func:`nn_index` without gradient, then the distances to the
+    chosen neighbours are recomputed exactly, so values and gradients equal a naive loop (up to
+    exact ties).
 
     Returns ``(d_xy [B, N], d_yx [B, M])``: for each point of ``x`` the squared distance to the
     nearest point of ``y`` and vice versa.
     """
     _check_pair(x, y)
     with torch.no_grad():
-        i_xy = torch.cdist(x, y).argmin(dim=2)  # [B, N]
-        i_yx = torch.cdist(y, x).argmin(dim=2)  # [B, M]
+        i_xy = nn_index(x, y)  # [B, N]
+        i_yx = nn_index(y, x)  # [B, M]
     d_xy = ((x - _gather_points(y, i_xy)) ** 2).sum(-1)
     d_yx = ((y - _gather_points(x, i_yx)) ** 2).sum(-1)
     return d_xy, d_yx
@@ -170,10 +196,62 @@ def normal_loss(
     _check_pair(pred, gt, "pred", "gt")
     if pred_normals.shape != pred.shape or gt_normals.shape != gt.shape:
         raise ValueError("normals must have the shapes of their points ([B, N, 3] / [B, M, 3])")
-    with torch.no_grad():
-        idx = torch.cdist(pred, gt).argmin(dim=2)  # [B, N]
+    idx = nn_index(pred, gt)  # [B, N]
     target = _gather_points(gt_normals, idx)  # [B, N, 3]
     return (1.0 - (pred_normals * target).sum(-1)).mean()
+
+
+def local_smoothness(
+    points: torch.Tensor, normals: torch.Tensor, k: int = 8, anchors: int = 1024
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Local smoothness of an oriented cloud (crown-completion-v2 training; own formulation).
+
+    For ``anchors`` points (a strided subset, every ``⌈N / anchors⌉``-th) and their ``k`` nearest
+    other points ``j`` of the cloud (choice without gradient):
+
+    * **normal consistency** ``mean(1 − n_i · n_j)`` — neighbouring normals agree, so DPSR gets
+      a smooth normal field;
+    * **tangent-plane term** ``mean(((p_j − p_i) · n_i)² / |p_j − p_i|²)`` — the squared sine of
+      the angle between a neighbour offset and the anchor's tangent plane: 0 on a locally flat
+      patch whose normal matches it, large for lumps, spikes and normals that do not fit the
+      points. Scale-free (dimensionless); on a smooth surface of curvature κ it is ≈ (κ r / 2)²
+      at neighbour distance r (≈ 1e−3 for a 0.3 mm spacing on a 2 mm radius), so it does not
+      flatten real cusps and fissures at the neighbourhood scale.
+
+    Args:
+        points, normals: ``[B, N, 3]`` (unit normals).
+        k: neighbours per anchor (< N).
+        anchors: number of anchors (≤ N).
+
+    Returns:
+        ``(normal_consistency, tangent_plane)``, scalars (means over batch, anchors, neighbours).
+    """
+    _check_cloud(points, "points")
+    if normals.shape != points.shape:
+        raise ValueError(f"normals must have the shape of points {tuple(points.shape)}, got {tuple(normals.shape)}")
+    b, n = points.shape[0], points.shape[1]
+    if not 0 < k < n:
+        raise ValueError(f"k must be in 1..{n - 1}, got {k}")
+    stride = max(1, -(-n // max(1, anchors)))
+    a, an = points[:, ::stride], normals[:, ::stride]  # [B, A, 3]
+    m = a.shape[1]
+    with torch.no_grad():
+        if m * n < KDTREE_MIN_PAIRS:
+            idx = torch.cdist(a, points).topk(k + 1, dim=-1, largest=False).indices[..., 1:]  # [B, A, k]
+        else:
+            from scipy.spatial import cKDTree
+
+            ps = points.detach().to("cpu", torch.float64).numpy()
+            qs = a.detach().to("cpu", torch.float64).numpy()
+            nb_i = [cKDTree(ps[i]).query(qs[i], k=k + 1)[1][:, 1:] for i in range(b)]
+            idx = torch.as_tensor(np.stack(nb_i), dtype=torch.long, device=points.device)
+    flat = idx.reshape(b, m * k, 1).expand(-1, -1, 3)
+    nb = torch.gather(points, 1, flat).view(b, m, k, 3)
+    nbn = torch.gather(normals, 1, flat).view(b, m, k, 3)
+    cons = (1.0 - (an.unsqueeze(2) * nbn).sum(-1)).mean()
+    rel = nb - a.unsqueeze(2)  # [B, A, k, 3]
+    plane = ((rel * an.unsqueeze(2)).sum(-1) ** 2 / ((rel * rel).sum(-1) + 1e-10)).mean()
+    return cons, plane
 
 
 def dpsr_mse(psi_pred: torch.Tensor, psi_gt: torch.Tensor, use_tanh: bool = True) -> torch.Tensor:
@@ -224,8 +302,7 @@ def penetration_loss(
     _check_pair(pred, ant_points, "pred", "ant_points")
     if ant_normals.shape != ant_points.shape:
         raise ValueError("ant_normals must have the shape of ant_points [B, K, 3]")
-    with torch.no_grad():
-        idx = torch.cdist(pred, ant_points).argmin(dim=2)  # [B, N]
+    idx = nn_index(pred, ant_points)  # [B, N]
     a = _gather_points(ant_points, idx)
     n = _gather_points(ant_normals, idx)
     diff = pred - a

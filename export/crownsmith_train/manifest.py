@@ -21,12 +21,15 @@ from .context import ContextSpec
 
 SCHEMA_ID = "crownsmith-model-manifest/1"
 CONTRACT = "crown-completion-v1"
+CONTRACT_V2 = "crown-completion-v2"  # v1 + the `fdi [batch]` int64 input
+CONTRACTS = (CONTRACT, CONTRACT_V2)
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SCHEMA_PATH = REPO_ROOT / "models-spec" / "manifest.schema.json"
 
 __all__ = [
     "SCHEMA_ID",
     "CONTRACT",
+    "CONTRACT_V2",
     "SCHEMA_PATH",
     "DpsrCube",
     "io_spec",
@@ -79,13 +82,19 @@ class DpsrCube:
         return d
 
 
-def io_spec(context_points: int = 2048, margin_points: int = 128, output_points: int = 2048) -> dict[str, list]:
-    """Input/output descriptions of the contract (a dynamic dimension is the string ``"batch"``)."""
+def io_spec(
+    context_points: int = 2048, margin_points: int = 128, output_points: int = 2048, fdi_input: bool = False
+) -> dict[str, list]:
+    """Input/output descriptions of the contract (a dynamic dimension is the string ``"batch"``);
+    ``fdi_input`` adds v2's ``fdi`` input (int64 ``[batch]``)."""
+    inputs: list[dict[str, Any]] = [
+        {"name": "context", "dtype": "float32", "shape": ["batch", context_points, 6]},
+        {"name": "margin", "dtype": "float32", "shape": ["batch", margin_points, 3]},
+    ]
+    if fdi_input:
+        inputs.append({"name": "fdi", "dtype": "int64", "shape": ["batch"]})
     return {
-        "inputs": [
-            {"name": "context", "dtype": "float32", "shape": ["batch", context_points, 6]},
-            {"name": "margin", "dtype": "float32", "shape": ["batch", margin_points, 3]},
-        ],
+        "inputs": inputs,
         "outputs": [
             {"name": "points", "dtype": "float32", "shape": ["batch", output_points, 3]},
             {"name": "normals", "dtype": "float32", "shape": ["batch", output_points, 3]},
@@ -130,6 +139,7 @@ def build_manifest(
     model: dict[str, Any] | None = None,
     export_checks: dict[str, Any] | None = None,
     output_points: int = 2048,
+    fdi_input: bool = False,
     trained: bool = True,
     notes: str = "",
     created: str | None = None,
@@ -141,13 +151,14 @@ def build_manifest(
         training: provenance (``data_source``, ``n_train_cases``, ``steps``, ``seed``, ``config``…).
         metrics / baseline_metrics: held-out evaluation of the model and the template baseline.
         export_checks: parity (max abs error) and latency measurements.
+        fdi_input: the graph takes ``fdi`` (contract ``crown-completion-v2``).
         trained: ``False`` for a random-weight development model (also stated in ``notes``).
     """
     onnx_path = Path(onnx_path)
     frame_ctx = spec.to_manifest()
     man: dict[str, Any] = {
         "schema": SCHEMA_ID,
-        "contract": CONTRACT,
+        "contract": CONTRACT_V2 if fdi_input else CONTRACT,
         "name": name,
         "version": version,
         "created": created or _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
@@ -155,7 +166,7 @@ def build_manifest(
         "notes": notes,
         "onnx": {"file": onnx_path.name, "sha256": sha256_file(onnx_path), "opset": int(opset),
                  "size_bytes": onnx_path.stat().st_size},
-        **io_spec(spec.context_points, spec.margin_points, output_points),
+        **io_spec(spec.context_points, spec.margin_points, output_points, fdi_input),
         "frame": frame_ctx["frame"],
         "context": frame_ctx["context"],
         "dpsr": cube.to_manifest(),
@@ -194,8 +205,8 @@ def validate_manifest(
             problems.append(f"missing required field {key!r}")
     if manifest.get("schema") != SCHEMA_ID:
         problems.append(f"schema must be {SCHEMA_ID!r}")
-    if manifest.get("contract") != CONTRACT:
-        problems.append(f"contract must be {CONTRACT!r}")
+    if manifest.get("contract") not in CONTRACTS:
+        problems.append(f"contract must be one of {list(CONTRACTS)}")
     if onnx_path is not None:
         onnx_path = Path(onnx_path)
         if manifest.get("onnx", {}).get("sha256") != sha256_file(onnx_path):
@@ -208,13 +219,18 @@ def validate_manifest(
             got = []
             for v in values:
                 dims = [d.dim_param if d.dim_param else d.dim_value for d in v.type.tensor_type.shape.dim]
-                got.append({"name": v.name, "shape": dims})
+                import onnx.helper
+
+                dtype = onnx.helper.tensor_dtype_to_np_dtype(v.type.tensor_type.elem_type).name
+                got.append({"name": v.name, "shape": dims, "dtype": dtype})
             if [w["name"] for w in want] != [g["name"] for g in got]:
                 problems.append(f"{kind}: names {[w['name'] for w in want]} != graph {[g['name'] for g in got]}")
                 continue
             for w, g in zip(want, got):
                 if list(w["shape"]) != list(g["shape"]):
                     problems.append(f"{kind} {w['name']}: shape {w['shape']} != graph {g['shape']}")
+                if w.get("dtype") != g["dtype"]:
+                    problems.append(f"{kind} {w['name']}: dtype {w.get('dtype')} != graph {g['dtype']}")
     return problems
 
 

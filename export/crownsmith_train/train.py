@@ -93,6 +93,14 @@ def compute_losses(
     terms: dict[str, torch.Tensor] = {}
     if w.get("infocd", 0):
         terms["infocd"] = w["infocd"] * L.infocd(pred, gt, reduction="mean")
+    if w.get("base_infocd", 0) and "base_points" in out:
+        terms["base_infocd"] = w["base_infocd"] * L.infocd(out["base_points"], gt, reduction="mean")
+    if (w.get("normal_consistency", 0) or w.get("tangent_plane", 0)) and pred.shape[1] > 8:
+        cons, plane = L.local_smoothness(pred, pn, 8, int(w.get("smooth_anchors", 1024)))
+        if w.get("normal_consistency", 0):
+            terms["normal_consistency"] = w["normal_consistency"] * cons
+        if w.get("tangent_plane", 0):
+            terms["tangent_plane"] = w["tangent_plane"] * plane
     if w.get("coarse", 0):
         n_sub = min(gt.shape[1], 4 * out["coarse"].shape[1])
         terms["coarse"] = w["coarse"] * L.chamfer_l1(out["coarse"], gt[:, :n_sub])
@@ -178,12 +186,15 @@ def validate(model: torch.nn.Module, ds: Any, batch_size: int) -> dict[str, floa
     from . import losses as L
     from .dataset import collate
 
+    from .models import takes_fdi
+
     model.eval()
     s = 0.1  # model units per mm (contract)
     cd1, cd2, n, hit = 0.0, 0.0, 0, 0.0
     for i in range(0, len(ds), batch_size):
         b = collate([ds[j] for j in range(i, min(len(ds), i + batch_size))])
-        out = model(b["context"], b["margin"])
+        # as served: a v2 model gets the case's FDI (its classifier still runs for the accuracy)
+        out = model(b["context"], b["margin"], model.fdi_slot(b["fdi"]) if takes_fdi(model) else None)
         k = b["context"].shape[0]
         cd1 += L.chamfer_l1(out["points"], b["gt_points"]).item() / s * k
         cd2 += L.chamfer_l2(out["points"], b["gt_points"]).item() / s**2 * k

@@ -205,3 +205,42 @@ def test_penetration_loss_matches_naive() -> None:
     (rg,) = torch.autograd.grad(ref, pred)
     assert torch.allclose(gg, rg, atol=1e-12)
     assert got.item() > 0  # points above z = 0.5 are inside (normals face down)
+
+
+def test_nn_index_kdtree_path_matches_dense() -> None:
+    from crownsmith_train.losses import KDTREE_MIN_PAIRS, nn_index
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(2, 1500, 3, generator=g)
+    y = torch.rand(2, 800, 3, generator=g)
+    assert x.shape[1] * y.shape[1] >= KDTREE_MIN_PAIRS  # k-d tree path
+    dense = torch.cdist(x, y).argmin(dim=2)
+    assert torch.equal(nn_index(x, y), dense)
+
+
+def test_local_smoothness_flat_is_zero_lumps_and_bad_normals_are_not() -> None:
+    from crownsmith_train.losses import local_smoothness
+
+    g = torch.Generator().manual_seed(0)
+    xy = torch.rand(1, 2000, 2, generator=g)
+    flat = torch.cat([xy, torch.zeros(1, 2000, 1)], -1)
+    up = torch.tensor([0.0, 0.0, 1.0]).expand(1, 2000, 3).contiguous()
+    cons, plane = local_smoothness(flat, up, k=8, anchors=500)
+    assert float(cons) < 1e-6 and float(plane) < 1e-6
+    # lumps: random heights of ±0.02 on a ~0.02 spacing → large tangent-plane term
+    bumpy = flat.clone()
+    bumpy[..., 2] = 0.02 * torch.rand(1, 2000, generator=g)
+    _, plane_b = local_smoothness(bumpy, up, k=8, anchors=500)
+    assert float(plane_b) > 0.05
+    # noisy normals → normal consistency term grows
+    noisy = torch.nn.functional.normalize(up + 0.5 * torch.randn(1, 2000, 3, generator=g), dim=-1)
+    cons_n, _ = local_smoothness(flat, noisy, k=8, anchors=500)
+    assert float(cons_n) > 0.05
+    # gradient reaches points and normals
+    p = bumpy.clone().requires_grad_(True)
+    n = noisy.clone().requires_grad_(True)
+    c, pl = local_smoothness(p, n, k=8, anchors=500)
+    (c + pl).backward()
+    assert p.grad is not None and float(p.grad.abs().sum()) > 0 and n.grad is not None
+    with pytest.raises(ValueError, match="k must"):
+        local_smoothness(flat, up, k=2000)

@@ -120,3 +120,72 @@ def test_template_prior_exports_with_parity(tmp_path) -> None:  # type: ignore[n
     man = export_model(m, tmp_path, name="t", version="0", trained=False,
                        training={"data_source": "none", "steps": 0, "seed": 0, "config": {}})
     assert man["export_checks"]["parity"]["max_abs_error"] <= 1e-4
+
+
+V2 = {**SMALL, "template_prior": True, "fdi_input": True, "num_queries": 32, "fold_points": 64, "up_factor": 4}
+
+
+def _v2_model() -> torch.nn.Module:
+    import numpy as np
+
+    torch.manual_seed(0)
+    m = build_model("pointr_lite", V2)
+    rng = np.random.default_rng(0)
+    bank = {}
+    for fdi, size in ((36, 0.5), (11, 0.35)):
+        p = rng.normal(size=(2048, 3)) * [size, 0.8 * size, 0.3] + [0, 0, 0.35]
+        n = p / np.linalg.norm(p, axis=1, keepdims=True)
+        t = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+        bank[fdi] = (p, n, np.stack([size * np.cos(t), 0.8 * size * np.sin(t), 0 * t], -1))
+    m.set_templates(bank)
+    return m
+
+
+def test_v2_outputs_8192_points_and_uses_the_given_fdi() -> None:
+    m = _v2_model().eval()
+    ctx, mg = example_inputs(1, seed=3)
+    ctx, mg = ctx.expand(4, -1, -1), mg.expand(4, -1, -1)
+    # 36 and 11 have templates; 0 (unknown) and 38 (third molar: no slot) fall back to the classifier
+    fdi = torch.tensor([36, 11, 0, 38])
+    with torch.no_grad():
+        out = m(ctx, mg, m.fdi_slot(fdi))
+    assert out["points"].shape == (4, 8192, 3) and out["base_points"].shape == (4, 2048, 3)
+    assert torch.allclose(out["normals"].norm(dim=-1), torch.ones(4, 8192), atol=1e-5)
+    assert not torch.allclose(out["points"][0], out["points"][1])  # 36 and 11: different templates
+    assert torch.allclose(out["points"][2], out["points"][3])  # both by the classifier, same input
+    choice = out["logits"][2].argmax()
+    assert float(m.tpl_valid[choice]) == 1.0  # the classifier picks a filled slot …
+    with torch.no_grad():
+        forced = m(ctx[:1], mg[:1], choice.view(1))["points"]
+    assert torch.allclose(forced[0], out["points"][2], atol=1e-6)  # … and that slot is what ran
+
+
+def test_untrained_refiner_spreads_children_on_the_tangent_plane() -> None:
+    m = _v2_model().eval()
+    ctx, mg = example_inputs(1, seed=5)
+    with torch.no_grad():
+        out = m(ctx, mg, m.fdi_slot(torch.tensor([36])))
+    base, bn = out["base_points"][0], out["base_normals"][0]  # [2048, 3]
+    kids = out["points"][0].view(2048, 4, 3)
+    off = kids - base.unsqueeze(1)
+    along_normal = (off * bn.unsqueeze(1)).sum(-1).abs()
+    assert float(along_normal.max()) < 1e-5  # zero-initialised head: on the tangent plane
+    assert float(off.norm(dim=-1).min()) > 0  # … but spread, not duplicated
+    assert torch.allclose(out["normals"][0].view(2048, 4, 3), bn.unsqueeze(1).expand(-1, 4, -1), atol=1e-5)
+
+
+def test_tangent_basis_is_orthonormal() -> None:
+    from crownsmith_train.models.pointr_lite import _tangent_basis
+
+    n = torch.nn.functional.normalize(torch.randn(500, 3), dim=-1)
+    n[0] = torch.tensor([1.0, 0.0, 0.0])  # the switch case
+    t1, t2 = _tangent_basis(n)
+    for a, b in ((t1, n), (t2, n), (t1, t2)):
+        assert float((a * b).sum(-1).abs().max()) < 1e-5
+    assert torch.allclose(t1.norm(dim=-1), torch.ones(500), atol=1e-5)
+    assert torch.allclose(t2.norm(dim=-1), torch.ones(500), atol=1e-5)
+
+
+def test_fdi_input_needs_the_template_prior() -> None:
+    with pytest.raises(ValueError, match="template_prior"):
+        build_model("pointr_lite", {**SMALL, "fdi_input": True})

@@ -60,3 +60,27 @@ def test_intersection_loss_trains(cases: Path, tmp_path: Path) -> None:
     ck = train(cfg, cases, tmp_path / "run_int", val_data=cases)
     hist = torch.load(ck, weights_only=False)["history"]["train"]
     assert "intersection" in hist and all(v == v for v in hist["intersection"])  # present, not NaN
+
+
+def test_v2_tiny_run_trains_all_losses_and_exports(cases: Path, tmp_path: Path) -> None:
+    """Model 2.0 path end to end in Python: v2 losses (InfoCD fine + base, normal, smoothness,
+    DPSR, antagonist, penetration, intersection late) → checkpoint → export (contract v2)."""
+    from crownsmith_train.export import main as export_main
+    from crownsmith_train.manifest import read_manifest
+
+    cfg = deep_merge(load_config("v2.yaml"), {"model": {"params": load_config("tiny.yaml")["model"]["params"]}})
+    cfg["model"]["params"].update({"num_queries": 32, "fold_points": 64})
+    cfg["data"].update({"dense_gt_points": 3000, "val_fraction": 0.0, "gt_points": 2048})
+    cfg["dpsr"]["loss_resolution"] = 16
+    cfg["train"].update({"max_steps": 4, "batch_size": 2, "log_every": 1, "ckpt_every": 2, "val_every": 4,
+                         "warmup_steps": 1, "max_minutes": 5.0})
+    cfg["losses"]["intersection_start_fraction"] = 0.5  # on from step 2 of 4
+    ck = train(cfg, cases, tmp_path / "run", val_data=cases)
+    hist = torch.load(ck, weights_only=False)["history"]["train"]
+    for k in ("infocd", "base_infocd", "normal", "normal_consistency", "tangent_plane", "dpsr", "antagonist",
+              "intersection", "classify"):
+        assert k in hist and all(v == v for v in hist[k]), k
+    assert hist["intersection"][0] == 0.0 and hist["intersection"][-1] > 0.0  # switched on late
+    assert export_main(["--checkpoint", str(ck), "--out", str(tmp_path / "model"), "--version", "2.0.0-dev"]) == 0
+    man = read_manifest(tmp_path / "model" / "manifest.json")
+    assert man["contract"] == "crown-completion-v2" and man["outputs"][0]["shape"][1] == 8192

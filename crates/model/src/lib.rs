@@ -1,6 +1,8 @@
-//! crownsmith-model: loads a `crown-completion-v1` model (models-spec) and runs it with ONNX Runtime.
+//! crownsmith-model: loads a `crown-completion-v1` or `-v2` model (models-spec) and runs it with
+//! ONNX Runtime.
 //!
-//! What it does: reads `manifest.json`, checks it against the ONNX file (sha256 of the bytes,
+//! What it does: reads `manifest.json`, validates it against `models-spec/manifest.schema.json`
+//! (embedded) and the contract, checks it against the ONNX file (sha256 of the bytes,
 //! input/output names, dtypes and shapes as ONNX Runtime reports them) and refuses a mismatch
 //! with a message naming the tensor; locates and loads the ONNX Runtime library
 //! ([`runtime`]: flag > `ORT_DYLIB_PATH` > project default); keeps a pool of sessions so that
@@ -14,7 +16,8 @@
 //! let model = Model::load("models/default".as_ref(), &ModelOptions::default())?;
 //! let m = model.manifest();
 //! let (n, k) = (m.context.total_points(), m.frame.margin_points);
-//! let out = model.infer(&ModelInput { batch: 1, context: vec![0.0; n * 6], margin: vec![0.0; k * 3] })?;
+//! let input = ModelInput { batch: 1, context: vec![0.0; n * 6], margin: vec![0.0; k * 3], fdi: vec![36] };
+//! let out = model.infer(&input)?;
 //! assert_eq!(out.points.len(), model.output_points() * 3);
 //! # Ok::<(), crownsmith_model::ModelError>(())
 //! ```
@@ -35,7 +38,9 @@ use ort::value::{TensorRef, ValueType};
 use sha2::{Digest, Sha256};
 
 pub use error::ModelError;
-pub use manifest::{Dim, Manifest, TensorDecl};
+pub use manifest::{
+    DPSR_RESOLUTION_MAX, DPSR_RESOLUTION_MIN, Dim, Manifest, TensorDecl, dpsr_resolution_ok,
+};
 use pool::Pool;
 pub use runtime::{LibraryLocation, LibrarySource, Runtime, locate_library};
 
@@ -84,6 +89,10 @@ pub struct ModelInput {
     pub context: Vec<f32>,
     /// `margin`, `B × M × 3` f32, model units.
     pub margin: Vec<f32>,
+    /// The FDI tooth number of each case (11–48, 0 = unknown): `B` values, or empty for "all
+    /// unknown". Passed as the `fdi` input only to models whose manifest declares it (contract
+    /// `crown-completion-v2`); a v1 model ignores it.
+    pub fdi: Vec<i64>,
 }
 
 /// The output of one inference: `batch` cases, flat row-major, model frame.
@@ -289,6 +298,7 @@ impl Model {
             batch: 1,
             context: vec![0.0; self.context_points() * 6],
             margin: vec![0.0; self.margin_points() * 3],
+            fdi: Vec::new(),
         };
         // Hold all sessions at once so each one runs.
         let mut guards = Vec::new();
@@ -326,6 +336,14 @@ impl Model {
                 expected: b * m * 3,
                 actual: input.margin.len(),
                 shape: format!("[{b}, {m}, 3]"),
+            });
+        }
+        if !(input.fdi.is_empty() || input.fdi.len() == b) {
+            return Err(ModelError::InputSize {
+                name: "fdi".into(),
+                expected: b,
+                actual: input.fdi.len(),
+                shape: format!("[{b}] (or empty = unknown)"),
             });
         }
         let t0 = Instant::now();
@@ -427,9 +445,21 @@ fn run_session(
     let inf = |e: ort::Error| ModelError::Inference(e.to_string());
     let ctx = TensorRef::from_array_view(([b, n, 6], input.context.as_slice())).map_err(inf)?;
     let mar = TensorRef::from_array_view(([b, m, 3], input.margin.as_slice())).map_err(inf)?;
-    let outputs = session
-        .run(ort::inputs!["context" => ctx, "margin" => mar])
-        .map_err(inf)?;
+    let outputs = if manifest.takes_fdi() {
+        let fdi = if input.fdi.is_empty() {
+            vec![0i64; b]
+        } else {
+            input.fdi.clone()
+        };
+        let fdi = ort::value::Tensor::from_array(([b], fdi)).map_err(inf)?;
+        session
+            .run(ort::inputs!["context" => ctx, "margin" => mar, "fdi" => fdi])
+            .map_err(inf)?
+    } else {
+        session
+            .run(ort::inputs!["context" => ctx, "margin" => mar])
+            .map_err(inf)?
+    };
     let take = |name: &str| -> Result<Vec<f32>, ModelError> {
         let v = outputs
             .get(name)

@@ -1,9 +1,15 @@
-//! The model manifest (`manifest.json`, models-spec `crown-completion-v1` §5).
+//! The model manifest (`manifest.json`, models-spec `crown-completion-v1` §5 and
+//! `crown-completion-v2`).
 //!
-//! Only the fields the Rust side uses are typed; `training`, `metrics` and `baseline_metrics`
-//! are kept as JSON values and passed through (e.g. to `GetModelInfo`).
+//! Every manifest is first validated against `models-spec/manifest.schema.json` itself (embedded
+//! at build time, JSON Schema draft 2020-12, `jsonschema` crate), so the schema is the single
+//! statement of field types and ranges; the Rust checks after it cover only what a schema cannot
+//! say (tensor shapes against the `frame`/`context` counts). Only the fields the Rust side uses
+//! are typed; `training`, `metrics` and `baseline_metrics` are kept as JSON values and passed
+//! through (e.g. to `GetModelInfo`).
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 
@@ -11,8 +17,52 @@ use crate::ModelError;
 
 /// The `schema` value this crate reads.
 pub const MANIFEST_SCHEMA: &str = "crownsmith-model-manifest/1";
-/// The `contract` value this crate serves.
+/// Contract v1: inputs `context`, `margin`.
 pub const CONTRACT: &str = "crown-completion-v1";
+/// Contract v2: v1 plus the input `fdi` (int64 `[batch]`, the request's FDI, 0 = unknown).
+pub const CONTRACT_V2: &str = "crown-completion-v2";
+/// The contracts this runtime serves.
+pub const CONTRACTS: [&str; 2] = [CONTRACT, CONTRACT_V2];
+/// Name of the v2 FDI input.
+pub const FDI_INPUT: &str = "fdi";
+/// Smallest DPSR grid resolution (nodes per axis) a manifest or a request may ask for. The one
+/// range of the project: the manifest schema (`dpsr.resolution`), the pipeline's
+/// `options.dpsr_resolution` and the proto's `dpsr_resolution` all state 32–256, even.
+pub const DPSR_RESOLUTION_MIN: usize = 32;
+/// Largest DPSR grid resolution (see [`DPSR_RESOLUTION_MIN`]).
+pub const DPSR_RESOLUTION_MAX: usize = 256;
+
+/// `models-spec/manifest.schema.json`, embedded.
+pub const SCHEMA_JSON: &str = include_str!("../../../models-spec/manifest.schema.json");
+
+/// Whether `res` is an allowed DPSR resolution: even and in
+/// [`DPSR_RESOLUTION_MIN`]`..=`[`DPSR_RESOLUTION_MAX`].
+pub fn dpsr_resolution_ok(res: usize) -> bool {
+    (DPSR_RESOLUTION_MIN..=DPSR_RESOLUTION_MAX).contains(&res) && res % 2 == 0
+}
+
+fn schema_validator() -> &'static jsonschema::Validator {
+    static V: OnceLock<jsonschema::Validator> = OnceLock::new();
+    V.get_or_init(|| {
+        let schema: serde_json::Value =
+            serde_json::from_str(SCHEMA_JSON).expect("the embedded manifest schema is JSON");
+        jsonschema::draft202012::new(&schema).expect("the embedded manifest schema compiles")
+    })
+}
+
+/// Problems of `doc` against `models-spec/manifest.schema.json`, each as `at /json/pointer: what`
+/// (empty = valid). At most 8 are reported.
+pub fn schema_errors(doc: &serde_json::Value) -> Vec<String> {
+    schema_validator()
+        .iter_errors(doc)
+        .take(8)
+        .map(|e| {
+            let at = e.instance_path().to_string();
+            let at = if at.is_empty() { "/".to_string() } else { at };
+            format!("at {at}: {e}")
+        })
+        .collect()
+}
 
 /// A parsed manifest.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -157,13 +207,34 @@ impl Manifest {
     }
 
     /// Parses and checks manifest text; `path` is only used in messages.
+    ///
+    /// Order: JSON syntax ([`ModelError::ManifestParse`]), the schema
+    /// ([`ModelError::ManifestInvalid`] listing each violation with its JSON pointer), then the
+    /// cross-field checks of the contract.
     pub fn from_json(text: &str, path: &Path) -> Result<Manifest, ModelError> {
-        let m: Manifest = serde_json::from_str(text).map_err(|e| ModelError::ManifestParse {
+        let parse = |e: serde_json::Error| ModelError::ManifestParse {
             path: path.to_path_buf(),
             reason: e.to_string(),
-        })?;
+        };
+        let doc: serde_json::Value = serde_json::from_str(text).map_err(parse)?;
+        let problems = schema_errors(&doc);
+        if !problems.is_empty() {
+            return Err(ModelError::ManifestInvalid {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "does not follow models-spec/manifest.schema.json: {}",
+                    problems.join("; ")
+                ),
+            });
+        }
+        let m: Manifest = serde_json::from_value(doc).map_err(parse)?;
         m.check(path)?;
         Ok(m)
+    }
+
+    /// Whether the graph takes the request's FDI (`fdi` input, contract v2).
+    pub fn takes_fdi(&self) -> bool {
+        self.input(FDI_INPUT).is_some()
     }
 
     /// The ONNX file's path, resolved against the manifest's directory.
@@ -192,6 +263,7 @@ impl Manifest {
         }
     }
 
+    /// The checks the schema cannot express (the schema has run before).
     fn check(&self, path: &Path) -> Result<(), ModelError> {
         let bad = |reason: String| ModelError::ManifestInvalid {
             path: path.to_path_buf(),
@@ -203,63 +275,15 @@ impl Manifest {
                 self.schema
             )));
         }
-        if self.contract != CONTRACT {
+        if !CONTRACTS.contains(&self.contract.as_str()) {
             return Err(bad(format!(
-                "`contract` is {:?}, this runtime serves {CONTRACT:?}",
+                "`contract` is {:?}, this runtime serves {CONTRACTS:?}",
                 self.contract
             )));
         }
-        let sha = &self.onnx.sha256;
-        if sha.len() != 64 || !sha.bytes().all(|b| b.is_ascii_hexdigit()) {
-            return Err(bad(format!(
-                "`onnx.sha256` must be 64 hex digits, got {sha:?}"
-            )));
-        }
-        if self.onnx.file.is_empty() {
-            return Err(bad("`onnx.file` is empty".into()));
-        }
-        let f = &self.frame;
-        if f.margin_points < 16 {
-            return Err(bad(format!(
-                "`frame.margin_points` is {}, must be ≥ 16",
-                f.margin_points
-            )));
-        }
-        if f.antagonist_nearest_k == 0 {
-            return Err(bad("`frame.antagonist_nearest_k` must be ≥ 1".into()));
-        }
-        if !(f.scale_per_mm.is_finite() && f.scale_per_mm > 0.0) {
-            return Err(bad(format!(
-                "`frame.scale_per_mm` must be > 0, got {}",
-                f.scale_per_mm
-            )));
-        }
-        if !(f.min_lingual_projection_mm.is_finite() && f.min_lingual_projection_mm >= 0.0) {
-            return Err(bad("`frame.min_lingual_projection_mm` must be ≥ 0".into()));
-        }
+        // The contract's tensors (§2–3): shapes tied to the frame / context counts.
         let c = &self.context;
-        if !(c.crop_radius_mm.is_finite() && c.crop_radius_mm > 0.0) {
-            return Err(bad("`context.crop_radius_mm` must be > 0".into()));
-        }
-        if c.master_points == 0 || c.die_points == 0 || c.antagonist_points == 0 {
-            return Err(bad(
-                "`context.master_points`, `die_points`, `antagonist_points` must be ≥ 1".into(),
-            ));
-        }
-        let d = &self.dpsr;
-        if !(d.cube_side_mm.is_finite() && d.cube_side_mm > 0.0) {
-            return Err(bad("`dpsr.cube_side_mm` must be > 0".into()));
-        }
-        if !(8..=512).contains(&d.resolution) {
-            return Err(bad(format!(
-                "`dpsr.resolution` is {}, must be in 8..=512",
-                d.resolution
-            )));
-        }
-        if !(d.sigma.is_finite() && d.sigma >= 0.0) {
-            return Err(bad("`dpsr.sigma` must be ≥ 0".into()));
-        }
-        // The contract's tensors (§2–3).
+        let f = &self.frame;
         let n = c.total_points() as u64;
         let m = f.margin_points as u64;
         let batch = Dim::Dynamic("batch".into());
@@ -301,10 +325,28 @@ impl Manifest {
         want("points", &self.outputs, &[None, Some(3)])?;
         let k = self.output_points() as u64;
         want("normals", &self.outputs, &[Some(k), Some(3)])?;
-        if self.inputs.len() != 2 {
+        let v2 = self.contract == CONTRACT_V2;
+        let expected_inputs = if v2 { 3 } else { 2 };
+        if self.inputs.len() != expected_inputs || v2 != self.takes_fdi() {
             return Err(bad(format!(
-                "{} inputs declared; the contract has exactly `context` and `margin`",
-                self.inputs.len()
+                "{} inputs declared ({:?}); contract {} has exactly {}",
+                self.inputs.len(),
+                self.inputs.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(),
+                self.contract,
+                if v2 {
+                    "`context`, `margin` and `fdi`"
+                } else {
+                    "`context` and `margin`"
+                }
+            )));
+        }
+        if let Some(t) = self.input(FDI_INPUT)
+            && (t.dtype != "int64" || t.shape != [batch])
+        {
+            return Err(bad(format!(
+                "tensor `fdi` is {} {}, contract {CONTRACT_V2} requires int64 [batch]",
+                t.dtype,
+                t.shape_text()
             )));
         }
         Ok(())
@@ -350,6 +392,86 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("schema"), "{err}");
+    }
+
+    fn fixture_v2() -> String {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/v2/manifest.json");
+        std::fs::read_to_string(p).expect("v2 fixture manifest")
+    }
+
+    fn refused(text: &str) -> String {
+        Manifest::from_json(text, Path::new("m.json"))
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn v2_manifest_declares_fdi() {
+        let m = Manifest::from_json(&fixture_v2(), Path::new("m.json")).expect("valid v2");
+        assert!(m.takes_fdi());
+        assert_eq!(m.contract, CONTRACT_V2);
+        let v1 = Manifest::from_json(&fixture(), Path::new("m.json")).expect("valid v1");
+        assert!(!v1.takes_fdi());
+    }
+
+    #[test]
+    fn fdi_input_must_match_the_contract() {
+        // v1 with an fdi input, v2 without one, and an fdi of the wrong dtype are all refused
+        let v1_with_fdi = fixture_v2().replace(CONTRACT_V2, CONTRACT);
+        let err = refused(&v1_with_fdi);
+        assert!(err.contains("/inputs"), "{err}");
+        let mut doc: serde_json::Value = serde_json::from_str(&fixture_v2()).expect("json");
+        doc["inputs"].as_array_mut().expect("inputs").pop();
+        let err = refused(&doc.to_string());
+        assert!(err.contains("/inputs"), "{err}");
+        let err = refused(&fixture_v2().replace("\"int64\"", "\"int32\""));
+        assert!(err.contains("/inputs/2/dtype"), "{err}");
+    }
+
+    #[test]
+    fn dpsr_resolution_range_is_the_schema_range() {
+        for bad in [DPSR_RESOLUTION_MIN - 2, DPSR_RESOLUTION_MAX + 2, 129, 1000] {
+            let text = fixture().replace("\"resolution\": 128", &format!("\"resolution\": {bad}"));
+            let err = refused(&text);
+            assert!(err.contains("/dpsr/resolution"), "{bad}: {err}");
+            assert!(!dpsr_resolution_ok(bad));
+        }
+        for good in [DPSR_RESOLUTION_MIN, 64, 192, DPSR_RESOLUTION_MAX] {
+            let text = fixture().replace("\"resolution\": 128", &format!("\"resolution\": {good}"));
+            assert!(Manifest::from_json(&text, Path::new("m.json")).is_ok(), "{good}");
+            assert!(dpsr_resolution_ok(good));
+        }
+        // the constants are the schema's numbers (one range, stated once in the schema)
+        let schema: serde_json::Value = serde_json::from_str(SCHEMA_JSON).expect("schema");
+        let r = &schema["properties"]["dpsr"]["properties"]["resolution"];
+        assert_eq!(r["minimum"].as_u64(), Some(DPSR_RESOLUTION_MIN as u64));
+        assert_eq!(r["maximum"].as_u64(), Some(DPSR_RESOLUTION_MAX as u64));
+        assert_eq!(r["multipleOf"].as_u64(), Some(2));
+    }
+
+    #[test]
+    fn schema_violations_name_the_field() {
+        let text = fixture().replace("\"opset\": 17", "\"opset\": \"17\"");
+        let err = refused(&text);
+        assert!(err.contains("/onnx/opset") && err.contains("schema"), "{err}");
+        let text = fixture().replace("\"scale_per_mm\": 0.1", "\"scale_per_mm\": 0.0");
+        assert!(refused(&text).contains("/frame/scale_per_mm"));
+        let mut doc: serde_json::Value = serde_json::from_str(&fixture()).expect("json");
+        doc["training"]
+            .as_object_mut()
+            .expect("training")
+            .remove("data_source");
+        let err = refused(&doc.to_string());
+        assert!(err.contains("/training") && err.contains("data_source"), "{err}");
+    }
+
+    #[test]
+    fn committed_default_manifest_follows_the_schema() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/manifest.json");
+        if let Ok(text) = std::fs::read_to_string(&p) {
+            let doc: serde_json::Value = serde_json::from_str(&text).expect("json");
+            assert_eq!(schema_errors(&doc), Vec::<String>::new());
+        }
     }
 
     #[test]

@@ -45,6 +45,7 @@ fn fixture_loads_reports_signature_and_runs() {
             batch: 2,
             context,
             margin: vec![0.1; 2 * m * 3],
+            fdi: vec![36, 0],
         })
         .expect("inference");
     assert_eq!(out.points.len(), 2 * model.output_points() * 3);
@@ -71,6 +72,7 @@ fn wrong_input_length_is_an_error_not_a_panic() {
             batch: 1,
             context: vec![0.0; 10],
             margin: vec![0.0; 384],
+            fdi: Vec::new(),
         })
         .unwrap_err();
     assert!(
@@ -114,4 +116,69 @@ fn missing_model_directory_names_the_file() {
         err.to_string().contains("/nonexistent/model/manifest.json"),
         "{err}"
     );
+}
+
+/// Contract v2: the `fdi` input reaches the graph (the v2 fixture's sphere radius is
+/// 0.4 + 0.001·fdi), per batch item; an empty list means "unknown" (0) for every case.
+#[test]
+fn v2_model_gets_the_fdi_per_case() {
+    let model = Model::load(&data().join("v2"), &opts()).expect("v2 fixture loads");
+    assert!(model.manifest().takes_fdi());
+    let fdi = model.inputs().iter().find(|t| t.name == "fdi").expect("fdi");
+    assert_eq!((fdi.dtype.as_str(), fdi.shape.as_slice()), ("int64", &[-1][..]));
+    let n = model.context_points();
+    let m = model.margin_points();
+    let k = model.output_points();
+    let context: Vec<f32> = (0..2 * n * 6).map(|i| ((i % 13) as f32) * 0.1).collect();
+    let radii = |fdi: Vec<i64>| -> Vec<f32> {
+        let out = model
+            .infer(&ModelInput {
+                batch: 2,
+                context: context.clone(),
+                margin: vec![0.0; 2 * m * 3],
+                fdi,
+            })
+            .expect("inference");
+        out.points
+            .chunks(k * 3)
+            .map(|case| {
+                let p = &case[..3];
+                (p[0].powi(2) + p[1].powi(2) + (p[2] - 0.3).powi(2)).sqrt()
+            })
+            .collect()
+    };
+    let r = radii(vec![36, 11]);
+    assert!((r[0] - 0.436).abs() < 1e-4 && (r[1] - 0.411).abs() < 1e-4, "{r:?}");
+    let r = radii(Vec::new());
+    assert!(r.iter().all(|x| (x - 0.4).abs() < 1e-4), "{r:?}");
+    let err = model
+        .infer(&ModelInput {
+            batch: 2,
+            context: context.clone(),
+            margin: vec![0.0; 2 * m * 3],
+            fdi: vec![36],
+        })
+        .unwrap_err();
+    assert!(
+        matches!(err, ModelError::InputSize { ref name, .. } if name == "fdi"),
+        "{err}"
+    );
+}
+
+/// A v1 model ignores the FDI (models/default 1.x keeps working unchanged).
+#[test]
+fn v1_model_ignores_the_fdi() {
+    let model = Model::load(&data(), &opts()).expect("v1 fixture loads");
+    assert!(!model.manifest().takes_fdi());
+    let n = model.context_points();
+    let m = model.margin_points();
+    let out = model
+        .infer(&ModelInput {
+            batch: 1,
+            context: vec![0.2; n * 6],
+            margin: vec![0.0; m * 3],
+            fdi: vec![36],
+        })
+        .expect("v1 inference with an FDI");
+    assert_eq!(out.points.len(), model.output_points() * 3);
 }

@@ -180,10 +180,14 @@ impl Pipeline {
         let mut t = Timings::default();
         let res = options.dpsr_resolution.unwrap_or(manifest.dpsr.resolution);
         let sigma = options.dpsr_sigma.unwrap_or(manifest.dpsr.sigma);
-        if !(32..=256).contains(&res) || res % 2 != 0 {
+        if !crownsmith_model::dpsr_resolution_ok(res) {
             return Err(PipelineError::invalid(
                 "options.dpsr_resolution",
-                format!("{res} is not an even number in 32–256"),
+                format!(
+                    "{res} is not an even number in {}–{}",
+                    crownsmith_model::DPSR_RESOLUTION_MIN,
+                    crownsmith_model::DPSR_RESOLUTION_MAX
+                ),
             ));
         }
         if !(sigma.is_finite() && (0.0..=8.0).contains(&sigma)) {
@@ -215,6 +219,7 @@ impl Pipeline {
                 batch: 1,
                 context: ctx.context.clone(),
                 margin: ctx.margin.clone(),
+                fdi: vec![i64::from(case.tooth_fdi)],
             })?
         };
         t.queue = out.queue;

@@ -18,7 +18,7 @@ REGISTRY: dict[str, tuple[type[nn.Module], type]] = {
     "pointr_lite": (PointrLite, PointrLiteConfig),
 }
 
-__all__ = ["REGISTRY", "build_model", "EvalGraph"]
+__all__ = ["REGISTRY", "build_model", "EvalGraph", "takes_fdi"]
 
 
 def build_model(name: str, params: dict[str, Any] | None = None) -> nn.Module:
@@ -37,13 +37,27 @@ def build_model(name: str, params: dict[str, Any] | None = None) -> nn.Module:
     return cls(cfg_cls(**params))
 
 
+def takes_fdi(model: nn.Module) -> bool:
+    """Whether the model's eval graph has the ``fdi`` input (contract crown-completion-v2)."""
+    return bool(getattr(getattr(model, "cfg", None), "fdi_input", False))
+
+
 class EvalGraph(nn.Module):
-    """The exported graph: ``(context [B,2048,6], margin [B,128,3]) → (points, normals)``."""
+    """The exported graph.
+
+    crown-completion-v1: ``(context [B,2048,6], margin [B,128,3]) → (points, normals)``;
+    crown-completion-v2 (``fdi_input``): ``(context, margin, fdi [B] int64) → (points, normals)``,
+    ``fdi`` = the request's FDI tooth number, 0 = unknown (the in-graph classifier picks the
+    template then).
+    """
 
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, context: torch.Tensor, margin: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = self.model(context, margin)
+    def forward(
+        self, context: torch.Tensor, margin: torch.Tensor, fdi: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        slot = self.model.fdi_slot(fdi) if fdi is not None and takes_fdi(self.model) else None
+        out = self.model(context, margin, slot)
         return out["points"], out["normals"]

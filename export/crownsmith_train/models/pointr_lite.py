@@ -72,10 +72,26 @@ class PointrLiteConfig:
     residual_scale: float = 0.15  # residual offsets are tanh(·)·residual_scale model units (1.5 mm)
     ring_points: int = 48  # cervical ring points per template (for the in-graph ring-fit prior)
     ring_tau: float = 0.01  # ring-fit residual (model units) → logit prior: −residual / ring_tau
+    # crown-completion-v2: the eval graph takes the request's FDI (`fdi [B]` int64, 0 = unknown);
+    # a known FDI with a filled template slot picks that template, otherwise the classifier does
+    fdi_input: bool = False
+    # refinement stage (v2): every point of the Q·F base cloud gets `up_factor` children, offset by
+    # tanh(·)·up_scale model units (0.03 = 0.3 mm) from a local kNN feature; 1 = no refinement
+    up_factor: int = 1
+    up_scale: float = 0.03
+    up_knn: int = 8  # neighbourhood width of the refiner: h² = up_knn / 4 squared point spacings
+    up_dim: int = 64
+    up_normal_scale: float = 0.5  # child normal = normalise(parent normal + tanh(·)·up_normal_scale)
+
+    @property
+    def base_points(self) -> int:
+        """Points of the base (template / folding) stage, Q·F."""
+        return self.num_queries * self.fold_points
 
     @property
     def output_points(self) -> int:
-        return self.num_queries * self.fold_points
+        """Points of the output, Q·F·up_factor."""
+        return self.num_queries * self.fold_points * self.up_factor
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -282,6 +298,105 @@ def patch_order(points: "np.ndarray", groups: int) -> "np.ndarray":
     return np.concatenate(split(np.arange(points.shape[0]), groups))
 
 
+def _tangent_basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two unit vectors ⊥ the unit normals ``n [..., 3]`` (and ⊥ each other), ONNX-friendly:
+    ``t1 = normalise(n × a)`` with ``a`` = x̂, or ŷ where ``|n_x| > 0.9``; ``t2 = n × t1``."""
+    nx, ny, nz = n[..., 0:1], n[..., 1:2], n[..., 2:3]
+    use_y = (nx.abs() > 0.9).to(n.dtype)  # [..., 1]
+    # n × x̂ = (0, nz, −ny);  n × ŷ = (−nz, 0, nx)
+    t1 = torch.cat([-nz * use_y, nz * (1.0 - use_y), nx * use_y - ny * (1.0 - use_y)], dim=-1)
+    t1 = t1 / torch.sqrt((t1 * t1).sum(-1, keepdim=True) + 1e-12)
+    t2 = torch.cat(
+        [ny * t1[..., 2:3] - nz * t1[..., 1:2], nz * t1[..., 0:1] - nx * t1[..., 2:3], nx * t1[..., 1:2] - ny * t1[..., 0:1]],
+        dim=-1,
+    )
+    return t1, t2
+
+
+class Refiner(nn.Module):
+    """Refinement / up-sampling stage of crown-completion-v2 (own design, PU-Net-like).
+
+    Every base point ``p_i`` (normal ``n_i``, feature ``f_i``) gets ``U`` children. The base cloud
+    comes in ``Q`` spatially compact patches of ``F`` points (template patches / folding queries);
+    the local feature of ``p_i`` is a Gaussian-weighted aggregate over the points of its patch,
+    ``w_ij = softmax_j(−|p_j − p_i|² / h²)`` with ``h² = 2 · (2π · msd / F)`` (``msd`` = mean
+    squared distance of the patch to its centroid, so ``2π·msd/F`` ≈ the squared point spacing of
+    a disc-like patch): the weighted mean offset, mean normal, mean feature and the weighted second
+    moments of the offsets (a local curvature cue), all by ``[F, F]`` matrix products. Unlike a
+    kNN (TopK) this is continuous in the inputs, so torch and ONNX Runtime cannot pick different
+    neighbours at a near tie (parity), and it costs no TopK (latency); smoothness across patch
+    borders is left to the training losses.
+
+    Child ``u`` starts on the tangent plane of ``p_i`` at ``s · (cos θ_u t1 + sin θ_u t2)``
+    (``θ_u = 2πu/U``, ``s`` = 0.3 × the patch's point spacing, so children spread evenly at any
+    density) and adds a learned offset ``tanh(·)·up_scale``; its normal is
+    ``normalise(n_i + tanh(·)·up_normal_scale)``. The last layer is zero-initialised: an untrained
+    refiner returns the evenly spread tangent-plane children with the parent's normal (a smooth,
+    lump-free start).
+
+    ``points, normals [B, Q, F, 3]``, ``feats [B, Q, F, C]`` → ``[B, Q·F·U, 3]`` twice (children
+    of base point ``i`` at rows ``i·U … i·U + U − 1``).
+    """
+
+    def __init__(
+        self, feat_dim: int, dim: int, k: int, factor: int, scale: float, normal_scale: float, patch_points: int
+    ) -> None:
+        super().__init__()
+        self.factor, self.scale, self.normal_scale = factor, scale, normal_scale
+        self.patch_points = patch_points
+        self.width = float(k) / 4.0  # h² in squared spacings (k = 8 → 2)
+        self.feat = nn.Linear(feat_dim, dim)
+        self.w_geo = nn.Linear(13, dim)
+        self.w_nb = nn.Linear(dim, dim, bias=False)
+        self.norm = nn.LayerNorm(dim)
+        self.mix = nn.Sequential(nn.Linear(2 * dim, dim), nn.LeakyReLU(0.2))
+        ang = torch.arange(factor, dtype=torch.float32) * (2.0 * math.pi / factor)
+        codes = torch.stack([torch.cos(ang), torch.sin(ang)], dim=-1) if factor > 1 else torch.zeros(1, 2)
+        self.register_buffer("codes", codes, persistent=False)  # [U, 2]
+        self.code = nn.Linear(2, dim, bias=False)
+        self.head = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(dim, dim), nn.LeakyReLU(0.2), nn.Linear(dim, 6))
+        nn.init.zeros_(self.head[-1].weight)
+        nn.init.zeros_(self.head[-1].bias)
+        self.act = nn.LeakyReLU(0.2)
+
+    def forward(
+        self, points: torch.Tensor, normals: torch.Tensor, feats: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        b, q, fp = points.shape[0], points.shape[1], points.shape[2]
+        n, u = q * fp, self.factor
+        p = points.reshape(b * q, fp, 3)  # one row per patch
+        nr = normals.reshape(b * q, fp, 3)
+        f = self.feat(feats.reshape(b * q, fp, feats.shape[-1]))  # [BQ, F, D]
+        cen = p - p.mean(1, keepdim=True)
+        spacing2 = (2.0 * math.pi / self.patch_points) * (cen * cen).sum(-1).mean(-1, keepdim=True)  # [BQ, 1]
+        c = cen  # centred coordinates: translation-free, better float32 precision below
+        sq = (
+            (c * c).sum(-1, keepdim=True) - 2.0 * torch.matmul(c, c.transpose(1, 2)) + (c * c).sum(-1).unsqueeze(1)
+        )  # [BQ, F, F]
+        w = torch.softmax(-torch.relu(sq) / (self.width * spacing2.unsqueeze(-1) + 1e-12), dim=-1)
+        mc = torch.matmul(w, c)  # [BQ, F, 3] weighted mean position (centred)
+        off = mc - c
+        # weighted second moments of the offsets, Σ_j w_ij (c_j − c_i)(c_j − c_i)ᵀ (6 entries):
+        # W·(c cᵀ) − (c_i m_iᵀ + m_i c_iᵀ) + c_i c_iᵀ, since Σ_j w_ij = 1
+        x, y, z = c[..., 0:1], c[..., 1:2], c[..., 2:3]
+        mx, my, mz = mc[..., 0:1], mc[..., 1:2], mc[..., 2:3]
+        cc = torch.cat([x * x, y * y, z * z, x * y, x * z, y * z], -1)  # [BQ, F, 6]
+        cm = torch.cat([2 * x * mx, 2 * y * my, 2 * z * mz, x * my + mx * y, x * mz + mx * z, y * mz + my * z], -1)
+        mom = torch.matmul(w, cc) - cm + cc  # [BQ, F, 6]
+        geo = torch.cat([off * 10.0, torch.matmul(w, nr), mom * 100.0, (off * nr).sum(-1, keepdim=True) * 10.0], -1)
+        local = self.act(self.norm(self.w_geo(geo) + self.w_nb(torch.matmul(w, f))))  # [BQ, F, D]
+        g = self.mix(torch.cat([f, local], dim=-1))  # [BQ, F, D]
+        spread = 0.3 * torch.sqrt(spacing2 + 1e-12).unsqueeze(-1)  # [BQ, 1, 1]
+        t1, t2 = _tangent_basis(nr)  # [BQ, F, 3]
+        cd = self.codes  # [U, 2]
+        seed = (cd[:, 0].view(1, 1, u, 1) * t1.unsqueeze(2) + cd[:, 1].view(1, 1, u, 1) * t2.unsqueeze(2)) * spread.unsqueeze(2)
+        r = self.head(g.unsqueeze(2) + self.code(cd).view(1, 1, u, -1))  # [BQ, F, U, 6]
+        pts = p.unsqueeze(2) + seed + torch.tanh(r[..., :3]) * self.scale
+        nrm = nr.unsqueeze(2) + torch.tanh(r[..., 3:]) * self.normal_scale
+        nrm = nrm / torch.sqrt((nrm * nrm).sum(-1, keepdim=True) + 1e-12)
+        return pts.reshape(b, n * u, 3), nrm.reshape(b, n * u, 3)
+
+
 class PointrLite(nn.Module):
     """See the module docstring. ``forward(context, margin)`` → dict with ``points``, ``normals``
     ``[B, Q·F, 3]`` and ``coarse`` ``[B, Q, 3]`` (query centres, for the coarse loss)."""
@@ -332,6 +447,19 @@ class PointrLite(nn.Module):
             self.res_mlp = nn.Sequential(nn.LeakyReLU(0.2), nn.Linear(fd, fd), nn.LeakyReLU(0.2), nn.Linear(fd, 6))
             nn.init.zeros_(self.res_mlp[-1].weight)
             nn.init.zeros_(self.res_mlp[-1].bias)
+        if cfg.fdi_input and not cfg.template_prior:
+            raise ValueError("fdi_input needs template_prior: true (the FDI picks the template)")
+        if cfg.up_factor < 1:
+            raise ValueError(f"up_factor must be ≥ 1, got {cfg.up_factor}")
+        self.refiner = (
+            Refiner(fd, cfg.up_dim, cfg.up_knn, cfg.up_factor, cfg.up_scale, cfg.up_normal_scale, cfg.fold_points)
+            if cfg.up_factor > 1
+            else None
+        )
+        lut = torch.full((50,), -1, dtype=torch.long)
+        for i, f in enumerate(FDI_SLOTS):
+            lut[f] = i
+        self.register_buffer("fdi_lut", lut, persistent=False)
         n_tok = sum(b[2] for b in cfg.context_blocks) + cfg.margin_proxies
         types = torch.zeros(n_tok, 4)
         row = 0
@@ -425,7 +553,9 @@ class PointrLite(nn.Module):
         logits = self.classifier(torch.cat([g, prior], dim=-1)) + prior + (self.tpl_valid - 1.0) * 1e4
         choice = torch.argmax(logits, dim=-1)  # [B]
         if slot is not None:
-            choice = torch.where(slot >= 0, slot, choice)
+            # a given slot wins when it holds a template; unknown (−1) or empty → the classifier
+            given = (slot >= 0) & (self.tpl_valid[slot.clamp(min=0)] > 0.5)
+            choice = torch.where(given, slot, choice)
         tp = self.tpl_points[choice]  # [B, N, 3]
         tn = self.tpl_normals[choice]
         rc = self.tpl_ring_center[choice].unsqueeze(1)  # [B, 1, 3]
@@ -437,6 +567,11 @@ class PointrLite(nn.Module):
         fitted = fitted.view(-1, q, f, 3)
         nrm = nrm.view(-1, q, f, 3)
         return fitted, nrm, fitted.mean(2), logits
+
+    def fdi_slot(self, fdi: torch.Tensor) -> torch.Tensor:
+        """``fdi [B]`` int64 (0 = unknown) → template slot ``[B]`` (−1 = none: third molars,
+        unknown, out of range), in-graph (a Gather of a 50-entry table)."""
+        return self.fdi_lut[fdi.clamp(0, 49)]
 
     def forward(
         self, context: torch.Tensor, margin: torch.Tensor, fdi_slot: torch.Tensor | None = None
@@ -493,16 +628,27 @@ class PointrLite(nn.Module):
             near_a = gather_rows(ant, knn_indices(flat, ant, 1)).squeeze(2) - flat  # [B, N, 3]
             cues = torch.cat([near_m, near_a], dim=-1).view(-1, qn, cfg.fold_points, 6)
             local = torch.cat([(tpl - qc.unsqueeze(2)) * 10.0, tpl_n, torch.tanh(cues * 10.0)], dim=-1)  # [B, Q, F, 12]
-            r = self.res_mlp(self.res_q(q).unsqueeze(2) + self.res_p(local))  # [B, Q, F, 6]
+            hid = self.res_q(q).unsqueeze(2) + self.res_p(local)  # [B, Q, F, fd]
+            r = self.res_mlp(hid)  # [B, Q, F, 6]
             pts = (tpl + torch.tanh(r[..., :3]) * cfg.residual_scale).reshape(-1, qn * cfg.fold_points, 3)
             nrm = (tpl_n + r[..., 3:]).reshape(-1, qn * cfg.fold_points, 3)
             nrm = nrm / torch.sqrt((nrm * nrm).sum(-1, keepdim=True) + 1e-12)
-            return {"points": pts, "normals": nrm, "coarse": qc, "logits": logits}
+            return self._refine({"points": pts, "normals": nrm, "coarse": qc, "logits": logits}, hid)
         fq1 = self.fold1_q(q).unsqueeze(2)  # [B, Q, 1, fd]
         o1 = self.fold1(fq1 + self.fold1_s(self.seeds).view(1, 1, cfg.fold_points, -1))  # [B, Q, F, 3]
-        o2 = self.fold2(self.fold2_q(q).unsqueeze(2) + self.fold2_o(o1))  # [B, Q, F, 6]
+        hid = self.fold2_q(q).unsqueeze(2) + self.fold2_o(o1)  # [B, Q, F, fd]
+        o2 = self.fold2(hid)  # [B, Q, F, 6]
         offset = torch.tanh(o1 + o2[..., :3]) * cfg.offset_scale
         pts = (qc.unsqueeze(2) + offset).reshape(-1, qn * cfg.fold_points, 3)
         nrm = o2[..., 3:].reshape(-1, qn * cfg.fold_points, 3)
         nrm = nrm / torch.sqrt((nrm * nrm).sum(-1, keepdim=True) + 1e-12)
-        return {"points": pts, "normals": nrm, "coarse": qc}
+        return self._refine({"points": pts, "normals": nrm, "coarse": qc}, hid)
+
+    def _refine(self, out: dict[str, torch.Tensor], hid: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Apply the refinement stage (when ``up_factor`` > 1): the base cloud moves to
+        ``base_points`` / ``base_normals`` and ``points`` / ``normals`` become the children."""
+        if self.refiner is None:
+            return out
+        shape = (hid.shape[0], hid.shape[1], hid.shape[2], 3)  # [B, Q, F, 3]
+        pts, nrm = self.refiner(out["points"].reshape(shape), out["normals"].reshape(shape), hid)
+        return {**out, "base_points": out["points"], "base_normals": out["normals"], "points": pts, "normals": nrm}
