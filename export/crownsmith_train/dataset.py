@@ -40,7 +40,7 @@ from .dpsr import dpsr
 from .geometry import rotation_matrix, sample_surface
 from .manifest import DpsrCube
 
-__all__ = ["DataSettings", "list_cases", "prepare_case", "load_cached", "CrownDataset", "collate"]
+__all__ = ["DataSettings", "list_cases", "prepare_case", "load_cached", "warm_cache", "CrownDataset", "collate"]
 
 CACHE_VERSION = 2
 ANT_DENSE = 2048
@@ -209,6 +209,40 @@ def load_cached(
     np.savez(tmp, **item)
     tmp.replace(path)
     return item
+
+
+def _warm_one(args: tuple[str, DataSettings, str | None, int]) -> str:
+    import torch as _torch
+
+    _torch.set_num_threads(1)
+    folder, settings, cache_dir, copy = args
+    load_cached(Path(folder), settings, Path(cache_dir) if cache_dir else None, copy)
+    return folder
+
+
+def warm_cache(
+    folders: list[Path], settings: DataSettings, copies: int = 0, cache_dir: Path | None = None, workers: int = 2
+) -> int:
+    """Compute the missing ``.npz`` caches of ``folders`` (and ``copies`` augmented copies each)
+    in ``workers`` processes (1 torch thread each); returns how many were computed. Preparing a
+    case (GT DPSR grid, and with the intersection loss two more grids) costs seconds, so on a
+    2-core machine two processes halve the preparation time of a training run."""
+    todo = []
+    for f in folders:
+        for c in range(copies + 1):
+            cdir = cache_dir or f.parent / ".cache"
+            if not (cdir / f"{f.name}__{settings.key()}__{c}.npz").exists():
+                todo.append((str(f), settings, str(cache_dir) if cache_dir else None, c))
+    if workers <= 1 or len(todo) <= 1:
+        for t in todo:
+            _warm_one(t)
+        return len(todo)
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(workers) as pool:
+        for _ in pool.imap_unordered(_warm_one, todo):
+            pass
+    return len(todo)
 
 
 def _split_of(name: str, val_fraction: float) -> str:

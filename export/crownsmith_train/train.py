@@ -255,6 +255,14 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
                             intersection=float(cfg["losses"].get("intersection", 0)) > 0)
     t_prep = time.time()
     print(f"preparing data from {data} …", flush=True)
+    workers = int(dc.get("prepare_workers", 1))
+    if workers > 1:
+        from .dataset import list_cases, warm_cache
+
+        n_new = warm_cache(list_cases(data), settings, int(dc.get("augment_copies", 0)), workers=workers)
+        if val_data is not None:
+            n_new += warm_cache(list_cases(val_data), settings, 0, workers=workers)
+        print(f"  {n_new} case caches computed in {workers} processes, {time.time() - t_prep:.1f} s", flush=True)
     if val_data is None:
         train_ds = CrownDataset(data, settings, "train", float(dc["val_fraction"]), int(dc.get("augment_copies", 0)), log=True)
         val_ds = CrownDataset(data, settings, "val", float(dc["val_fraction"]), log=True)

@@ -1,24 +1,67 @@
 #!/usr/bin/env bash
-# Reproduce models/default: SSM-generated cases → train → held-out evaluation → ONNX export.
+# Reproduce models/default: generated cases → train → held-out evaluation → ONNX export.
 #
-# Runs on CPU: about 55 min of training on a shared 2-core machine (30 min phase 1 + 25 min phase 2,
-# 1 torch thread); the step loop would be far faster on a GPU, but the code keeps to CPU by default.
-# Every step is seeded and both phases stop at fixed steps, so a rerun gives the same data and the
+# VERSION selects the recipe (default 2.0.0):
+#
+#   2.x  model 2.0, contract crown-completion-v2 (configs/v2.yaml): FDI input, 8,192 oriented
+#        points, InfoCD + normal + smoothness + DPSR + antagonist + penetration losses, the
+#        intersection loss from 70 % of the steps. Budget: ≤ 2.5 h on 2 shared CPU cores for the
+#        whole script (data ≈ 15 min, training ≤ 125 min, evaluation + export ≈ 5 min). Training
+#        is resumable: rerun the script after an interruption and it continues from
+#        $RUN/checkpoint.pt (written every 100 steps); finished stages are skipped.
+#   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
+#
+# Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
 # same trajectory up to floating-point non-determinism of CPU kernels.
 #
-# Usage (from anywhere):  export/scripts/train_default.sh
-# Environment overrides:   N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (2905) DATA RUN OUT PY VERSION
+# Usage (from anywhere):  export/scripts/train_default.sh            # model 2.0
+#                         VERSION=1.1.0 export/scripts/train_default.sh
+# Environment overrides (2.x): SOURCE (ssm) N_TRAIN (300) N_TEST (40) STEPS (3000) MINUTES (125)
+#                               DATA RUN OUT PY EVAL_DATA
+# Environment overrides (1.x): N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (2905) DATA RUN OUT PY
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PY="${PY:-$ROOT/.venv/bin/python}"
+VERSION="${VERSION:-2.0.0}"
+CLI=("$PY" -m crownsmith_train.cli)
+cd "$ROOT"
+
+if [[ "$VERSION" != 1.* ]]; then
+    # ---- model 2.x: crown-completion-v2 ------------------------------------------------------
+    SOURCE="${SOURCE:-ssm}"          # generate-data --source of the training shapes
+    DATA="${DATA:-$ROOT/generated/v2-$SOURCE}"
+    RUN="${RUN:-$ROOT/export/runs/v2}"
+    OUT="${OUT:-$ROOT/models/default}"
+    N_TRAIN="${N_TRAIN:-300}"
+    N_TEST="${N_TEST:-40}"
+    STEPS="${STEPS:-3000}"           # fixed stop step (= train.max_steps of v2.yaml, the cosine length)
+    MINUTES="${MINUTES:-125}"        # training wall-clock guard, summed over resumes
+    EVAL_DATA="${EVAL_DATA:-$DATA/heldout}"
+    echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out $SOURCE cases under $DATA"
+    [ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --n "$N_TRAIN" \
+        --seed 1000 --fdi all --crop-mm 16 --out "$DATA/train" --quiet
+    [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --n "$N_TEST" \
+        --seed 900000 --fdi all --crop-mm 16 --out "$DATA/heldout" --quiet
+    echo "== 2/4 train → $RUN (configs/v2.yaml, stop at step $STEPS; resumes from $RUN/checkpoint.pt)"
+    nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$DATA/train" \
+        --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
+    CKPT="$RUN/best.pt"
+    [ -f "$CKPT" ] || CKPT="$RUN/checkpoint.pt"
+    echo "== 3/4 evaluate $CKPT on $EVAL_DATA (model vs template baseline)"
+    nice -n 10 "${CLI[@]}" evaluate --model "$CKPT" --data "$EVAL_DATA" --train-data "$DATA/train" \
+        --out "$RUN/eval_heldout.json"
+    echo "== 4/4 export → $OUT (contract crown-completion-v2)"
+    nice -n 10 "${CLI[@]}" export --checkpoint "$CKPT" --out "$OUT" --eval-data "$EVAL_DATA" \
+        --train-data "$DATA/train" --version "$VERSION"
+    exit 0
+fi
+
+# ---- model 1.x: models/default 1.1.0 -----------------------------------------------------------
 DATA="${DATA:-$ROOT/generated/default-ssm}"
 RUN="${RUN:-$ROOT/export/runs/default}"
 OUT="${OUT:-$ROOT/models/default}"
 N_TRAIN="${N_TRAIN:-300}"
 N_TEST="${N_TEST:-40}"
-VERSION="${VERSION:-1.1.0}"
-CLI=("$PY" -m crownsmith_train.cli)
-cd "$ROOT"
 
 echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out SSM cases under $DATA"
 # Training cases: seeds 1000 … 1000+N_TRAIN, except seed 1190 (FDI 42), on which the SSM generator

@@ -331,7 +331,10 @@ impl Manifest {
             return Err(bad(format!(
                 "{} inputs declared ({:?}); contract {} has exactly {}",
                 self.inputs.len(),
-                self.inputs.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(),
+                self.inputs
+                    .iter()
+                    .map(|t| t.name.as_str())
+                    .collect::<Vec<_>>(),
                 self.contract,
                 if v2 {
                     "`context`, `margin` and `fdi`"
@@ -438,7 +441,10 @@ mod tests {
         }
         for good in [DPSR_RESOLUTION_MIN, 64, 192, DPSR_RESOLUTION_MAX] {
             let text = fixture().replace("\"resolution\": 128", &format!("\"resolution\": {good}"));
-            assert!(Manifest::from_json(&text, Path::new("m.json")).is_ok(), "{good}");
+            assert!(
+                Manifest::from_json(&text, Path::new("m.json")).is_ok(),
+                "{good}"
+            );
             assert!(dpsr_resolution_ok(good));
         }
         // the constants are the schema's numbers (one range, stated once in the schema)
@@ -453,7 +459,10 @@ mod tests {
     fn schema_violations_name_the_field() {
         let text = fixture().replace("\"opset\": 17", "\"opset\": \"17\"");
         let err = refused(&text);
-        assert!(err.contains("/onnx/opset") && err.contains("schema"), "{err}");
+        assert!(
+            err.contains("/onnx/opset") && err.contains("schema"),
+            "{err}"
+        );
         let text = fixture().replace("\"scale_per_mm\": 0.1", "\"scale_per_mm\": 0.0");
         assert!(refused(&text).contains("/frame/scale_per_mm"));
         let mut doc: serde_json::Value = serde_json::from_str(&fixture()).expect("json");
@@ -462,7 +471,10 @@ mod tests {
             .expect("training")
             .remove("data_source");
         let err = refused(&doc.to_string());
-        assert!(err.contains("/training") && err.contains("data_source"), "{err}");
+        assert!(
+            err.contains("/training") && err.contains("data_source"),
+            "{err}"
+        );
     }
 
     #[test]

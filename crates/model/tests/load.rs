@@ -124,8 +124,15 @@ fn missing_model_directory_names_the_file() {
 fn v2_model_gets_the_fdi_per_case() {
     let model = Model::load(&data().join("v2"), &opts()).expect("v2 fixture loads");
     assert!(model.manifest().takes_fdi());
-    let fdi = model.inputs().iter().find(|t| t.name == "fdi").expect("fdi");
-    assert_eq!((fdi.dtype.as_str(), fdi.shape.as_slice()), ("int64", &[-1][..]));
+    let fdi = model
+        .inputs()
+        .iter()
+        .find(|t| t.name == "fdi")
+        .expect("fdi");
+    assert_eq!(
+        (fdi.dtype.as_str(), fdi.shape.as_slice()),
+        ("int64", &[-1][..])
+    );
     let n = model.context_points();
     let m = model.margin_points();
     let k = model.output_points();
@@ -148,7 +155,10 @@ fn v2_model_gets_the_fdi_per_case() {
             .collect()
     };
     let r = radii(vec![36, 11]);
-    assert!((r[0] - 0.436).abs() < 1e-4 && (r[1] - 0.411).abs() < 1e-4, "{r:?}");
+    assert!(
+        (r[0] - 0.436).abs() < 1e-4 && (r[1] - 0.411).abs() < 1e-4,
+        "{r:?}"
+    );
     let r = radii(Vec::new());
     assert!(r.iter().all(|x| (x - 0.4).abs() < 1e-4), "{r:?}");
     let err = model

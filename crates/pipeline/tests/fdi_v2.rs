@@ -44,5 +44,8 @@ fn the_case_fdi_reaches_a_v2_model() {
     let v36 = volume(36);
     // same cut of a ball scaled by 4.36 / 4 → volume × ≈ 1.3 (the cut plane is fixed, so a bit less)
     let ratio = v36 / v0;
-    assert!(ratio > 1.15 && ratio < 1.4, "volume ratio {ratio} (FDI 36 vs 0)");
+    assert!(
+        ratio > 1.15 && ratio < 1.4,
+        "volume ratio {ratio} (FDI 36 vs 0)"
+    );
 }

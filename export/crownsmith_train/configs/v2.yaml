@@ -17,11 +17,12 @@ model:
 data:
   gt_points: 4096              # GT samples for the fine-cloud Chamfer terms
   augment_copies: 0
+  prepare_workers: 2           # case caches (GT + intersection grids) computed in 2 processes
 
 train:
   batch_size: 4
   max_steps: 3000
-  max_minutes: 150.0           # the 2.5 h budget on 2 CPU cores (wall clock, summed over resumes)
+  max_minutes: 125.0           # training share of the 2.5 h budget on 2 CPU cores (wall clock, summed over resumes)
   warmup_steps: 100
   teacher_forcing: 0.8         # share of steps that get the GT FDI (as a request would); the rest
                                # run the classifier (FDI 0), so both graph paths are trained

@@ -25,8 +25,16 @@ Pipeline (shapes for the default config, ``d = trans_dim``):
 6. **Folding head.** Each query folds ``fold_points`` 2-D seeds into 3-D offsets around its centre
    and predicts a normal per point; normals are normalised in the graph. Q × F = 2048.
 
+7. **Refinement** (``up_factor`` > 1, model 2.0): every base point gets ``up_factor`` children on
+   its tangent plane plus learned offsets and normals (:class:`Refiner`), 2048 × 4 = 8192 oriented
+   points, so fissure-scale relief survives DPSR.
+
+Contract ``crown-completion-v2`` (``fdi_input``, model 2.0): the eval graph also takes
+``fdi [B]`` int64 (0 = unknown). A known FDI whose template slot is filled picks that template;
+otherwise the in-graph classifier does (:meth:`PointrLite.fdi_slot`, :meth:`template_stage`).
+
 Only ONNX-friendly ops: MatMul/Linear, Softmax, TopK, Gather (flattened indices), LayerNorm,
-ReduceMax, Sigmoid, Sqrt, Div, Slice, Concat.
+ReduceMax, Sigmoid, Sqrt, Div, Slice, Concat, Where.
 """
 
 from __future__ import annotations
