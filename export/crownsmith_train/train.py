@@ -93,6 +93,14 @@ def compute_losses(
     terms: dict[str, torch.Tensor] = {}
     if w.get("infocd", 0):
         terms["infocd"] = w["infocd"] * L.infocd(pred, gt, reduction="mean")
+    if w.get("base_infocd", 0) and "base_points" in out:
+        terms["base_infocd"] = w["base_infocd"] * L.infocd(out["base_points"], gt, reduction="mean")
+    if (w.get("normal_consistency", 0) or w.get("tangent_plane", 0)) and pred.shape[1] > 8:
+        cons, plane = L.local_smoothness(pred, pn, 8, int(w.get("smooth_anchors", 1024)))
+        if w.get("normal_consistency", 0):
+            terms["normal_consistency"] = w["normal_consistency"] * cons
+        if w.get("tangent_plane", 0):
+            terms["tangent_plane"] = w["tangent_plane"] * plane
     if w.get("coarse", 0):
         n_sub = min(gt.shape[1], 4 * out["coarse"].shape[1])
         terms["coarse"] = w["coarse"] * L.chamfer_l1(out["coarse"], gt[:, :n_sub])
@@ -179,12 +187,15 @@ def validate(model: torch.nn.Module, ds: Any, batch_size: int, scale_per_mm: flo
     from . import losses as L
     from .dataset import collate
 
+    from .models import takes_fdi
+
     model.eval()
     s = scale_per_mm
     cd1, cd2, n, hit = 0.0, 0.0, 0, 0.0
     for i in range(0, len(ds), batch_size):
         b = collate([ds[j] for j in range(i, min(len(ds), i + batch_size))])
-        out = model(b["context"], b["margin"])
+        # as served: a v2 model gets the case's FDI (its classifier still runs for the accuracy)
+        out = model(b["context"], b["margin"], model.fdi_slot(b["fdi"]) if takes_fdi(model) else None)
         k = b["context"].shape[0]
         cd1 += L.chamfer_l1(out["points"], b["gt_points"]).item() / s * k
         cd2 += L.chamfer_l2(out["points"], b["gt_points"]).item() / s**2 * k
@@ -251,6 +262,14 @@ def train(cfg: dict[str, Any], data: Path, out: Path, resume: bool = False, val_
                             intersection=float(cfg["losses"].get("intersection", 0)) > 0, spec=spec)
     t_prep = time.time()
     print(f"preparing data from {data} …", flush=True)
+    workers = int(dc.get("prepare_workers", 1))
+    if workers > 1:
+        from .dataset import list_cases, warm_cache
+
+        n_new = warm_cache(list_cases(data), settings, int(dc.get("augment_copies", 0)), workers=workers)
+        if val_data is not None:
+            n_new += warm_cache(list_cases(val_data), settings, 0, workers=workers)
+        print(f"  {n_new} case caches computed in {workers} processes, {time.time() - t_prep:.1f} s", flush=True)
     if val_data is None:
         train_ds = CrownDataset(data, settings, "train", float(dc["val_fraction"]), int(dc.get("augment_copies", 0)), log=True)
         val_ds = CrownDataset(data, settings, "val", float(dc["val_fraction"]), log=True)
