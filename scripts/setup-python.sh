@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Create the project's Python environment (.venv) with the training/export packages
-# (export/requirements.txt: torch CPU use, onnx, onnxruntime, numpy, ...) and the package itself.
+# (export/requirements.txt: torch CPU use, onnx, onnxruntime, numpy, ...), the gRPC client's
+# (tests/python_client/), the offline container/Kubernetes linters (deploy/) and the package itself.
 # Idempotent: re-running only installs what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,7 +11,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 stamp=.venv/.crownsmith-requirements
-reqs=(export/requirements.txt tests/python_client/requirements.txt)
+reqs=(export/requirements.txt tests/python_client/requirements.txt deploy/requirements.txt)
 want=$(cat "${reqs[@]}" | sha256sum | cut -d' ' -f1)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   echo "python environment up to date (.venv)"

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Run every test of the project: Rust (unit, integration, doc, end-to-end over gRPC), Python
-# (export/ package: losses, DPSR parity, model, export parity, data), lints.
+# (export/ package: losses, DPSR parity, model, export parity, data), lints, offline validation of
+# the Dockerfile and the Kubernetes files (deploy/validate.sh).
 # Installs what it needs first (ONNX Runtime library, Python environment).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,4 +20,6 @@ echo "== pytest: Python gRPC client against the real server (tests/python_client
 CROWNSMITH_BIN="$PWD/target/debug/crownsmith" .venv/bin/python -m pytest -q tests/python_client
 echo "== pytest: training and export package (export/)"
 (cd export && ../.venv/bin/python -m pytest -q)
+echo "== deploy: hadolint, helm lint/render == deploy/manifests, kubernetes-validate --strict (offline)"
+./deploy/validate.sh
 echo "all tests passed"

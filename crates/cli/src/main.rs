@@ -34,6 +34,8 @@ enum Command {
     Model(cmd::model::Args),
     /// Check the runtime library, the model, the config and a sample crown; say what to fix.
     Doctor(cmd::doctor::Args),
+    /// gRPC health probe of a running server: exit 0 when SERVING (container/Kubernetes probes).
+    Health(cmd::health::Args),
 }
 
 fn init_logging(filter: &str, json: bool) {
@@ -60,6 +62,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(args) => cmd::eval::run(&args),
         Command::Model(args) => cmd::model::run(&args),
         Command::Doctor(args) => cmd::doctor::run(&args),
+        Command::Health(args) => cmd::health::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

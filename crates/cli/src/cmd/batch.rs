@@ -5,6 +5,10 @@
 //! leaves a half-written case that looks finished; a rerun skips every case whose folder exists
 //! (failed cases too, unless `--retry-failed`) and removes stale partial folders. At the end,
 //! `report.json` and `report.csv` summarise every case.
+//!
+//! `--shard INDEX/COUNT` keeps only the cases at positions `INDEX, INDEX+COUNT, …` of the sorted
+//! case list, so COUNT machines (e.g. a Kubernetes Indexed Job, INDEX = the completion index)
+//! split one case folder without overlap; each shard writes its own `--out`.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -43,10 +47,55 @@ pub struct Args {
     /// Also write `crown.png`, a render of each crown in its context (buccal view).
     #[arg(long)]
     pub png: bool,
+    /// Only this shard of the sorted case list: `INDEX/COUNT` (0 ≤ INDEX < COUNT) keeps the cases
+    /// at positions INDEX, INDEX+COUNT, INDEX+2·COUNT, … (for splitting a batch over machines).
+    #[arg(long, value_name = "INDEX/COUNT", value_parser = parse_shard)]
+    pub shard: Option<Shard>,
     #[command(flatten)]
     pub surface: SurfaceArgs,
     #[command(flatten)]
     pub model: ModelArgs,
+}
+
+/// One shard of a case list: positions `index, index + count, …` of the sorted list.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// 0-based shard number, below `count`.
+    pub index: usize,
+    /// Number of shards (≥ 1).
+    pub count: usize,
+}
+
+impl Shard {
+    /// The cases of this shard, in the order given.
+    pub fn select<T: Clone>(&self, all: &[T]) -> Vec<T> {
+        all.iter()
+            .skip(self.index)
+            .step_by(self.count)
+            .cloned()
+            .collect()
+    }
+}
+
+/// Parses `INDEX/COUNT` for `--shard`.
+fn parse_shard(s: &str) -> Result<Shard, String> {
+    let (i, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("--shard wants INDEX/COUNT (e.g. 3/10), got {s:?}"))?;
+    let index: usize = i
+        .trim()
+        .parse()
+        .map_err(|_| format!("--shard {s:?}: INDEX {i:?} is not a non-negative integer"))?;
+    let count: usize = n
+        .trim()
+        .parse()
+        .map_err(|_| format!("--shard {s:?}: COUNT {n:?} is not a positive integer"))?;
+    if count == 0 || index >= count {
+        return Err(format!(
+            "--shard {s:?}: needs 0 ≤ INDEX < COUNT (INDEX {index}, COUNT {count})"
+        ));
+    }
+    Ok(Shard { index, count })
 }
 
 fn case_name(dir: &Path) -> String {
@@ -64,7 +113,17 @@ fn is_failed(done: &Path) -> bool {
 
 /// Run the command.
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    let dirs = case_dirs(&args.cases)?;
+    let mut dirs = case_dirs(&args.cases)?;
+    if let Some(shard) = args.shard {
+        let all = dirs.len();
+        dirs = shard.select(&dirs);
+        eprintln!(
+            "shard {}/{}: {} of {all} cases",
+            shard.index,
+            shard.count,
+            dirs.len()
+        );
+    }
     let cases_out = args.out.join("cases");
     std::fs::create_dir_all(&cases_out)
         .with_context(|| format!("creating {}", cases_out.display()))?;
@@ -227,4 +286,31 @@ fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<(
         out.join("report.csv").display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_partition_the_list() {
+        let all: Vec<usize> = (0..10).collect();
+        let mut seen = Vec::new();
+        for index in 0..3 {
+            seen.extend(Shard { index, count: 3 }.select(&all));
+        }
+        seen.sort_unstable();
+        assert_eq!(seen, all);
+        assert_eq!(Shard { index: 1, count: 3 }.select(&all), vec![1, 4, 7]);
+        assert!(Shard { index: 4, count: 5 }.select(&[0, 1]).is_empty());
+    }
+
+    #[test]
+    fn shard_spec_is_checked() {
+        assert_eq!(parse_shard("2/5"), Ok(Shard { index: 2, count: 5 }));
+        for bad in ["5/5", "1/0", "x/2", "3", "-1/4"] {
+            let e = parse_shard(bad).unwrap_err();
+            assert!(e.contains("--shard"), "{bad}: {e}");
+        }
+    }
 }

@@ -7,6 +7,7 @@ pub mod common;
 pub mod doctor;
 pub mod eval;
 pub mod generate;
+pub mod health;
 pub mod model;
 pub mod render;
 pub mod serve;
