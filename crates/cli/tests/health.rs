@@ -109,7 +109,10 @@ fn health_follows_the_server_state() {
     let gone = health(&addr, &[]);
     assert!(!gone.status.success());
     let err = String::from_utf8_lossy(&gone.stderr);
-    assert!(err.contains("cannot connect") && err.contains(&addr), "{err}");
+    assert!(
+        err.contains("cannot connect") && err.contains(&addr),
+        "{err}"
+    );
 }
 
 #[test]

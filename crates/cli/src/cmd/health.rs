@@ -9,9 +9,11 @@ use tonic_health::pb::{HealthCheckRequest, health_check_response::ServingStatus}
 
 /// Options of `crownsmith health`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Examples:\n  crownsmith health --addr 127.0.0.1:50051\n  \
+#[command(
+    after_help = "Examples:\n  crownsmith health --addr 127.0.0.1:50051\n  \
      crownsmith health --addr http://crownsmith:50051 --timeout 2 --service crownsmith.v1.Crownsmith\n\
-     Exit status: 0 SERVING; 1 NOT_SERVING, unknown service, unreachable or timed out.")]
+     Exit status: 0 SERVING; 1 NOT_SERVING, unknown service, unreachable or timed out."
+)]
 pub struct Args {
     /// Server address: `HOST:PORT` or an `http://HOST:PORT` URL.
     #[arg(long, default_value = "127.0.0.1:50051", value_name = "ADDR")]
@@ -68,7 +70,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             match resp {
                 Ok(r) => Ok(r.into_inner().status),
                 Err(s) if s.code() == tonic::Code::NotFound => {
-                    bail!("{url}: the server does not know the service {service:?} (SERVICE_UNKNOWN)")
+                    bail!(
+                        "{url}: the server does not know the service {service:?} (SERVICE_UNKNOWN)"
+                    )
                 }
                 Err(s) => bail!(
                     "{url}: health check failed: {:?}: {}",
