@@ -109,6 +109,8 @@ def main() -> int:
     ap.add_argument("--grace-s", type=int, default=40, help="podman stop timeout (SIGKILL after it)")
     ap.add_argument("--drain-timeout-s", type=float, default=30.0, help="CROWNSMITH_DRAIN_TIMEOUT_S")
     ap.add_argument("--max-start-s", type=float, default=3.0, help="limit for container start → SERVING")
+    ap.add_argument("--env", "-e", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra environment of the container, e.g. CROWNSMITH_SESSIONS=1 (repeatable)")
     ap.add_argument("--no-closed-check", action="store_true",
                     help="only require a non-empty STL and QA watertight (the exact-coordinate edge check "
                     "is for the default resolution; at 256³ float32 STL vertices can coincide)")
@@ -120,7 +122,7 @@ def main() -> int:
     gport, mport = free_port(), free_port()
     name = f"crownsmith-smoke-{gport}"
     addr = f"127.0.0.1:{gport}"
-    result: dict = {"image": args.image}
+    result: dict = {"image": args.image, "env": args.env}
     size = podman("image", "inspect", "--format", "{{.Size}}", args.image).stdout.strip()
     result["image_size_mb"] = round(int(size) / 1e6, 1)
 
@@ -130,6 +132,7 @@ def main() -> int:
         "-p", f"127.0.0.1:{gport}:50051", "-p", f"127.0.0.1:{mport}:9090",
         "-e", f"CROWNSMITH_DRAIN_TIMEOUT_S={args.drain_timeout_s}",
         "--stop-timeout", str(args.grace_s),
+        *[a for kv in args.env for a in ("-e", kv)],
         args.image,
     )
     t_started = time.monotonic()
