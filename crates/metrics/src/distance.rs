@@ -95,88 +95,164 @@ pub fn point_polyline_distance(p: [f64; 3], line: &[[f64; 3]]) -> f64 {
     best
 }
 
-/// A triangle surface prepared for distance queries: triangles, unit face normals and a k-d tree
-/// over the triangle centroids.
-///
-/// # Limitations
-/// The nearest triangle is searched among the `k` (16) triangles with the nearest centroids,
-/// which is exact for the fine, roughly uniform triangles of dental scans and an approximation
-/// for long slivers. The sign is that of the face normal of the nearest triangle (outward
-/// normals assumed): negative = behind the surface, i.e. inside the scanned tooth.
-pub struct SurfaceIndex {
-    tris: Vec<[[f64; 3]; 3]>,
-    normals: Vec<[f64; 3]>,
-    centroids: PointIndex,
+/// The nearest surface point to a query, from [`SurfaceIndex::closest`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Closest {
+    /// The closest point on the surface (or the nearest indexed point of a point cloud), mm.
+    pub point: [f64; 3],
+    /// Euclidean distance from the query to [`Closest::point`], mm (≥ 0).
+    pub distance: f64,
+    /// The query lies behind the surface: the vector from the closest point to the query
+    /// points against the angle-weighted pseudo-normal of the closest feature (face, edge or
+    /// vertex; Bærentzen & Aanæs 2005). Exact for closed, consistently oriented surfaces;
+    /// always `false` for a point cloud (no orientation).
+    pub inside: bool,
 }
 
-const CANDIDATES: usize = 16;
+/// A surface prepared for distance queries: a triangle mesh in a bounding-volume hierarchy
+/// (`parry3d-f64`) with angle-weighted pseudo-normals, or — when the input has no faces — its
+/// vertices as a point cloud.
+///
+/// The closest point is exact (BVH descent, point–triangle projection in f64). The inside test
+/// uses the pseudo-normal of the closest feature, which is correct at edges and vertices (a
+/// single face normal is not). Outward normals are assumed (counter-clockwise faces seen from
+/// outside).
+///
+/// A point cloud (no faces) gives unsigned distances to its nearest vertex; callers check
+/// [`SurfaceIndex::is_signed`] and warn.
+pub struct SurfaceIndex {
+    mesh: Option<parry3d_f64::shape::TriMesh>,
+    cloud: PointIndex,
+    cloud_points: Vec<[f32; 3]>,
+    len: usize,
+}
+
+fn dvec(p: [f64; 3]) -> parry3d_f64::math::Vector {
+    parry3d_f64::math::Vector::new(p[0], p[1], p[2])
+}
 
 impl SurfaceIndex {
     /// Indexes the faces of `mesh` for which `keep(face)` is true (coordinates in the caller's
-    /// frame, mm). Degenerate faces are skipped.
+    /// frame, mm). Degenerate faces (zero area, repeated or out-of-range indices) are skipped.
+    /// A mesh without faces is indexed as a point cloud of its vertices (unsigned distances).
     pub fn new(mesh: &TriMesh, keep: impl Fn(usize) -> bool) -> SurfaceIndex {
-        let mut tris = Vec::new();
-        let mut normals = Vec::new();
-        let mut cents = Vec::new();
+        let nv = mesh.positions.len();
+        let mut indices = Vec::new();
         for (fi, f) in mesh.faces.iter().enumerate() {
-            if !keep(fi) {
+            if !keep(fi) || f.iter().any(|&i| i as usize >= nv) {
+                continue;
+            }
+            if f[0] == f[1] || f[1] == f[2] || f[0] == f[2] {
                 continue;
             }
             let t = f.map(|i| mesh.positions[i as usize].map(f64::from));
-            let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
-            let l = norm(n);
+            let l = norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
             if l.is_nan() || l <= 1e-12 {
                 continue;
             }
-            tris.push(t);
-            normals.push([n[0] / l, n[1] / l, n[2] / l]);
-            cents.push([
-                ((t[0][0] + t[1][0] + t[2][0]) / 3.0) as f32,
-                ((t[0][1] + t[1][1] + t[2][1]) / 3.0) as f32,
-                ((t[0][2] + t[1][2] + t[2][2]) / 3.0) as f32,
-            ]);
+            indices.push(*f);
         }
+        if mesh.faces.is_empty() {
+            let cloud_points: Vec<[f32; 3]> = mesh
+                .positions
+                .iter()
+                .copied()
+                .filter(|p| p.iter().all(|v| v.is_finite()))
+                .collect();
+            let cloud = PointIndex::new(&cloud_points);
+            let len = cloud.len();
+            return SurfaceIndex {
+                mesh: None,
+                cloud,
+                cloud_points,
+                len,
+            };
+        }
+        let len = indices.len();
+        let vertices = mesh
+            .positions
+            .iter()
+            .map(|p| dvec(p.map(f64::from)))
+            .collect();
+        let tri = if indices.is_empty() {
+            None
+        } else {
+            parry3d_f64::shape::TriMesh::with_flags(
+                vertices,
+                indices,
+                parry3d_f64::shape::TriMeshFlags::ORIENTED,
+            )
+            .ok()
+        };
+        let len = if tri.is_some() { len } else { 0 };
         SurfaceIndex {
-            tris,
-            normals,
-            centroids: PointIndex::new(&cents),
+            mesh: tri,
+            cloud: PointIndex::new(&[]),
+            cloud_points: Vec::new(),
+            len,
         }
     }
 
-    /// True when no triangle is indexed.
+    /// True when nothing is indexed (no usable face and no point).
     pub fn is_empty(&self) -> bool {
-        self.tris.is_empty()
+        self.len == 0
     }
 
-    /// Number of indexed triangles.
+    /// Number of indexed triangles (or points, for a point cloud).
     pub fn len(&self) -> usize {
-        self.tris.len()
+        self.len
     }
 
-    /// Signed distance from `p` to the surface, mm: `+` in front of the nearest face (the side
-    /// its normal points to), `−` behind it within [`crate::tol::SIGN_TRUST_MM`] (farther
-    /// points count as outside). `+∞` for an empty surface.
+    /// True when the index has triangles, so distances carry an inside/outside sign; false for
+    /// a point cloud (distances are unsigned, ≥ 0).
+    pub fn is_signed(&self) -> bool {
+        self.mesh.is_some()
+    }
+
+    /// The closest surface point to `p` (mm), with the pseudo-normal inside test; `None` for an
+    /// empty index or a non-finite query.
+    pub fn closest(&self, p: [f64; 3]) -> Option<Closest> {
+        if !p.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        if let Some(m) = &self.mesh {
+            use parry3d_f64::query::PointQuery;
+            let proj = m.project_local_point(dvec(p), false);
+            let q = [proj.point.x, proj.point.y, proj.point.z];
+            return Some(Closest {
+                point: q,
+                distance: norm(sub(p, q)),
+                inside: proj.is_inside,
+            });
+        }
+        let (i, _) = self.cloud.nearest(p.map(|v| v as f32))?;
+        let q = self.cloud_points[i].map(f64::from);
+        Some(Closest {
+            point: q,
+            distance: norm(sub(p, q)),
+            inside: false,
+        })
+    }
+
+    /// Signed distance from `p` to the surface, mm: `+` outside (in front of the surface),
+    /// `−` inside within [`crate::tol::SIGN_TRUST_MM`] (scans are open surfaces, so deeper
+    /// points count as outside). Unsigned (≥ 0) for a point cloud. `+∞` for an empty index.
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
-        let q = p.map(|v| v as f32);
-        let mut best = f64::INFINITY;
-        let mut sign = 1.0;
-        for (fi, _) in self.centroids.knn(q, CANDIDATES) {
-            let [a, b, c] = self.tris[fi];
-            let cp = closest_point_on_triangle(p, a, b, c);
-            let d = norm(sub(p, cp));
-            if d < best {
-                best = d;
-                sign = if dot(sub(p, cp), self.normals[fi]) < 0.0 {
-                    -1.0
-                } else {
-                    1.0
-                };
-            }
+        match self.closest(p) {
+            None => f64::INFINITY,
+            Some(c) if c.inside && c.distance <= crate::tol::SIGN_TRUST_MM => -c.distance,
+            Some(c) => c.distance,
         }
-        if best > crate::tol::SIGN_TRUST_MM {
-            sign = 1.0;
+    }
+
+    /// Signed distance without the depth limit of [`SurfaceIndex::signed_distance`], mm: for
+    /// closed, outward surfaces (a crown, a die crop's inside region). `+∞` when empty.
+    pub fn signed_distance_unbounded(&self, p: [f64; 3]) -> f64 {
+        match self.closest(p) {
+            None => f64::INFINITY,
+            Some(c) if c.inside => -c.distance,
+            Some(c) => c.distance,
         }
-        sign * best
     }
 }
 
@@ -220,5 +296,148 @@ mod tests {
         let s = SurfaceIndex::new(&mesh, |_| true);
         assert!((s.signed_distance([0.3, 0.1, 0.25]) - 0.25).abs() < 1e-6);
         assert!((s.signed_distance([0.3, 0.1, -0.04]) + 0.04).abs() < 1e-6);
+        assert!(s.is_signed());
+        // Vertices only: unsigned distance to the nearest vertex.
+        let cloud = SurfaceIndex::new(
+            &TriMesh {
+                positions: mesh.positions.clone(),
+                faces: Vec::new(),
+            },
+            |_| true,
+        );
+        assert!(!cloud.is_signed() && !cloud.is_empty());
+        assert!((cloud.signed_distance([0.0, 0.0, -0.3]) - 0.3).abs() < 1e-6);
+    }
+
+    /// Closed test solids with outward faces and their exact inside tests.
+    fn cube() -> TriMesh {
+        let positions = (0..8)
+            .map(|i| {
+                [
+                    if i & 1 == 0 { -1.0 } else { 1.0 },
+                    if i & 2 == 0 { -1.0 } else { 1.0 },
+                    if i & 4 == 0 { -1.0 } else { 1.0 },
+                ]
+            })
+            .collect();
+        let quads = [
+            [0, 2, 3, 1], // z = -1
+            [4, 5, 7, 6], // z = +1
+            [0, 1, 5, 4], // y = -1
+            [2, 6, 7, 3], // y = +1
+            [0, 4, 6, 2], // x = -1
+            [1, 3, 7, 5], // x = +1
+        ];
+        let mut faces = Vec::new();
+        for q in quads {
+            faces.push([q[0], q[1], q[2]]);
+            faces.push([q[0], q[2], q[3]]);
+        }
+        TriMesh { positions, faces }
+    }
+
+    fn tetra() -> TriMesh {
+        TriMesh {
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.5, 0.0, 0.0],
+                [0.0, 1.5, 0.0],
+                [0.0, 0.0, 1.5],
+            ],
+            faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        }
+    }
+
+    fn brute(mesh: &TriMesh, p: [f64; 3]) -> f64 {
+        mesh.faces
+            .iter()
+            .map(|f| {
+                let t = f.map(|i| mesh.positions[i as usize].map(f64::from));
+                norm(sub(p, closest_point_on_triangle(p, t[0], t[1], t[2])))
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Deterministic points clustered around vertices, edge midpoints and faces, at distances
+    /// of ±0.001–0.8 (a small LCG: no dependency for test data).
+    fn probes(anchors: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        let mut s: u64 = 0x2545_f491_4f6c_dd1d;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let mut out = Vec::new();
+        for a in anchors {
+            for k in 0..60 {
+                let r = [0.001, 0.01, 0.1, 0.4, 0.8][k % 5];
+                let d = [rnd(), rnd(), rnd()];
+                let l = norm(d).max(1e-9);
+                out.push(add_scaled(*a, d, r / l));
+            }
+        }
+        out
+    }
+
+    fn check(mesh: &TriMesh, anchors: &[[f64; 3]], inside: impl Fn([f64; 3]) -> bool) {
+        let s = SurfaceIndex::new(mesh, |_| true);
+        for p in probes(anchors) {
+            let want = brute(mesh, p);
+            if want < 1e-6 {
+                continue; // on the surface: the sign is arbitrary
+            }
+            let c = s.closest(p).expect("indexed");
+            assert!(
+                (c.distance - want).abs() < 1e-9,
+                "{p:?}: {} vs {want}",
+                c.distance
+            );
+            assert_eq!(c.inside, inside(p), "{p:?} at {want}");
+            let sd = s.signed_distance_unbounded(p);
+            assert!((sd.abs() - want).abs() < 1e-9);
+            assert_eq!(sd < 0.0, inside(p));
+        }
+    }
+
+    #[test]
+    fn cube_distances_and_signs_match_brute_force_at_vertices_edges_faces() {
+        let m = cube();
+        let mut anchors: Vec<[f64; 3]> = m.positions.iter().map(|p| p.map(f64::from)).collect();
+        for f in &m.faces {
+            let t = f.map(|i| m.positions[i as usize].map(f64::from));
+            for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+                anchors.push([
+                    (a[0] + b[0]) / 2.0,
+                    (a[1] + b[1]) / 2.0,
+                    (a[2] + b[2]) / 2.0,
+                ]);
+            }
+            anchors.push([
+                (t[0][0] + t[1][0] + t[2][0]) / 3.0,
+                (t[0][1] + t[1][1] + t[2][1]) / 3.0,
+                (t[0][2] + t[1][2] + t[2][2]) / 3.0,
+            ]);
+        }
+        check(&m, &anchors, |p| p.iter().all(|v| v.abs() < 1.0));
+    }
+
+    #[test]
+    fn tetrahedron_distances_and_signs_match_brute_force() {
+        let m = tetra();
+        let mut anchors: Vec<[f64; 3]> = m.positions.iter().map(|p| p.map(f64::from)).collect();
+        for i in 0..4 {
+            for j in i + 1..4 {
+                let (a, b) = (m.positions[i], m.positions[j]);
+                anchors.push([
+                    f64::from(a[0] + b[0]) / 2.0,
+                    f64::from(a[1] + b[1]) / 2.0,
+                    f64::from(a[2] + b[2]) / 2.0,
+                ]);
+            }
+        }
+        check(&m, &anchors, |p| {
+            p[0] > 0.0 && p[1] > 0.0 && p[2] > 0.0 && p[0] + p[1] + p[2] < 1.5
+        });
     }
 }

@@ -22,7 +22,7 @@
 mod distance;
 mod validity;
 
-pub use distance::{SurfaceIndex, closest_point_on_triangle, point_polyline_distance};
+pub use distance::{Closest, SurfaceIndex, closest_point_on_triangle, point_polyline_distance};
 pub use validity::{MeshValidity, mesh_validity};
 
 use crownsmith_mesh::spatial::PointIndex;
