@@ -36,6 +36,10 @@ pub enum PipelineError {
     /// Surface reconstruction failed (e.g. no predicted point inside the DPSR cube).
     #[error("surface reconstruction: {0}")]
     Surface(String),
+    /// The finish stage could not make a valid crown (die or margin unusable, or the solid
+    /// failed a validity check).
+    #[error("finish: {0}")]
+    Finish(#[from] crate::finish::FinishError),
     /// A case folder could not be read.
     #[error("{path}: {reason}")]
     Case {
@@ -62,6 +66,10 @@ impl PipelineError {
                 ErrorKind::InvalidInput
             }
             PipelineError::DeadlineExceeded { .. } => ErrorKind::DeadlineExceeded,
+            PipelineError::Finish(
+                crate::finish::FinishError::Die(_) | crate::finish::FinishError::Margin(_),
+            ) => ErrorKind::InvalidInput,
+            PipelineError::Finish(_) => ErrorKind::Internal,
             PipelineError::Model(_) | PipelineError::Surface(_) => ErrorKind::Internal,
         }
     }
@@ -70,6 +78,8 @@ impl PipelineError {
     pub fn field(&self) -> Option<&str> {
         match self {
             PipelineError::InvalidInput { field, .. } => Some(field),
+            PipelineError::Finish(crate::finish::FinishError::Die(_)) => Some("die"),
+            PipelineError::Finish(crate::finish::FinishError::Margin(_)) => Some("margin_line"),
             _ => None,
         }
     }

@@ -38,20 +38,22 @@ mod error;
 pub mod finish;
 mod linalg;
 pub mod qa;
+mod surface;
 pub mod validate;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use crownsmith_dpsr::{Dpsr, UnitCube, reconstruct_mm};
+use crownsmith_dpsr::Dpsr;
 use crownsmith_mesh::{PointCloud, TriMesh};
 use crownsmith_model::{Model, ModelInput};
 use serde::{Deserialize, Serialize};
 
 pub use case::{Case, load_case};
 pub use error::{ErrorKind, PipelineError};
-pub use qa::{ProximalReport, Qa, Side};
+pub use finish::{FinishError, FinishOptions, OutputKind, SolidReport};
+pub use qa::{ProximalReport, Qa, QaOptions, Side, ThicknessReport};
 pub use validate::{decode_mesh, packed_mesh, validate_case};
 
 /// Options of one generation; `None` = the manifest's value.
@@ -67,6 +69,11 @@ pub struct Options {
     pub skip_qa: bool,
     /// Stop with [`PipelineError::DeadlineExceeded`] when a stage would start after this.
     pub deadline: Option<Instant>,
+    /// Finish settings: cement gap, margin distance and gap, spacing, insertion axis, output
+    /// kind (a closed solid by default).
+    pub finish: finish::FinishOptions,
+    /// QA settings.
+    pub qa: qa::QaOptions,
 }
 
 /// Wall-clock time per stage.
@@ -142,6 +149,19 @@ fn check_deadline(deadline: Option<Instant>, stage: &'static str) -> Result<(), 
     }
 }
 
+/// Runs one stage: the deadline check (unless `None`), a `tracing` span named after the stage,
+/// and its wall time into `$slot`.
+macro_rules! stage {
+    ($name:literal, $deadline:expr, $slot:expr, $body:expr) => {{
+        check_deadline($deadline, $name)?;
+        let _g = tracing::info_span!($name).entered();
+        let s = Instant::now();
+        let r = $body;
+        $slot = s.elapsed();
+        r
+    }};
+}
+
 impl Pipeline {
     /// A pipeline serving `model`.
     pub fn new(model: Arc<Model>) -> Pipeline {
@@ -174,155 +194,199 @@ impl Pipeline {
     ///
     /// # Errors
     /// [`PipelineError::InvalidInput`] for bad input (naming the field),
-    /// [`PipelineError::DeadlineExceeded`], [`PipelineError::Model`], [`PipelineError::Surface`].
+    /// [`PipelineError::DeadlineExceeded`], [`PipelineError::Model`], [`PipelineError::Surface`],
+    /// [`PipelineError::Finish`] when no valid crown solid could be made.
     pub fn generate(&self, case: &Case, options: &Options) -> Result<Crown, PipelineError> {
         let manifest = self.model.manifest();
+        let deadline = options.deadline;
         let mut t = Timings::default();
-        let res = options.dpsr_resolution.unwrap_or(manifest.dpsr.resolution);
-        let sigma = options.dpsr_sigma.unwrap_or(manifest.dpsr.sigma);
-        if !(32..=256).contains(&res) || res % 2 != 0 {
-            return Err(PipelineError::invalid(
-                "options.dpsr_resolution",
-                format!("{res} is not an even number in 32–256"),
-            ));
-        }
-        if !(sigma.is_finite() && (0.0..=8.0).contains(&sigma)) {
-            return Err(PipelineError::invalid(
-                "options.dpsr_sigma",
-                format!("{sigma} is not in 0–8"),
-            ));
-        }
-
-        let s = Instant::now();
-        {
-            let _g = tracing::info_span!("validate").entered();
-            validate_case(case)?;
-        }
-        t.validate = s.elapsed();
-
-        check_deadline(options.deadline, "context")?;
-        let s = Instant::now();
-        let ctx = {
-            let _g = tracing::info_span!("context").entered();
-            context::build_context(case, manifest)?
-        };
-        t.context = s.elapsed();
-
-        check_deadline(options.deadline, "infer")?;
-        let out = {
-            let _g = tracing::info_span!("infer").entered();
-            self.model.infer(&ModelInput {
-                batch: 1,
-                context: ctx.context.clone(),
-                margin: ctx.margin.clone(),
-            })?
-        };
-        t.queue = out.queue;
-        t.infer = out.run;
-
-        check_deadline(options.deadline, "dpsr")?;
-        let frame = ctx.frame;
-        let sc = frame.scale;
-        let mut pts_local = Vec::with_capacity(out.points.len() / 3);
-        let mut nrm = Vec::with_capacity(out.points.len() / 3);
-        for (p, n) in out.points.chunks_exact(3).zip(out.normals.chunks_exact(3)) {
-            let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if !(l.is_finite() && l > 1e-6) {
-                continue;
-            }
-            pts_local.push([
-                (f64::from(p[0]) / sc) as f32,
-                (f64::from(p[1]) / sc) as f32,
-                (f64::from(p[2]) / sc) as f32,
-            ]);
-            nrm.push([n[0] / l, n[1] / l, n[2] / l]);
-        }
-        let c = manifest.dpsr.cube_center_model;
-        let cube = UnitCube {
-            center: [c[0] / sc, c[1] / sc, c[2] / sc],
-            side: manifest.dpsr.cube_side_mm,
-        };
+        let (res, sigma) = surface_params(options, manifest)?;
+        stage!("validate", None, t.validate, validate_all(case, options))?;
+        let ctx = stage!("context", deadline, t.context, {
+            context::build_context(case, manifest)
+        })?;
+        let out = stage!("infer", deadline, t.infer, self.infer(&ctx))?;
+        (t.queue, t.infer) = (out.queue, out.run);
         let solver = self.solver(res, sigma)?;
-        let (surface, kept, dt, mc) = {
-            let _g = tracing::info_span!("dpsr", res, sigma).entered();
-            reconstruct_mm(&solver, &cube, &pts_local, &nrm)
-                .map_err(|e| PipelineError::Surface(e.to_string()))?
-        };
-        t.dpsr = dt.total();
-        t.mesh = mc;
-        let mut warnings = Vec::new();
-        if kept < pts_local.len() {
-            warnings.push(format!(
-                "{} of {} predicted points fell outside the {} mm reconstruction cube and were ignored",
-                pts_local.len() - kept,
-                pts_local.len(),
-                cube.side
-            ));
-        }
-        if surface.faces.is_empty() {
-            return Err(PipelineError::Surface(
-                "marching cubes found no surface in the predicted field (the model output is degenerate)".into(),
-            ));
-        }
-
-        check_deadline(options.deadline, "finish")?;
-        let s = Instant::now();
-        let margin_local: Vec<[f64; 3]> = ctx
-            .margin_mm
-            .iter()
-            .map(|p| frame.to_local_mm(*p))
-            .collect();
-        let finished = {
-            let _g = tracing::info_span!("finish").entered();
-            finish::finish(&surface, &margin_local)
-        };
+        let surf = stage!("dpsr", deadline, t.dpsr, {
+            surface::reconstruct(&solver, manifest, &ctx.frame, &out)
+        })?;
+        (t.dpsr, t.mesh) = (surf.dpsr, surf.mc);
+        let mut warnings = surf.warnings.clone();
+        let local = Local::of(case, &ctx, manifest);
+        let finished = stage!("finish", deadline, t.finish, {
+            finish_stage(&surf.mesh, &local, &options.finish, &ctx.frame)
+        })?;
         warnings.extend(finished.warnings.iter().cloned());
-        t.finish = s.elapsed();
-
         let qa = if options.skip_qa {
             None
         } else {
-            check_deadline(options.deadline, "qa")?;
-            let s = Instant::now();
-            let _g = tracing::info_span!("qa").entered();
-            let r = manifest.context.crop_radius_mm + 2.0;
-            let master = qa::local_crop(&case.master, &frame, r);
-            let antagonist = qa::local_crop(&case.antagonist, &frame, r);
-            let die = qa::local_crop(&case.die, &frame, r);
-            let (report, w) = qa::assess(&finished, &margin_local, &master, &antagonist, &die);
+            let (report, w) = stage!(
+                "qa",
+                deadline,
+                t.qa,
+                Ok::<_, PipelineError>(qa_stage(case, &ctx, &local, &finished, options))
+            )?;
             warnings.extend(w);
-            t.qa = s.elapsed();
             Some(report)
         };
+        Ok(assemble(
+            finished, qa, t, warnings, &surf, &ctx.frame, options,
+        ))
+    }
 
-        let mut mesh = finished.mesh;
-        for p in mesh.positions.iter_mut() {
-            let q = frame.local_mm_to_scanner(p.map(f64::from));
-            *p = q.map(|v| v as f32);
-        }
-        let predicted = options.return_point_cloud.then(|| PointCloud {
-            positions: pts_local
+    fn infer(
+        &self,
+        ctx: &context::Context,
+    ) -> Result<crownsmith_model::ModelOutput, PipelineError> {
+        Ok(self.model.infer(&ModelInput {
+            batch: 1,
+            context: ctx.context.clone(),
+            margin: ctx.margin.clone(),
+        })?)
+    }
+}
+
+fn surface_params(
+    options: &Options,
+    manifest: &crownsmith_model::Manifest,
+) -> Result<(usize, f64), PipelineError> {
+    let res = options.dpsr_resolution.unwrap_or(manifest.dpsr.resolution);
+    let sigma = options.dpsr_sigma.unwrap_or(manifest.dpsr.sigma);
+    if !(32..=256).contains(&res) || res % 2 != 0 {
+        return Err(PipelineError::invalid(
+            "options.dpsr_resolution",
+            format!("{res} is not an even number in 32–256"),
+        ));
+    }
+    if !(sigma.is_finite() && (0.0..=8.0).contains(&sigma)) {
+        return Err(PipelineError::invalid(
+            "options.dpsr_sigma",
+            format!("{sigma} is not in 0–8"),
+        ));
+    }
+    Ok((res, sigma))
+}
+
+fn validate_all(case: &Case, options: &Options) -> Result<(), PipelineError> {
+    validate_case(case)?;
+    options
+        .finish
+        .validate()
+        .map_err(|(f, r)| PipelineError::invalid(format!("options.finish.{f}"), r))?;
+    options
+        .qa
+        .validate()
+        .map_err(|(f, r)| PipelineError::invalid(format!("options.qa.{f}"), r))
+}
+
+/// The case around the tooth in model-frame mm: the resampled margin and the die crop.
+struct Local {
+    margin: Vec<[f64; 3]>,
+    die: TriMesh,
+    crop_radius: f64,
+}
+
+impl Local {
+    fn of(case: &Case, ctx: &context::Context, manifest: &crownsmith_model::Manifest) -> Local {
+        let crop_radius = manifest.context.crop_radius_mm + 2.0;
+        Local {
+            margin: ctx
+                .margin_mm
                 .iter()
-                .map(|p| {
-                    frame
-                        .local_mm_to_scanner(p.map(f64::from))
-                        .map(|v| v as f32)
-                })
+                .map(|p| ctx.frame.to_local_mm(*p))
                 .collect(),
-            normals: Some(
-                nrm.iter()
-                    .map(|n| frame.dir_to_scanner(n.map(f64::from)).map(|v| v as f32))
-                    .collect(),
-            ),
-        });
-        Ok(Crown {
-            mesh,
-            qa,
-            timings: t,
-            warnings,
-            predicted,
-            frame,
-        })
+            die: qa::local_crop(&case.die, &ctx.frame, crop_radius),
+            crop_radius,
+        }
+    }
+}
+
+fn finish_stage(
+    surface: &TriMesh,
+    local: &Local,
+    options: &finish::FinishOptions,
+    frame: &context::Frame,
+) -> Result<finish::Finished, PipelineError> {
+    let mut o = *options;
+    if let Some(a) = o.insertion_axis {
+        // Case frame → model frame (rotation only).
+        let l = frame
+            .rotation
+            .map(|row| row[0] * a[0] + row[1] * a[1] + row[2] * a[2]);
+        let n = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        if !(n > 0.0 && l[2] / n >= 0.3) {
+            return Err(PipelineError::invalid(
+                "options.finish.insertion_axis",
+                format!(
+                    "{a:?} is more than 72° from the occlusal direction of the preparation (the crown could not be seated)"
+                ),
+            ));
+        }
+        o.insertion_axis = Some(l);
+    }
+    Ok(finish::finish(surface, &local.margin, &local.die, &o)?)
+}
+
+fn qa_stage(
+    case: &Case,
+    ctx: &context::Context,
+    local: &Local,
+    finished: &finish::Finished,
+    options: &Options,
+) -> (Qa, Vec<String>) {
+    let master = qa::local_crop(&case.master, &ctx.frame, local.crop_radius);
+    let antagonist = qa::local_crop(&case.antagonist, &ctx.frame, local.crop_radius);
+    qa::assess(
+        finished,
+        &local.margin,
+        &master,
+        &antagonist,
+        &local.die,
+        &options.qa,
+    )
+}
+
+/// The crown in the case frame.
+fn assemble(
+    finished: finish::Finished,
+    qa: Option<Qa>,
+    timings: Timings,
+    warnings: Vec<String>,
+    surf: &surface::Surface,
+    frame: &context::Frame,
+    options: &Options,
+) -> Crown {
+    let mut mesh = finished.mesh;
+    for p in mesh.positions.iter_mut() {
+        *p = frame
+            .local_mm_to_scanner(p.map(f64::from))
+            .map(|v| v as f32);
+    }
+    let predicted = options.return_point_cloud.then(|| PointCloud {
+        positions: surf
+            .points
+            .iter()
+            .map(|p| {
+                frame
+                    .local_mm_to_scanner(p.map(f64::from))
+                    .map(|v| v as f32)
+            })
+            .collect(),
+        normals: Some(
+            surf.normals
+                .iter()
+                .map(|n| frame.dir_to_scanner(n.map(f64::from)).map(|v| v as f32))
+                .collect(),
+        ),
+    });
+    Crown {
+        mesh,
+        qa,
+        timings,
+        warnings,
+        predicted,
+        frame: *frame,
     }
 }
 

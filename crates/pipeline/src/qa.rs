@@ -5,12 +5,12 @@ use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
 use crownsmith_metrics::{
     DistanceStats, MeshValidity, OcclusalReport, ProximalClass, SurfaceIndex, margin_fit,
-    mesh_validity, min_signed_distance, occlusal_report,
+    mesh_validity, min_signed_distance, occlusal_report, point_polyline_distance,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::context::Frame;
-use crate::finish::Finished;
+use crate::finish::{Finished, SolidReport};
 use crate::linalg::V3;
 
 /// Which neighbour, along the model frame's x axis (the arch direction at the tooth).
@@ -33,6 +33,65 @@ pub struct ProximalReport {
     pub class: ProximalClass,
 }
 
+/// QA settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct QaOptions {
+    /// Wall thickness below which a crown point counts as too thin, mm (default 0.5).
+    pub min_thickness_mm: f64,
+    /// Outer points nearer than this to the margin line are left out of the thickness (the
+    /// crown thins to the margin by design), mm (default 1.0).
+    pub thickness_margin_exclusion_mm: f64,
+}
+
+impl Default for QaOptions {
+    fn default() -> Self {
+        QaOptions {
+            min_thickness_mm: 0.5,
+            thickness_margin_exclusion_mm: 1.0,
+        }
+    }
+}
+
+impl QaOptions {
+    /// Checks ranges; the error names the field.
+    ///
+    /// # Errors
+    /// `(field, reason)` for a value outside its range.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if !(self.min_thickness_mm.is_finite() && (0.0..=5.0).contains(&self.min_thickness_mm)) {
+            return Err((
+                "min_thickness_mm",
+                format!("{} mm is not in 0–5 mm", self.min_thickness_mm),
+            ));
+        }
+        let e = self.thickness_margin_exclusion_mm;
+        if !(e.is_finite() && (0.0..=5.0).contains(&e)) {
+            return Err((
+                "thickness_margin_exclusion_mm",
+                format!("{e} mm is not in 0–5 mm"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Wall thickness, outer surface → intaglio, over outer vertices away from the margin.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ThicknessReport {
+    /// Thinnest wall, mm (negative = the outer surface dips behind the intaglio).
+    pub min_mm: f64,
+    /// Where it is: the outer vertex, model-frame mm (origin at the margin centroid).
+    pub min_location_model_mm: [f64; 3],
+    /// Median thickness, mm.
+    pub median_mm: f64,
+    /// Share of the measured outer vertices thinner than the minimum, 0–1.
+    pub share_below_min: f64,
+    /// The minimum used, mm.
+    pub min_allowed_mm: f64,
+    /// Outer vertices measured.
+    pub count: usize,
+}
+
 /// The QA report of one crown.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Qa {
@@ -44,6 +103,15 @@ pub struct Qa {
     pub proximal: Vec<ProximalReport>,
     /// Mesh validity of the returned crown.
     pub mesh: MeshValidity,
+    /// Solid checks of the returned crown (vertex-manifoldness, self-intersections, …);
+    /// `None` for an outer shell.
+    pub solid: Option<SolidReport>,
+    /// Wall thickness (`None` for an outer shell or when no outer vertex is far enough from
+    /// the margin).
+    pub thickness: Option<ThicknessReport>,
+    /// Intaglio → die distance over intaglio vertices, mm (`None` for an outer shell or a die
+    /// without triangles).
+    pub intaglio_gap: Option<DistanceStats>,
 }
 
 /// The part of `mesh` within `radius` mm of the frame origin, in model-frame mm (faces whose
@@ -78,14 +146,17 @@ pub(crate) fn assess(
     master: &TriMesh,
     antagonist: &TriMesh,
     die: &TriMesh,
+    options: &QaOptions,
 ) -> (Qa, Vec<String>) {
     let mut warnings = Vec::new();
     let fit = margin_fit(&finished.rim, margin).ok();
     let ant = SurfaceIndex::new(antagonist, |_| true);
     let occlusal = occlusal_report(&finished.outer, &ant).ok();
     if occlusal.is_none() {
+        warnings.push("antagonist has no points near the crown: occlusal QA skipped".into());
+    } else if !ant.is_signed() {
         warnings.push(
-            "antagonist has no triangles near the crown (a point cloud?): occlusal QA skipped"
+            "antagonist is a point cloud: occlusal distances are unsigned (penetration cannot be detected); send it as a mesh"
                 .into(),
         );
     }
@@ -126,6 +197,12 @@ pub(crate) fn assess(
         })
         .collect();
     let mut proximal = Vec::new();
+    if master.faces.is_empty() && !master.positions.is_empty() {
+        warnings.push(
+            "master arch is a point cloud: proximal distances are unsigned (faces are needed for contacts); send it as a mesh"
+                .into(),
+        );
+    }
     for (side, positive) in [(Side::NegativeX, false), (Side::PositiveX, true)] {
         let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive));
         if surf.len() < 10 {
@@ -153,13 +230,83 @@ pub(crate) fn assess(
             class,
         });
     }
+    let thickness = finished
+        .intaglio_surface
+        .as_ref()
+        .and_then(|inner| thickness(finished, inner, margin, options));
+    if let Some(t) = &thickness
+        && t.share_below_min > 0.0
+    {
+        warnings.push(format!(
+            "wall thinner than {:.2} mm on {:.1} % of the crown (min {:.3} mm at model-frame {:.2?})",
+            t.min_allowed_mm,
+            100.0 * t.share_below_min,
+            t.min_mm,
+            t.min_location_model_mm
+        ));
+    }
+    let intaglio_gap = finished.intaglio_surface.as_ref().and_then(|inner| {
+        let d = SurfaceIndex::new(die, |_| true);
+        if !d.is_signed() {
+            return None;
+        }
+        let v: Vec<f64> = inner
+            .positions
+            .iter()
+            .map(|p| d.signed_distance_unbounded(p.map(f64::from)))
+            .collect();
+        DistanceStats::of(&v)
+    });
     (
         Qa {
             margin_fit: fit,
             occlusal,
             proximal,
             mesh: mesh_validity(&finished.mesh),
+            solid: finished.solid,
+            thickness,
+            intaglio_gap,
         },
         warnings,
     )
+}
+
+/// Thickness at the outer vertices at least `thickness_margin_exclusion_mm` from the margin
+/// line: minus the signed distance to the intaglio (whose faces point toward the die, so the
+/// crown material is its "inside").
+fn thickness(
+    finished: &Finished,
+    inner: &TriMesh,
+    margin: &[V3],
+    options: &QaOptions,
+) -> Option<ThicknessReport> {
+    let idx = SurfaceIndex::new(inner, |_| true);
+    if !idx.is_signed() {
+        return None;
+    }
+    let mut t: Vec<(f64, V3)> = finished
+        .outer
+        .iter()
+        .filter(|p| point_polyline_distance(**p, margin) >= options.thickness_margin_exclusion_mm)
+        .map(|p| (-idx.signed_distance_unbounded(*p), *p))
+        .collect();
+    if t.is_empty() {
+        return None;
+    }
+    let (min_mm, min_location_model_mm) = t
+        .iter()
+        .copied()
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap_or((f64::NAN, [0.0; 3]));
+    let below = t.iter().filter(|x| x.0 < options.min_thickness_mm).count();
+    let count = t.len();
+    t.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Some(ThicknessReport {
+        min_mm,
+        min_location_model_mm,
+        median_mm: t[count / 2].0,
+        share_below_min: below as f64 / count as f64,
+        min_allowed_mm: options.min_thickness_mm,
+        count,
+    })
 }

@@ -8,7 +8,8 @@ use std::sync::Arc;
 use crownsmith_mesh::ReadLimits;
 use crownsmith_mesh::topology::MeshReport;
 use crownsmith_model::{Model, ModelOptions};
-use crownsmith_pipeline::{ErrorKind, Options, Pipeline, load_case};
+use crownsmith_pipeline::finish::{SolidReport, solid_report, stl_round_trip_report};
+use crownsmith_pipeline::{ErrorKind, FinishOptions, Options, OutputKind, Pipeline, load_case};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -31,11 +32,41 @@ fn case() -> crownsmith_pipeline::Case {
     .expect("case")
 }
 
+/// The fixture case's arches and die are point clouds: the outer shell is trimmed on the
+/// margin line; a solid needs a die mesh and is refused with the field named.
 #[test]
-fn sphere_model_gives_a_closed_outward_crown_with_qa() {
+fn sphere_model_gives_an_outer_shell_on_the_margin_and_refuses_a_solid_without_a_die_mesh() {
     let p = pipeline();
     let c = case();
-    let crown = p
+    let shell = || Options {
+        dpsr_resolution: Some(64),
+        finish: FinishOptions {
+            output: OutputKind::OuterShell,
+            ..FinishOptions::default()
+        },
+        ..Options::default()
+    };
+    let crown = p.generate(&c, &shell()).expect("crown");
+    let r = MeshReport::of(&crown.mesh);
+    assert_eq!(r.components, 1);
+    assert_eq!(r.non_manifold_edges, 0);
+    assert_eq!(
+        crownsmith_mesh::topology::boundary_loops(&crown.mesh).len(),
+        1,
+        "one opening, at the margin"
+    );
+    let qa = crown.qa.clone().expect("qa");
+    let fit = qa.margin_fit.expect("margin fit");
+    assert!(
+        fit.count > 100 && fit.max < 0.02,
+        "rim on the margin line: {fit:?}"
+    );
+    assert!(
+        crown.warnings.iter().any(|w| w.contains("point cloud")),
+        "unsigned distances are reported: {:?}",
+        crown.warnings
+    );
+    let e = p
         .generate(
             &c,
             &Options {
@@ -43,22 +74,9 @@ fn sphere_model_gives_a_closed_outward_crown_with_qa() {
                 ..Options::default()
             },
         )
-        .expect("crown");
-    let r = MeshReport::of(&crown.mesh);
-    assert!(r.watertight && r.closed_oriented, "{r:?}");
-    assert!(r.signed_volume > 0.0);
-    assert_eq!(r.components, 1);
-    // A 4 mm sphere cut near its equator-ish: volume between the half and the whole ball.
-    let ball = 4.0 / 3.0 * std::f64::consts::PI * 64.0;
-    assert!(
-        r.signed_volume > 0.3 * ball && r.signed_volume < 1.05 * ball,
-        "volume {}",
-        r.signed_volume
-    );
-    let qa = crown.qa.expect("qa");
-    assert!(qa.mesh.watertight);
-    let fit = qa.margin_fit.expect("margin fit");
-    assert!(fit.count > 100 && fit.max.is_finite() && fit.min >= 0.0);
+        .expect_err("no die mesh");
+    assert_eq!(e.kind(), ErrorKind::InvalidInput, "{e}");
+    assert_eq!(e.field(), Some("die"));
     // The crown is in the case frame: its centre is near the margin centroid, not at the origin.
     let b = crown.mesh.aabb().expect("aabb").center();
     let d = ((b[0] - crown.frame.origin[0]).powi(2)
@@ -70,15 +88,7 @@ fn sphere_model_gives_a_closed_outward_crown_with_qa() {
         "crown centre {b:?} is {d} mm from the margin centroid"
     );
     // Deterministic.
-    let again = p
-        .generate(
-            &c,
-            &Options {
-                dpsr_resolution: Some(64),
-                ..Options::default()
-            },
-        )
-        .expect("crown");
+    let again = p.generate(&c, &shell()).expect("crown");
     assert_eq!(again.mesh, crown.mesh);
 }
 
@@ -139,6 +149,52 @@ fn default_model_on_the_sample_case_gives_a_closed_outward_crown() {
         r.watertight && r.closed_oriented && r.signed_volume > 0.0,
         "{r:?}"
     );
+    // A solid a mill accepts, also after writing and re-reading the STL (welded).
+    // (Crossing triangles are reported, not refused, by default: the sample die itself has
+    // crossing triangles, which the intaglio inherits.)
+    let topology_ok = |s: SolidReport| {
+        SolidReport {
+            self_intersections: 0,
+            ..s
+        }
+        .is_valid()
+    };
+    let solid = solid_report(&crown.mesh);
+    assert!(topology_ok(solid), "{solid:?}");
+    let back = stl_round_trip_report(&crown.mesh).expect("stl");
+    assert!(topology_ok(back), "after the STL round trip: {back:?}");
+    assert_eq!(back.self_intersections, solid.self_intersections);
+    if solid.self_intersections > 0 {
+        assert!(
+            crown
+                .warnings
+                .iter()
+                .any(|w| w.contains("self-intersecting")),
+            "{:?}",
+            crown.warnings
+        );
+    }
     let qa = crown.qa.expect("qa");
     assert!(qa.margin_fit.is_some() && qa.occlusal.is_some());
+    let fit = qa.margin_fit.expect("fit");
+    assert!(fit.max < 0.02, "rim on the margin: {fit:?}");
+    let gap = qa.intaglio_gap.expect("gap");
+    assert!(
+        (gap.median - 0.08).abs() < 0.02,
+        "intaglio at the cement gap: {gap:?}"
+    );
+    let t = qa.thickness.expect("thickness");
+    eprintln!(
+        "sample case: {} self-intersecting pairs; margin max {:.4} mean {:.4} mm; gap median {:.4} max {:.4} mm; thickness min {:.3} median {:.3} mm, {:.1} % < {} mm; {} triangles",
+        solid.self_intersections,
+        fit.max,
+        fit.mean,
+        gap.median,
+        gap.max,
+        t.min_mm,
+        t.median_mm,
+        100.0 * t.share_below_min,
+        t.min_allowed_mm,
+        crown.mesh.faces.len()
+    );
 }

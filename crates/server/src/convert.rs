@@ -6,7 +6,11 @@ use std::time::{Duration, Instant};
 
 use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh, io};
 use crownsmith_model::Model;
-use crownsmith_pipeline::{Case, Crown, ErrorKind, Options, Pipeline, PipelineError, Side};
+use crownsmith_pipeline::context::Frame;
+use crownsmith_pipeline::{
+    Case, Crown, ErrorKind, FinishOptions, Options, OutputKind, Pipeline, PipelineError, QaOptions,
+    Side,
+};
 use tonic::Status;
 
 use crate::AppState;
@@ -95,14 +99,59 @@ pub(crate) fn case_of(
     })
 }
 
-fn options_of(o: &proto::GenerateOptions, deadline: Instant) -> Options {
-    Options {
+fn options_of(o: &proto::GenerateOptions, deadline: Instant) -> Result<Options, PipelineError> {
+    let defaults = FinishOptions::default();
+    let output = match proto::OutputKind::try_from(o.output_kind) {
+        Ok(proto::OutputKind::Unspecified | proto::OutputKind::Solid) => OutputKind::Solid,
+        Ok(proto::OutputKind::OuterShell) => OutputKind::OuterShell,
+        Err(_) => {
+            return Err(PipelineError::invalid(
+                "options.output_kind",
+                format!(
+                    "{} is not an OutputKind (1 = solid, 2 = outer shell)",
+                    o.output_kind
+                ),
+            ));
+        }
+    };
+    if proto::MeshFormat::try_from(o.output_format).is_err() {
+        return Err(PipelineError::invalid(
+            "options.output_format",
+            format!(
+                "{} is not a MeshFormat (1 STL binary, 2 STL ascii, 3 PLY binary, 4 PLY ascii, 5 OBJ, 6 packed)",
+                o.output_format
+            ),
+        ));
+    }
+    let finish = FinishOptions {
+        cement_gap_mm: o.cement_gap_mm.map_or(defaults.cement_gap_mm, f64::from),
+        margin_distance_mm: o
+            .margin_distance_mm
+            .map_or(defaults.margin_distance_mm, f64::from),
+        margin_gap_mm: o.margin_gap_mm.map_or(defaults.margin_gap_mm, f64::from),
+        spacing_mm: o.spacing_mm.map_or(defaults.spacing_mm, f64::from),
+        insertion_axis: o
+            .insertion_axis
+            .as_ref()
+            .map(|a| [f64::from(a.x), f64::from(a.y), f64::from(a.z)]),
+        output,
+        ..defaults
+    };
+    let qa = QaOptions {
+        min_thickness_mm: o
+            .min_thickness_mm
+            .map_or(QaOptions::default().min_thickness_mm, f64::from),
+        ..QaOptions::default()
+    };
+    Ok(Options {
         dpsr_resolution: (o.dpsr_resolution != 0).then_some(o.dpsr_resolution as usize),
         dpsr_sigma: o.dpsr_sigma.map(f64::from),
         return_point_cloud: o.return_point_cloud,
         skip_qa: o.skip_qa,
         deadline: Some(deadline),
-    }
+        finish,
+        qa,
+    })
 }
 
 fn ms(d: Duration) -> f64 {
@@ -130,7 +179,7 @@ fn encode_crown(mesh: &TriMesh, format: i32) -> proto::Mesh {
     proto::Mesh { data: Some(data) }
 }
 
-fn qa_of(qa: &crownsmith_pipeline::Qa) -> proto::QaReport {
+fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
     use crownsmith_metrics::{OcclusalClass as O, ProximalClass as P};
     proto::QaReport {
         margin_fit: qa.margin_fit.map(|f| proto::MarginFit {
@@ -176,6 +225,28 @@ fn qa_of(qa: &crownsmith_pipeline::Qa) -> proto::QaReport {
             vertices: qa.mesh.vertices as u32,
             faces: qa.mesh.faces as u32,
             boundary_loops: qa.mesh.boundary_loops as u32,
+            non_manifold_vertices: qa.solid.map_or(0, |s| s.non_manifold_vertices as u32),
+            self_intersections: qa.solid.map_or(0, |s| s.self_intersections as u32),
+            degenerate_faces: qa.solid.map_or(0, |s| s.degenerate_faces as u32),
+        }),
+        thickness: qa.thickness.map(|t| {
+            let p = frame.local_mm_to_scanner(t.min_location_model_mm);
+            proto::WallThickness {
+                min_mm: t.min_mm,
+                min_location: Some(proto::Point3 {
+                    x: p[0] as f32,
+                    y: p[1] as f32,
+                    z: p[2] as f32,
+                }),
+                median_mm: t.median_mm,
+                share_below_min: t.share_below_min,
+                min_allowed_mm: t.min_allowed_mm,
+            }
+        }),
+        intaglio_gap: qa.intaglio_gap.map(|g| proto::IntaglioGap {
+            median_mm: g.median,
+            max_mm: g.max,
+            min_mm: g.min,
         }),
     }
 }
@@ -209,7 +280,10 @@ pub(crate) fn generate(
     let case = case_of(&mut req, &limits).map_err(|e| status_of(&e))?;
     let decode_ms = ms(decode_t.elapsed());
     let crown: Crown = pipeline
-        .generate(&case, &options_of(&opts, deadline))
+        .generate(
+            &case,
+            &options_of(&opts, deadline).map_err(|e| status_of(&e))?,
+        )
         .map_err(|e| status_of(&e))?;
     let enc = Instant::now();
     let mesh = encode_crown(&crown.mesh, opts.output_format);
@@ -248,7 +322,7 @@ pub(crate) fn generate(
     };
     Ok(proto::GenerateCrownResponse {
         crown: Some(mesh),
-        qa: crown.qa.as_ref().map(qa_of),
+        qa: crown.qa.as_ref().map(|q| qa_of(q, &crown.frame)),
         timings: Some(proto::StageTimings {
             validate_ms: decode_ms + ms(t.validate),
             context_ms: ms(t.context),

@@ -16,7 +16,7 @@ use crownsmith_pipeline::{Options, load_case};
 use rayon::prelude::*;
 
 use super::common::{
-    CaseReport, ModelArgs, ModelId, SurfaceArgs, case_dirs, timings_json, write_json,
+    CaseReport, FinishArgs, ModelArgs, ModelId, SurfaceArgs, case_dirs, timings_json, write_json,
 };
 
 /// Options of `crownsmith batch`.
@@ -40,11 +40,15 @@ pub struct Args {
     /// No progress bar (for logs).
     #[arg(long)]
     pub quiet: bool,
-    /// Also write `crown.png`, a render of each crown in its context (buccal view).
+    /// Also write `crown.png`, a render of each crown in its context (buccal view), and
+    /// `section.png`, its mesio-distal cross-section over the die; the summary report names
+    /// the first case's section as `section_png`.
     #[arg(long)]
     pub png: bool,
     #[command(flatten)]
     pub surface: SurfaceArgs,
+    #[command(flatten)]
+    pub finish: FinishArgs,
     #[command(flatten)]
     pub model: ModelArgs,
 }
@@ -118,6 +122,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                             &Options {
                                 dpsr_resolution: args.surface.res,
                                 dpsr_sigma: args.surface.sigma,
+                                finish: args.finish.options().0,
+                                qa: args.finish.options().1,
                                 ..Options::default()
                             },
                         )
@@ -129,6 +135,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                         if args.png {
                             super::render::render_png(
                                 &partial.join("crown.png"),
+                                &case,
+                                &crown.mesh,
+                                &crown.frame,
+                            )?;
+                            super::render::render_section_png(
+                                &partial.join("section.png"),
                                 &case,
                                 &crown.mesh,
                                 &crown.frame,
@@ -182,7 +194,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<()> {
     let mut reports = Vec::new();
     let mut csv = String::from(
-        "case,status,margin_mean_mm,margin_max_mm,occlusal_min_sd_mm,occlusal_class,penetration,contact_share,watertight,volume_mm3,total_ms,error\n",
+        "case,status,margin_mean_mm,margin_max_mm,occlusal_min_sd_mm,occlusal_class,penetration,contact_share,watertight,volume_mm3,thickness_min_mm,intaglio_gap_median_mm,total_ms,error\n",
     );
     let num = |v: &serde_json::Value| v.as_f64().map_or(String::new(), |x| format!("{x:.4}"));
     for d in dirs {
@@ -196,7 +208,7 @@ fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<(
         let qa = &v["qa"];
         let err = v["error"].as_str().unwrap_or("").replace(['"', '\n'], " ");
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},\"{}\"\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"\n",
             name,
             v["status"].as_str().unwrap_or(""),
             num(&qa["margin_fit"]["mean"]),
@@ -211,13 +223,21 @@ fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<(
                 .as_bool()
                 .map_or(String::new(), |b| b.to_string()),
             num(&qa["mesh"]["volume_mm3"]),
+            num(&qa["thickness"]["min_mm"]),
+            num(&qa["intaglio_gap"]["median"]),
             num(&v["timings_ms"]["total"]),
             err
         ));
         reports.push(v);
     }
     let ok = reports.iter().filter(|r| r["status"] == "ok").count();
-    let summary = serde_json::json!({ "cases": reports.len(), "ok": ok, "failed": reports.len() - ok, "reports": reports });
+    // One crown's cross-section over its die, for the report reader.
+    let section_png = dirs
+        .iter()
+        .map(|d| cases_out.join(case_name(d)).join("section.png"))
+        .find(|p| p.is_file())
+        .and_then(|p| p.strip_prefix(out).ok().map(|r| r.display().to_string()));
+    let summary = serde_json::json!({ "cases": reports.len(), "ok": ok, "failed": reports.len() - ok, "section_png": section_png, "reports": reports });
     write_json(&out.join("report.json"), &summary)?;
     std::fs::write(out.join("report.csv"), csv)?;
     eprintln!(

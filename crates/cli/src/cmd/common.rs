@@ -28,7 +28,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use crownsmith_model::{Model, ModelOptions};
-use crownsmith_pipeline::{Crown, Pipeline};
+use crownsmith_pipeline::{Crown, FinishOptions, OutputKind, Pipeline, QaOptions};
 use serde::Serialize;
 
 /// Where the model and ONNX Runtime are.
@@ -83,6 +83,69 @@ pub struct SurfaceArgs {
     /// DPSR σ in SAP units [default: the manifest's, 2.0].
     #[arg(long)]
     pub sigma: Option<f64>,
+}
+
+/// Finish (intaglio) and QA flags, mm.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FinishArgs {
+    /// Intaglio offset from the die above the margin distance, mm.
+    #[arg(long, default_value_t = 0.08, value_name = "MM")]
+    pub cement_gap: f64,
+    /// Height above the margin where the cement gap starts, mm.
+    #[arg(long, default_value_t = 0.5, value_name = "MM")]
+    pub margin_distance: f64,
+    /// Intaglio offset from the die below the margin distance, mm.
+    #[arg(long, default_value_t = 0.02, value_name = "MM")]
+    pub margin_gap: f64,
+    /// Extra spacing added to the cement gap, mm.
+    #[arg(long, default_value_t = 0.0, value_name = "MM")]
+    pub spacing: f64,
+    /// Insertion direction in the case frame, "X,Y,Z" [default: the margin plane's normal].
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_axis)]
+    pub insertion_axis: Option<[f64; 3]>,
+    /// Write only the outer anatomy (open at the margin) instead of the closed solid.
+    #[arg(long)]
+    pub outer_shell: bool,
+    /// Wall thickness QA counts as too thin below, mm.
+    #[arg(long, default_value_t = 0.5, value_name = "MM")]
+    pub min_thickness: f64,
+}
+
+fn parse_axis(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{s:?}: {e} (expected three numbers \"X,Y,Z\")"))?;
+    match v.as_slice() {
+        [x, y, z] => Ok([*x, *y, *z]),
+        _ => Err(format!("{s:?}: expected three numbers \"X,Y,Z\"")),
+    }
+}
+
+impl FinishArgs {
+    /// The pipeline options these flags set.
+    pub fn options(&self) -> (FinishOptions, QaOptions) {
+        (
+            FinishOptions {
+                cement_gap_mm: self.cement_gap,
+                margin_distance_mm: self.margin_distance,
+                margin_gap_mm: self.margin_gap,
+                spacing_mm: self.spacing,
+                insertion_axis: self.insertion_axis,
+                output: if self.outer_shell {
+                    OutputKind::OuterShell
+                } else {
+                    OutputKind::Solid
+                },
+                ..FinishOptions::default()
+            },
+            QaOptions {
+                min_thickness_mm: self.min_thickness,
+                ..QaOptions::default()
+            },
+        )
+    }
 }
 
 /// The per-case JSON report written by `generate` and `batch`.

@@ -68,6 +68,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                         &Options {
                             dpsr_resolution: args.surface.res,
                             dpsr_sigma: args.surface.sigma,
+                            // The ground truth is the anatomy: compare the outer surface only.
+                            finish: crownsmith_pipeline::FinishOptions {
+                                output: crownsmith_pipeline::OutputKind::OuterShell,
+                                ..Default::default()
+                            },
                             ..Options::default()
                         },
                     )

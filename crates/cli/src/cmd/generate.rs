@@ -7,7 +7,9 @@ use crownsmith_mesh::ReadLimits;
 use crownsmith_mesh::io::{read_path, write_mesh, write_point_cloud};
 use crownsmith_pipeline::{Case, Options, case::read_margin, load_case};
 
-use super::common::{CaseReport, ModelArgs, ModelId, SurfaceArgs, timings_json, write_json};
+use super::common::{
+    CaseReport, FinishArgs, ModelArgs, ModelId, SurfaceArgs, timings_json, write_json,
+};
 
 /// Options of `crownsmith generate`.
 #[derive(Debug, clap::Args)]
@@ -42,11 +44,16 @@ pub struct Args {
     /// Also write a PNG render of the crown in its context (buccal view).
     #[arg(long, value_name = "FILE.png")]
     pub png: Option<PathBuf>,
+    /// Also write a PNG of the crown's mesio-distal cross-section over the die.
+    #[arg(long, value_name = "FILE.png")]
+    pub section_png: Option<PathBuf>,
     /// Also write the model's predicted oriented points (PLY, mm, case frame).
     #[arg(long, value_name = "FILE.ply")]
     pub points: Option<PathBuf>,
     #[command(flatten)]
     pub surface: SurfaceArgs,
+    #[command(flatten)]
+    pub finish: FinishArgs,
     #[command(flatten)]
     pub model: ModelArgs,
 }
@@ -87,6 +94,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             &Options {
                 dpsr_resolution: args.surface.res,
                 dpsr_sigma: args.surface.sigma,
+                finish: args.finish.options().0,
+                qa: args.finish.options().1,
                 return_point_cloud: args.points.is_some(),
                 ..Options::default()
             },
@@ -96,6 +105,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", args.output.display()))?;
     if let Some(p) = &args.png {
         super::render::render_png(p, &case, &crown.mesh, &crown.frame)?;
+    }
+    if let Some(p) = &args.section_png {
+        super::render::render_section_png(p, &case, &crown.mesh, &crown.frame)?;
     }
     if let (Some(p), Some(pc)) = (&args.points, &crown.predicted) {
         write_point_cloud(p, pc).with_context(|| format!("writing {}", p.display()))?;

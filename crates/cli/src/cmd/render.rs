@@ -128,6 +128,10 @@ pub fn render_png(path: &Path, case: &Case, crown: &TriMesh, frame: &Frame) -> a
     cv.mesh(&master, [0.75, 0.75, 0.75]);
     cv.mesh(&antagonist, [0.55, 0.65, 0.85]);
     cv.mesh(&local, [1.0, 0.8, 0.35]);
+    write_rgb(path, &cv.rgb)
+}
+
+fn write_rgb(path: &Path, rgb: &[u8]) -> anyhow::Result<()> {
     let file =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), WIDTH as u32, HEIGHT as u32);
@@ -136,7 +140,94 @@ pub fn render_png(path: &Path, case: &Case, crown: &TriMesh, frame: &Frame) -> a
     let mut w = enc
         .write_header()
         .with_context(|| format!("writing {}", path.display()))?;
-    w.write_image_data(&cv.rgb)
+    w.write_image_data(rgb)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+/// Segments where the plane `y = 0` (model frame) cuts the triangles of `m`, as (x, z) pairs.
+fn section(m: &TriMesh) -> Vec<[(f64, f64); 2]> {
+    let mut out = Vec::new();
+    for f in &m.faces {
+        let p = f.map(|i| m.positions[i as usize].map(f64::from));
+        let mut pts = Vec::with_capacity(2);
+        for k in 0..3 {
+            let (a, b) = (p[k], p[(k + 1) % 3]);
+            if (a[1] > 0.0) != (b[1] > 0.0) {
+                let t = a[1] / (a[1] - b[1]);
+                pts.push((a[0] + t * (b[0] - a[0]), a[2] + t * (b[2] - a[2])));
+            }
+        }
+        if pts.len() == 2 {
+            out.push([pts[0], pts[1]]);
+        }
+    }
+    out
+}
+
+/// Renders the mesio-distal cross-section (the model frame's x–z plane through the margin
+/// centroid) of `crown` (mm, case frame) over its die: the crown's material filled in gold
+/// (even–odd rule on the closed section), the die's section in dark grey, the margin-plane
+/// level (z = 0) as a thin line; 12 mm tall, image right = +x, up = +z.
+pub fn render_section_png(
+    path: &Path,
+    case: &Case,
+    crown: &TriMesh,
+    frame: &Frame,
+) -> anyhow::Result<()> {
+    const SECTION_MM: f64 = 12.0;
+    let s = HEIGHT as f64 / SECTION_MM;
+    let to_px = |x: f64, z: f64| (WIDTH as f64 / 2.0 + x * s, HEIGHT as f64 * 0.7 - z * s);
+    let mut rgb = vec![250u8; WIDTH * HEIGHT * 3];
+    let local = TriMesh {
+        positions: crown
+            .positions
+            .iter()
+            .map(|p| frame.to_local_mm(p.map(f64::from)).map(|v| v as f32))
+            .collect(),
+        faces: crown.faces.clone(),
+    };
+    let crown_seg = section(&local);
+    // Fill: for each pixel row, the crossings of the section's segments, paired.
+    for py in 0..HEIGHT {
+        let yc = py as f64 + 0.5;
+        let mut xs: Vec<f64> = crown_seg
+            .iter()
+            .filter_map(|[a, b]| {
+                let (pa, pb) = (to_px(a.0, a.1), to_px(b.0, b.1));
+                ((pa.1 > yc) != (pb.1 > yc))
+                    .then(|| pa.0 + (yc - pa.1) / (pb.1 - pa.1) * (pb.0 - pa.0))
+            })
+            .collect();
+        xs.sort_by(f64::total_cmp);
+        for pair in xs.chunks_exact(2) {
+            let x0 = pair[0].max(0.0).round() as usize;
+            let x1 = (pair[1].round() as i64).clamp(0, WIDTH as i64) as usize;
+            for px in x0..x1 {
+                rgb[(py * WIDTH + px) * 3..(py * WIDTH + px) * 3 + 3]
+                    .copy_from_slice(&[235, 190, 80]);
+            }
+        }
+    }
+    let line = |a: (f64, f64), b: (f64, f64), c: [u8; 3], rgb: &mut [u8]| {
+        let (pa, pb) = (to_px(a.0, a.1), to_px(b.0, b.1));
+        let n = ((pb.0 - pa.0).abs().max((pb.1 - pa.1).abs()).ceil() as usize).max(1);
+        for k in 0..=n {
+            let t = k as f64 / n as f64;
+            let (x, y) = (pa.0 + t * (pb.0 - pa.0), pa.1 + t * (pb.1 - pa.1));
+            if x >= 0.0 && y >= 0.0 && (x as usize) < WIDTH && (y as usize) < HEIGHT {
+                let i = (y as usize * WIDTH + x as usize) * 3;
+                rgb[i..i + 3].copy_from_slice(&c);
+            }
+        }
+    };
+    line((-12.0, 0.0), (12.0, 0.0), [200, 200, 200], &mut rgb);
+    for [a, b] in &crown_seg {
+        line(*a, *b, [120, 80, 10], &mut rgb);
+    }
+    let die = local_crop(&case.die, frame, 16.0);
+    for [a, b] in section(&die) {
+        line(a, b, [40, 40, 40], &mut rgb);
+    }
+    write_rgb(path, &rgb)
 }

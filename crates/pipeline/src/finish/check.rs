@@ -1,0 +1,300 @@
+//! Validity of a crown solid: the checks a mill or printer needs, and the same after an STL
+//! round trip (binary STL written, read back with vertex welding).
+//!
+//! Self-intersection search is a uniform grid over triangle bounding boxes with an exact
+//! f64 segment–triangle crossing test for every nearby pair that does not share an edge
+//! (coplanar overlaps are not counted). Hand-written: the mesh crates here have no such test
+//! and it is short.
+
+use std::collections::{HashMap, HashSet};
+
+use crownsmith_mesh::topology::MeshReport;
+use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh};
+use serde::{Deserialize, Serialize};
+
+use crate::linalg::{V3, cross, dot, sub};
+
+/// Smallest triangle area a solid may have, mm² (1 µm²).
+pub const MIN_TRIANGLE_AREA_MM2: f64 = 1e-6;
+
+/// Everything that makes a mesh a valid closed solid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SolidReport {
+    /// Every edge has exactly two faces.
+    pub watertight: bool,
+    /// The two faces of each edge traverse it in opposite directions.
+    pub oriented: bool,
+    /// Edges with more than two faces.
+    pub non_manifold_edges: usize,
+    /// Vertices whose faces do not form one fan (pinched or bow-tie vertices).
+    pub non_manifold_vertices: usize,
+    /// Face-connected components.
+    pub components: usize,
+    /// Signed volume, mm³ (> 0 = outward).
+    pub volume_mm3: f64,
+    /// Triangles with area under [`MIN_TRIANGLE_AREA_MM2`] or a repeated index.
+    pub degenerate_faces: usize,
+    /// Pairs of distinct vertices at the same position (they would merge in an STL).
+    pub duplicate_vertices: usize,
+    /// Pairs of triangles not sharing an edge that cross each other.
+    pub self_intersections: usize,
+}
+
+impl SolidReport {
+    /// True for a closed, outward, edge- and vertex-manifold, one-component solid without
+    /// degenerate triangles, coincident vertices or self-intersections.
+    pub fn is_valid(&self) -> bool {
+        self.watertight
+            && self.oriented
+            && self.non_manifold_edges == 0
+            && self.non_manifold_vertices == 0
+            && self.components == 1
+            && self.volume_mm3 > 0.0
+            && self.degenerate_faces == 0
+            && self.duplicate_vertices == 0
+            && self.self_intersections == 0
+    }
+
+    /// The first failed check in words, `None` when valid.
+    pub fn problem(&self) -> Option<String> {
+        if !self.watertight {
+            return Some(format!(
+                "not closed ({} non-manifold edges or open edges)",
+                self.non_manifold_edges
+            ));
+        }
+        if !self.oriented {
+            return Some("faces are not consistently oriented".into());
+        }
+        if self.non_manifold_vertices > 0 {
+            return Some(format!(
+                "{} non-manifold vertices",
+                self.non_manifold_vertices
+            ));
+        }
+        if self.components != 1 {
+            return Some(format!("{} components (expected 1)", self.components));
+        }
+        if self.volume_mm3 <= 0.0 {
+            return Some(format!("volume {:.3} mm³ (inward)", self.volume_mm3));
+        }
+        if self.degenerate_faces > 0 {
+            return Some(format!(
+                "{} degenerate triangles (< 1 µm²)",
+                self.degenerate_faces
+            ));
+        }
+        if self.duplicate_vertices > 0 {
+            return Some(format!(
+                "{} coincident vertex pairs",
+                self.duplicate_vertices
+            ));
+        }
+        if self.self_intersections > 0 {
+            return Some(format!(
+                "{} self-intersecting triangle pairs",
+                self.self_intersections
+            ));
+        }
+        None
+    }
+}
+
+/// Checks `mesh` (mm).
+pub fn solid_report(mesh: &TriMesh) -> SolidReport {
+    let r = MeshReport::of(mesh);
+    let degenerate = mesh
+        .faces
+        .iter()
+        .enumerate()
+        .filter(|(fi, f)| {
+            f[0] == f[1]
+                || f[1] == f[2]
+                || f[0] == f[2]
+                || crate::finish::cut::tri_area(mesh.triangle(*fi)) < MIN_TRIANGLE_AREA_MM2
+        })
+        .count();
+    let mut seen: HashSet<[u32; 3]> = HashSet::new();
+    let duplicate_vertices = mesh
+        .positions
+        .iter()
+        .filter(|p| !seen.insert(p.map(|v| if v == 0.0 { 0 } else { v.to_bits() })))
+        .count();
+    SolidReport {
+        watertight: r.watertight,
+        oriented: r.closed_oriented,
+        non_manifold_edges: r.non_manifold_edges,
+        non_manifold_vertices: non_manifold_vertices(mesh),
+        components: r.components,
+        volume_mm3: r.signed_volume,
+        degenerate_faces: degenerate,
+        duplicate_vertices,
+        self_intersections: self_intersections(mesh),
+    }
+}
+
+/// [`solid_report`] of `mesh` written as binary STL and read back with vertex welding.
+pub fn stl_round_trip_report(mesh: &TriMesh) -> Result<SolidReport, String> {
+    let bytes = crownsmith_mesh::io::write_bytes(mesh, None, MeshFormat::StlBinary);
+    let back = crownsmith_mesh::io::read_bytes(
+        &bytes,
+        Some(MeshFormat::StlBinary),
+        "crown.stl",
+        &ReadLimits::default(),
+    )
+    .map_err(|e| e.to_string())?
+    .into_mesh();
+    Ok(solid_report(&back))
+}
+
+/// Vertices whose incident faces are not one edge-connected fan (counting each vertex once).
+pub fn non_manifold_vertices(mesh: &TriMesh) -> usize {
+    // For vertex v, each face (v, a, b) contributes the link edge a → b; the link of a
+    // manifold vertex is one path or one cycle.
+    let mut link: HashMap<u32, Vec<(u32, u32)>> = HashMap::new();
+    for f in &mesh.faces {
+        for k in 0..3 {
+            link.entry(f[k])
+                .or_default()
+                .push((f[(k + 1) % 3], f[(k + 2) % 3]));
+        }
+    }
+    let mut bad = 0;
+    for edges in link.values() {
+        // Union-find over the link's vertices.
+        let mut ids: HashMap<u32, usize> = HashMap::new();
+        let mut parent: Vec<usize> = Vec::new();
+        fn find(p: &mut [usize], mut x: usize) -> usize {
+            while p[x] != x {
+                p[x] = p[p[x]];
+                x = p[x];
+            }
+            x
+        }
+        for &(a, b) in edges {
+            for v in [a, b] {
+                if let std::collections::hash_map::Entry::Vacant(e) = ids.entry(v) {
+                    e.insert(parent.len());
+                    parent.push(parent.len());
+                }
+            }
+            let (ra, rb) = (find(&mut parent, ids[&a]), find(&mut parent, ids[&b]));
+            parent[ra] = rb;
+        }
+        let roots: HashSet<usize> = (0..parent.len()).map(|x| find(&mut parent, x)).collect();
+        if roots.len() > 1 {
+            bad += 1;
+        }
+    }
+    bad
+}
+
+fn seg_crosses_triangle(p: V3, q: V3, t: [V3; 3]) -> bool {
+    // Möller–Trumbore with the segment parameter strictly inside (0, 1).
+    const EPS: f64 = 1e-12;
+    let d = sub(q, p);
+    let e1 = sub(t[1], t[0]);
+    let e2 = sub(t[2], t[0]);
+    let h = cross(d, e2);
+    let a = dot(e1, h);
+    if a.abs() < EPS {
+        return false;
+    }
+    let f = 1.0 / a;
+    let s = sub(p, t[0]);
+    let u = f * dot(s, h);
+    if !(1e-9..=1.0 - 1e-9).contains(&u) {
+        return false;
+    }
+    let qv = cross(s, e1);
+    let v = f * dot(d, qv);
+    if v < 1e-9 || u + v > 1.0 - 1e-9 {
+        return false;
+    }
+    let w = f * dot(e2, qv);
+    w > 1e-9 && w < 1.0 - 1e-9
+}
+
+/// Pairs of triangles that do not share an edge and cross (an edge of one passes through the
+/// interior of the other).
+pub fn self_intersections(mesh: &TriMesh) -> usize {
+    intersecting_pairs(mesh).len()
+}
+
+/// The face pairs counted by [`self_intersections`].
+pub fn intersecting_pairs(mesh: &TriMesh) -> Vec<(u32, u32)> {
+    let n = mesh.faces.len();
+    if n < 2 {
+        return Vec::new();
+    }
+    let tris: Vec<[V3; 3]> = (0..n).map(|f| mesh.triangle(f)).collect();
+    let boxes: Vec<(V3, V3)> = tris
+        .iter()
+        .map(|t| {
+            let mut lo = t[0];
+            let mut hi = t[0];
+            for p in &t[1..] {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+            }
+            (lo, hi)
+        })
+        .collect();
+    let mean_extent = boxes
+        .iter()
+        .map(|(lo, hi)| (hi[0] - lo[0]).max(hi[1] - lo[1]).max(hi[2] - lo[2]))
+        .sum::<f64>()
+        / n as f64;
+    let cell = (2.0 * mean_extent).max(1e-6);
+    let key = |p: V3| p.map(|v| (v / cell).floor() as i64);
+    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    for (i, (lo, hi)) in boxes.iter().enumerate() {
+        let (a, b) = (key(*lo), key(*hi));
+        for x in a[0]..=b[0] {
+            for y in a[1]..=b[1] {
+                for z in a[2]..=b[2] {
+                    grid.entry([x, y, z]).or_default().push(i as u32);
+                }
+            }
+        }
+    }
+    let mut pairs = Vec::new();
+    for (c, list) in &grid {
+        for (ii, &i) in list.iter().enumerate() {
+            for &j in &list[ii + 1..] {
+                let (bi, bj) = (boxes[i as usize], boxes[j as usize]);
+                if (0..3).any(|k| bi.1[k] < bj.0[k] || bj.1[k] < bi.0[k]) {
+                    continue;
+                }
+                // Count the pair in one cell only: the cell of the overlap's lower corner.
+                let lo = [0, 1, 2].map(|k| bi.0[k].max(bj.0[k]));
+                if key(lo) != *c {
+                    continue;
+                }
+                let (fi, fj) = (mesh.faces[i as usize], mesh.faces[j as usize]);
+                let shared = fi.iter().filter(|v| fj.contains(v)).count();
+                if shared >= 2 {
+                    continue;
+                }
+                let (ti, tj) = (tris[i as usize], tris[j as usize]);
+                // With one shared vertex only the edges away from it can cross the other
+                // triangle (an edge from the shared vertex meets it there, or lies in its plane).
+                let away = |f: [u32; 3], k: usize, other: [u32; 3]| {
+                    shared == 0 || !(other.contains(&f[k]) || other.contains(&f[(k + 1) % 3]))
+                };
+                let crosses = (0..3)
+                    .any(|k| away(fi, k, fj) && seg_crosses_triangle(ti[k], ti[(k + 1) % 3], tj))
+                    || (0..3).any(|k| {
+                        away(fj, k, fi) && seg_crosses_triangle(tj[k], tj[(k + 1) % 3], ti)
+                    });
+                if crosses {
+                    pairs.push((i, j));
+                }
+            }
+        }
+    }
+    pairs.sort_unstable();
+    pairs
+}

@@ -1,0 +1,232 @@
+//! The intaglio: the die above the margin, offset outward by the gap profile, undercuts blocked
+//! out along the insertion axis, faces turned toward the die (the solid's outside there).
+
+use crownsmith_mesh::TriMesh;
+
+use super::FinishError;
+use super::cut::{boundary_loops_strict, cut_positive, largest_by_area};
+use super::margin::MarginFrame;
+use super::remesh::remesh;
+use crate::linalg::{V3, cross, dot, norm, scale, sub};
+
+/// The gap profile of the intaglio, mm.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct GapProfile {
+    pub cement_gap: f64,
+    pub margin_distance: f64,
+    pub margin_gap: f64,
+    pub spacing: f64,
+    /// Width of the smooth step from the margin gap to the cement gap, mm.
+    pub ramp: f64,
+}
+
+impl GapProfile {
+    /// The offset at height `h` above the margin: the margin gap up to the margin distance,
+    /// then a smoothstep over `ramp` to cement gap + spacing.
+    pub(crate) fn at(&self, h: f64) -> f64 {
+        let t = ((h - self.margin_distance) / self.ramp.max(1e-9)).clamp(0.0, 1.0);
+        let w = t * t * (3.0 - 2.0 * t);
+        self.margin_gap + (self.cement_gap + self.spacing - self.margin_gap) * w
+    }
+}
+
+/// The intaglio surface and its rim.
+pub(crate) struct Intaglio {
+    /// Faces oriented toward the die, mm, model frame.
+    pub mesh: TriMesh,
+    /// The rim loop, in the direction the faces traverse it.
+    pub rim: Vec<u32>,
+    /// Vertices moved by the undercut block-out.
+    pub blocked_vertices: usize,
+}
+
+/// Angle-weighted vertex normals of `mesh` (outward = the faces' counter-clockwise side).
+pub(crate) fn vertex_normals(mesh: &TriMesh) -> Vec<V3> {
+    let mut n = vec![[0.0f64; 3]; mesh.positions.len()];
+    for f in &mesh.faces {
+        let p = f.map(|i| mesh.positions[i as usize].map(f64::from));
+        let fnrm = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+        let l = norm(fnrm);
+        if l.is_nan() || l <= 0.0 {
+            continue;
+        }
+        let fnrm = scale(fnrm, 1.0 / l);
+        for k in 0..3 {
+            let a = sub(p[(k + 1) % 3], p[k]);
+            let b = sub(p[(k + 2) % 3], p[k]);
+            let ang = (dot(a, b) / (norm(a) * norm(b)).max(1e-300))
+                .clamp(-1.0, 1.0)
+                .acos();
+            let v = &mut n[f[k] as usize];
+            for d in 0..3 {
+                v[d] += ang * fnrm[d];
+            }
+        }
+    }
+    n.into_iter()
+        .map(|v| {
+            let l = norm(v);
+            if l > 0.0 { scale(v, 1.0 / l) } else { v }
+        })
+        .collect()
+}
+
+pub(crate) fn median_edge(mesh: &TriMesh) -> f64 {
+    let mut e: Vec<f64> = mesh
+        .faces
+        .iter()
+        .flat_map(|f| {
+            let p = f.map(|i| mesh.positions[i as usize].map(f64::from));
+            [
+                norm(sub(p[1], p[0])),
+                norm(sub(p[2], p[1])),
+                norm(sub(p[0], p[2])),
+            ]
+        })
+        .collect();
+    if e.is_empty() {
+        return 0.0;
+    }
+    let mid = e.len() / 2;
+    *e.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
+/// Builds the intaglio from `die` (model-frame mm) above the margin `frame`, remeshed to edges
+/// of about `edge` mm.
+pub(crate) fn build(
+    die: &TriMesh,
+    frame: &MarginFrame,
+    gap: &GapProfile,
+    edge: f64,
+) -> Result<Intaglio, FinishError> {
+    if die.faces.is_empty() {
+        return Err(FinishError::Die(
+            "the die has no triangles near the margin (a point cloud cannot carry an intaglio); send the die as a mesh or ask for the outer shell".into(),
+        ));
+    }
+    let h: Vec<f64> = die
+        .positions
+        .iter()
+        .map(|p| frame.locate(p.map(f64::from)).h)
+        .collect();
+    let snap = 0.25 * median_edge(die);
+    let (piece, _) = cut_positive(die, &h, snap);
+    if piece.faces.is_empty() {
+        return Err(FinishError::Die(
+            "no part of the die lies above the margin line; check that the margin is on the die"
+                .into(),
+        ));
+    }
+    let (cap, _) = largest_by_area(&piece);
+    let mut cap = remesh(&cap, edge);
+    let loops = boundary_loops_strict(&cap).map_err(FinishError::Die)?;
+    if loops.len() != 1 {
+        return Err(FinishError::Die(format!(
+            "the die above the margin has {} openings (expected 1, the margin): fill the scan's holes",
+            loops.len()
+        )));
+    }
+    // The die rim onto the margin line (the line is drawn on the die; this removes the cut's
+    // linear-interpolation error).
+    let rim_pos: Vec<V3> = loops[0]
+        .iter()
+        .map(|&v| cap.positions[v as usize].map(f64::from))
+        .collect();
+    for (&v, t) in loops[0].iter().zip(frame.rim_targets(&rim_pos)) {
+        cap.positions[v as usize] = t.map(|x| x as f32);
+    }
+    let normals = vertex_normals(&cap);
+    let mut on_rim = vec![false; cap.positions.len()];
+    for &v in &loops[0] {
+        on_rim[v as usize] = true;
+    }
+    for (i, p) in cap.positions.iter_mut().enumerate() {
+        let q = p.map(f64::from);
+        let foot = frame.locate(q);
+        let g = gap.at(foot.h.max(0.0));
+        // Rim vertices rise along the margin's up direction: the margin face then lies inside
+        // the wedge between the outer surface's emergence and the die (a rim moved along the
+        // die normal could stand outside a steep emergence profile).
+        let n = if on_rim[i] {
+            frame.up_at(foot.s)
+        } else {
+            normals[i]
+        };
+        *p = [q[0] + g * n[0], q[1] + g * n[1], q[2] + g * n[2]].map(|x| x as f32);
+    }
+    let blocked_vertices = block_out(&mut cap, frame, &normals, &on_rim);
+    cap.flip();
+    let rim = boundary_loops_strict(&cap)
+        .map_err(FinishError::Die)?
+        .into_iter()
+        .next()
+        .unwrap_or_default();
+    Ok(Intaglio {
+        mesh: cap,
+        rim,
+        blocked_vertices,
+    })
+}
+
+/// Blocks out undercuts along the frame's insertion axis `a`: a vertex is under an overhang
+/// when the ray from it along `a` meets the surface again. Such a vertex moves outward along
+/// the horizontal part of its normal (⟂ `a`) by the smallest distance (bisection to 0.01 mm,
+/// at most 2 mm) after which the ray is clear, which fills the space under the overhang up to
+/// its silhouette, so a straight pull along the axis clears the die. Returns the number of
+/// vertices moved. `fixed` vertices (the rim, on the margin) stay.
+fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[bool]) -> usize {
+    use parry3d_f64::math::Vector;
+    use parry3d_f64::query::{Ray, RayCast};
+    let a = frame.axis;
+    let Ok(shape) = parry3d_f64::shape::TriMesh::new(
+        mesh.positions
+            .iter()
+            .map(|p| Vector::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+            .collect(),
+        mesh.faces.clone(),
+    ) else {
+        return 0;
+    };
+    let dir = Vector::new(a[0], a[1], a[2]);
+    let hit = |p: V3| {
+        let o = Vector::new(p[0] + 1e-3 * a[0], p[1] + 1e-3 * a[1], p[2] + 1e-3 * a[2]);
+        shape
+            .cast_local_ray(&Ray::new(o, dir), 50.0, false)
+            .is_some_and(|t| t > 1e-3)
+    };
+    let mut moves = Vec::new();
+    for (i, p) in mesh.positions.iter().enumerate() {
+        let n = normals[i];
+        if fixed[i] || dot(n, a) > 0.3 {
+            continue; // faces the pull direction
+        }
+        let q = p.map(f64::from);
+        if !hit(q) {
+            continue;
+        }
+        let h = sub(n, scale(a, dot(n, a)));
+        let l = norm(h);
+        if l < 1e-6 {
+            continue;
+        }
+        let h = scale(h, 1.0 / l);
+        let at = |d: f64| [q[0] + d * h[0], q[1] + d * h[1], q[2] + d * h[2]];
+        if hit(at(2.0)) {
+            continue; // not an undercut this move can clear (e.g. under the occlusal table)
+        }
+        let (mut lo, mut hi) = (0.0, 2.0);
+        while hi - lo > 0.01 {
+            let mid = 0.5 * (lo + hi);
+            if hit(at(mid)) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        moves.push((i, at(hi)));
+    }
+    for (i, p) in &moves {
+        mesh.positions[*i] = p.map(|x| x as f32);
+    }
+    moves.len()
+}

@@ -1,0 +1,335 @@
+//! Stage 6, finish (model-frame mm: origin at the margin centroid, z toward the antagonist):
+//! turn the reconstructed outer surface into a crown a lab can mill — one closed solid.
+//!
+//! 1. **Trim** ([`trim`]): the outer surface is cut exactly along the margin line (its
+//!    intersection with the band swept by the line's outward normals), the occlusal side kept,
+//!    and a band above the rim (default 1 mm) blended so the rim lies on the line.
+//! 2. **Intaglio** ([`intaglio`]): the die above the margin, cut the same way, coarsened to
+//!    about the outer surface's edge length, offset along its angle-weighted normals by the gap
+//!    profile (margin gap up to the margin distance, then the cement gap + spacing), undercuts
+//!    blocked out along the insertion axis, faces turned toward the die.
+//! 3. **Stitch** ([`stitch`]): one strip joins the two rims by their parameter along the
+//!    margin line (the margin face, as wide as the margin gap).
+//! 4. **Check** ([`check`]): closed, edge- and vertex-manifold, outward, one component, no
+//!    degenerate triangles, no coincident vertices — otherwise a [`FinishError`], never a
+//!    silent bad solid. Crossing triangles are counted; by default they give a warning (and
+//!    the count in QA) rather than an error, see [`FinishOptions::reject_self_intersections`].
+//!
+//! # Limitations
+//! Undercut block-out works in cylindrical coordinates about the insertion axis through the
+//! margin centroid (walls facing the axis direction are left as they are), which suits dies
+//! that are star-shaped around that axis, as preparations are. The intaglio is only coarsened
+//! (edge collapses), not refined, so a die scan coarser than the outer surface keeps its
+//! resolution.
+
+pub mod check;
+mod cut;
+mod intaglio;
+mod margin;
+mod remesh;
+mod stitch;
+mod trim;
+
+use crownsmith_mesh::TriMesh;
+use serde::{Deserialize, Serialize};
+
+use crate::linalg::{V3, norm, scale};
+pub use check::{SolidReport, solid_report, stl_round_trip_report};
+
+/// What the finish stage returns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum OutputKind {
+    /// One closed solid: outer anatomy + intaglio (default).
+    #[default]
+    Solid,
+    /// Only the outer anatomy trimmed at the margin (open at the margin), for CAD systems that
+    /// build their own intaglio.
+    OuterShell,
+}
+
+/// Finish settings (CAD-style cement gap, margin distance, margin gap, spacing), mm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FinishOptions {
+    /// Intaglio offset from the die above the margin distance, mm (default 0.08, thesis ch. 3).
+    pub cement_gap_mm: f64,
+    /// Height above the margin where the cement gap starts, mm (default 0.5).
+    pub margin_distance_mm: f64,
+    /// Offset from the die below the margin distance, mm (default 0.02).
+    pub margin_gap_mm: f64,
+    /// Extra spacing added to the cement gap, mm (default 0).
+    pub spacing_mm: f64,
+    /// Insertion axis (any length; normalised): [`finish`] reads it in the model frame,
+    /// [`crate::Pipeline::generate`] takes it in the case (scanner) frame and converts it.
+    /// `None` = the model frame's z (the margin plane's normal toward the antagonist). Must be
+    /// within 72° of that normal.
+    pub insertion_axis: Option<V3>,
+    /// Height of the emergence band blended onto the margin, mm (default 1.0).
+    pub emergence_band_mm: f64,
+    /// Minimum wall the outer surface is pushed out to over the intaglio, mm (default 0.5; 0
+    /// turns it off). Within the emergence band it tapers to 0 at the rim (0.6 mm per mm of
+    /// height), so the margin stays on the line.
+    pub min_thickness_mm: f64,
+    /// Refuse a solid whose triangles cross each other ([`FinishError::InvalidSolid`]) instead
+    /// of returning it with a warning and the count in QA (default false: scanned dies often
+    /// cross themselves already, and the intaglio inherits that).
+    pub reject_self_intersections: bool,
+    /// Solid (default) or outer shell.
+    pub output: OutputKind,
+}
+
+impl Default for FinishOptions {
+    fn default() -> Self {
+        FinishOptions {
+            cement_gap_mm: 0.08,
+            margin_distance_mm: 0.5,
+            margin_gap_mm: 0.02,
+            spacing_mm: 0.0,
+            insertion_axis: None,
+            emergence_band_mm: 1.0,
+            min_thickness_mm: 0.5,
+            reject_self_intersections: false,
+            output: OutputKind::Solid,
+        }
+    }
+}
+
+impl FinishOptions {
+    /// Checks ranges; the error names the field.
+    ///
+    /// # Errors
+    /// `(field, reason)` for a value outside its range.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let range = |name: &'static str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err((name, format!("{v} mm is not in {lo}–{hi} mm")))
+            }
+        };
+        range("cement_gap_mm", self.cement_gap_mm, 0.0, 0.5)?;
+        range("margin_distance_mm", self.margin_distance_mm, 0.0, 3.0)?;
+        range("margin_gap_mm", self.margin_gap_mm, 0.005, 0.5)?;
+        range("spacing_mm", self.spacing_mm, 0.0, 0.5)?;
+        range("emergence_band_mm", self.emergence_band_mm, 0.1, 5.0)?;
+        range("min_thickness_mm", self.min_thickness_mm, 0.0, 3.0)?;
+        if let Some(a) = self.insertion_axis {
+            let l = norm(a);
+            if !(l.is_finite() && l > 1e-6) {
+                return Err(("insertion_axis", format!("{a:?} is not a direction")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a crown solid could not be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FinishError {
+    /// The margin line is unusable.
+    #[error("margin line: {0}")]
+    Margin(String),
+    /// The outer surface could not be trimmed along the margin.
+    #[error("outer surface: {0}")]
+    Outer(String),
+    /// The die could not give an intaglio.
+    #[error("die: {0}")]
+    Die(String),
+    /// The rims could not be joined.
+    #[error("stitching the margin: {0}")]
+    Stitch(String),
+    /// The assembled solid failed a validity check.
+    #[error("the crown solid is invalid: {0}")]
+    InvalidSolid(String),
+}
+
+/// The finished crown and what QA needs from finishing.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// The crown, model-frame mm: a closed solid (or the open outer shell when asked for).
+    pub mesh: TriMesh,
+    /// The rim (outer surface's edge on the margin line), model-frame mm, ordered.
+    pub rim: Vec<V3>,
+    /// Vertices of the outer surface, model-frame mm.
+    pub outer: Vec<V3>,
+    /// The outer surface (outward faces), model-frame mm.
+    pub outer_surface: TriMesh,
+    /// The intaglio surface (faces toward the die), model-frame mm; `None` for an outer shell.
+    pub intaglio_surface: Option<TriMesh>,
+    /// Validity of [`Finished::mesh`] (`None` for an outer shell).
+    pub solid: Option<SolidReport>,
+    /// Findings for the user.
+    pub warnings: Vec<String>,
+}
+
+/// Finishes the marching-cubes surface `surface` (model-frame mm) against the resampled margin
+/// `margin` and the die crop `die` (both model-frame mm).
+///
+/// # Errors
+/// [`FinishError`] when any step fails or the solid is not valid.
+pub fn finish(
+    surface: &TriMesh,
+    margin: &[V3],
+    die: &TriMesh,
+    options: &FinishOptions,
+) -> Result<Finished, FinishError> {
+    let axis = options.insertion_axis.unwrap_or([0.0, 0.0, 1.0]);
+    let axis = scale(axis, 1.0 / norm(axis));
+    if !(axis.iter().all(|v| v.is_finite()) && axis[2] >= 0.3) {
+        return Err(FinishError::Margin(format!(
+            "insertion axis {axis:?} is more than 72° from the margin plane's normal"
+        )));
+    }
+    let frame = margin::MarginFrame::new(margin, axis)
+        .ok_or_else(|| FinishError::Margin("fewer than 3 distinct points".into()))?;
+    let mut warnings = Vec::new();
+    let outer = {
+        let _g = tracing::info_span!("trim").entered();
+        trim::trim(surface, &frame, options.emergence_band_mm)?
+    };
+    let to_v3 = |p: &[f32; 3]| p.map(f64::from);
+    let rim: Vec<V3> = outer
+        .rim
+        .iter()
+        .map(|&v| to_v3(&outer.mesh.positions[v as usize]))
+        .collect();
+    let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
+    if options.output == OutputKind::OuterShell {
+        return Ok(Finished {
+            mesh: outer.mesh.clone(),
+            rim,
+            outer: outer_pts,
+            outer_surface: outer.mesh,
+            intaglio_surface: None,
+            solid: None,
+            warnings,
+        });
+    }
+    let gap = intaglio::GapProfile {
+        cement_gap: options.cement_gap_mm,
+        margin_distance: options.margin_distance_mm,
+        margin_gap: options.margin_gap_mm,
+        spacing: options.spacing_mm,
+        ramp: 0.2,
+    };
+    let inner = {
+        let _g = tracing::info_span!("intaglio").entered();
+        intaglio::build(die, &frame, &gap, outer.edge)?
+    };
+    if inner.blocked_vertices > 0 {
+        warnings.push(format!(
+            "{} intaglio vertices were blocked out (undercut along the insertion axis)",
+            inner.blocked_vertices
+        ));
+    }
+    let mut outer = outer;
+    let thickened = {
+        let _g = tracing::info_span!("thicken").entered();
+        thicken(
+            &mut outer.mesh,
+            &inner.mesh,
+            &frame,
+            options.min_thickness_mm,
+        )
+    };
+    if thickened > 0 {
+        warnings.push(format!(
+            "{thickened} outer vertices were moved out to the {:.2} mm minimum wall over the intaglio",
+            options.min_thickness_mm
+        ));
+    }
+    let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
+    let mut mesh = outer.mesh.clone();
+    let base = mesh.positions.len() as u32;
+    let inner_pos: Vec<V3> = inner.mesh.positions.iter().map(to_v3).collect();
+    let strip = {
+        let _g = tracing::info_span!("stitch").entered();
+        stitch::zip(&frame, &outer.rim, &outer_pts, &inner.rim, &inner_pos, base)?
+    };
+    mesh.positions.extend_from_slice(&inner.mesh.positions);
+    mesh.faces
+        .extend(inner.mesh.faces.iter().map(|f| f.map(|i| i + base)));
+    mesh.faces.extend(strip);
+    let report = {
+        let _g = tracing::info_span!("check").entered();
+        solid_report(&mesh)
+    };
+    let crossing_only = SolidReport {
+        self_intersections: 0,
+        ..report
+    }
+    .is_valid();
+    if report.self_intersections > 0 && crossing_only && !options.reject_self_intersections {
+        warnings.push(format!(
+            "the crown solid has {} self-intersecting triangle pairs (outer surface {}, intaglio {}; the die input itself has {}): closed and manifold, but check before milling",
+            report.self_intersections,
+            check::self_intersections(&outer.mesh),
+            check::self_intersections(&inner.mesh),
+            check::self_intersections(die)
+        ));
+    } else if let Some(problem) = report.problem() {
+        let (o, i) = (solid_report(&outer.mesh), solid_report(&inner.mesh));
+        return Err(FinishError::InvalidSolid(format!(
+            "{problem} (outer surface: {} degenerate, {} self-intersections; intaglio: {} degenerate, {} self-intersections)",
+            o.degenerate_faces, o.self_intersections, i.degenerate_faces, i.self_intersections
+        )));
+    }
+    Ok(Finished {
+        mesh,
+        rim,
+        outer: outer_pts,
+        outer_surface: outer.mesh,
+        intaglio_surface: Some(inner.mesh),
+        solid: Some(report),
+        warnings,
+    })
+}
+
+/// Height above the margin from which [`thicken`] acts, mm.
+const THICKEN_FROM_MM: f64 = 0.5;
+
+/// Pushes outer vertices that are nearer than the minimum wall to the intaglio (or behind it)
+/// out along the direction from their closest intaglio point; the minimum is
+/// `min(min_thickness, 0.6 · h)` at height `h` ≥ 0.5 mm above the margin. Returns the vertices
+/// moved.
+fn thicken(
+    outer: &mut TriMesh,
+    intaglio: &TriMesh,
+    frame: &margin::MarginFrame,
+    min_thickness: f64,
+) -> usize {
+    if min_thickness <= 0.0 {
+        return 0;
+    }
+    let idx = crownsmith_metrics::SurfaceIndex::new(intaglio, |_| true);
+    let mut moved = 0;
+    for p in outer.positions.iter_mut() {
+        let q = p.map(f64::from);
+        let h = frame.locate(q).h;
+        // Near the margin the wall is thin by design (the margin face is the margin gap wide):
+        // moving those vertices would fold the emergence profile onto the intaglio's rim.
+        if h < THICKEN_FROM_MM {
+            continue;
+        }
+        let need = min_thickness.min(0.6 * h);
+        let Some(c) = idx.closest(q) else { continue };
+        // The intaglio faces the die: "inside" it is the crown material, where the outer
+        // surface belongs.
+        let d = if c.inside { c.distance } else { -c.distance };
+        if d >= need || c.distance < 1e-9 {
+            continue;
+        }
+        let dir = scale(crate::linalg::sub(q, c.point), 1.0 / c.distance);
+        let dir = if c.inside { dir } else { scale(dir, -1.0) };
+        let r = [
+            c.point[0] + need * dir[0],
+            c.point[1] + need * dir[1],
+            c.point[2] + need * dir[2],
+        ];
+        *p = r.map(|v| v as f32);
+        moved += 1;
+    }
+    moved
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,284 @@
+//! Analytic dies under a dome crown: the gap, the rim, the thickness and the block-out against
+//! their closed forms; validity before and after an STL round trip.
+
+use super::*;
+use crownsmith_metrics::{SurfaceIndex, point_polyline_distance};
+
+/// A surface of revolution about z from a profile `(r, z)` (bottom → top); an end with r = 0
+/// becomes a pole. Faces outward.
+fn revolve(profile: &[(f64, f64)], n: usize) -> TriMesh {
+    let mut positions = Vec::new();
+    let mut row_ids: Vec<Vec<u32>> = Vec::new();
+    for &(r, z) in profile {
+        if r == 0.0 {
+            positions.push([0.0, 0.0, z as f32]);
+            row_ids.push(vec![(positions.len() - 1) as u32; n]);
+        } else {
+            let mut row = Vec::new();
+            for i in 0..n {
+                let t = i as f64 / n as f64 * std::f64::consts::TAU;
+                positions.push([(r * t.cos()) as f32, (r * t.sin()) as f32, z as f32]);
+                row.push((positions.len() - 1) as u32);
+            }
+            row_ids.push(row);
+        }
+    }
+    let mut faces = Vec::new();
+    for j in 0..profile.len() - 1 {
+        for i in 0..n {
+            let a = row_ids[j][i];
+            let b = row_ids[j][(i + 1) % n];
+            let c = row_ids[j + 1][(i + 1) % n];
+            let d = row_ids[j + 1][i];
+            for f in [[a, b, c], [a, c, d]] {
+                if f[0] != f[1] && f[1] != f[2] && f[0] != f[2] {
+                    faces.push(f);
+                }
+            }
+        }
+    }
+    TriMesh { positions, faces }
+}
+
+/// Resamples a polyline profile to steps of at most `step` mm.
+fn dense(profile: &[(f64, f64)], step: f64) -> Vec<(f64, f64)> {
+    let mut out = vec![profile[0]];
+    for w in profile.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let l = (b.0 - a.0).hypot(b.1 - a.1);
+        let k = (l / step).ceil().max(1.0) as usize;
+        for s in 1..=k {
+            let t = s as f64 / k as f64;
+            out.push((a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1)));
+        }
+    }
+    out
+}
+
+/// Distance from (r, z) to a profile polyline.
+fn profile_distance(p: (f64, f64), profile: &[(f64, f64)]) -> f64 {
+    let line: Vec<[f64; 3]> = profile.iter().map(|&(r, z)| [r, z, 0.0]).collect();
+    // Open polyline: the closing segment is far away (from the root to the axis) for our dies.
+    point_polyline_distance([p.0, p.1, 0.0], &line)
+}
+
+const MARGIN_R: f64 = 4.5;
+
+/// Root below the margin, a chamfer to the axial wall (taper ~6°), a rounded occlusal table.
+fn die_profile(undercut: bool) -> Vec<(f64, f64)> {
+    let mut p = vec![(MARGIN_R, -3.0), (MARGIN_R, 0.0), (3.9, 0.6)];
+    if undercut {
+        // The wall narrows to a neck at z = 1.6 and widens again above it.
+        p.extend([(3.7, 1.6), (3.85, 2.6), (3.7, 3.8)]);
+    } else {
+        p.extend([(3.75, 2.0), (3.6, 3.8)]);
+    }
+    p.extend([(3.3, 4.4), (2.5, 4.8), (0.0, 5.0)]);
+    p
+}
+
+fn crown_profile() -> Vec<(f64, f64)> {
+    vec![
+        (0.0, -1.0),
+        (4.75, -1.0),
+        (4.8, 0.0),
+        (5.0, 1.0),
+        (5.2, 2.0),
+        (5.1, 3.0),
+        (4.6, 4.5),
+        (3.5, 6.0),
+        (2.0, 6.8),
+        (0.0, 7.2),
+    ]
+}
+
+fn margin() -> Vec<V3> {
+    (0..128)
+        .map(|k| {
+            let t = k as f64 / 128.0 * std::f64::consts::TAU;
+            [MARGIN_R * t.cos(), MARGIN_R * t.sin(), 0.0]
+        })
+        .collect()
+}
+
+fn case(undercut: bool) -> (TriMesh, TriMesh, Vec<(f64, f64)>) {
+    let dp = dense(&die_profile(undercut), 0.1);
+    let die = revolve(&dp, 160);
+    let crown = revolve(&dense(&crown_profile(), 0.2), 128);
+    (crown, die, dp)
+}
+
+fn cyl(p: V3) -> (f64, f64) {
+    (p[0].hypot(p[1]), p[2])
+}
+
+#[test]
+fn tapered_die_gives_a_valid_solid_with_the_cement_gap_rim_and_thickness() {
+    let (crown, die, dp) = case(false);
+    let opts = FinishOptions::default();
+    let f = finish(&crown, &margin(), &die, &opts).expect("solid");
+    let solid = f.solid.expect("report");
+    assert!(solid.is_valid(), "{solid:?}");
+    let back = stl_round_trip_report(&f.mesh).expect("stl");
+    assert!(back.is_valid(), "after STL: {back:?}");
+    assert_eq!(back.self_intersections, 0);
+
+    // Rim on the margin both ways.
+    let fit = crownsmith_metrics::margin_fit(&f.rim, &margin()).expect("fit");
+    assert!(fit.max < 0.02, "rim vs margin {fit:?}");
+
+    // Intaglio vertices above the ramp are the cement gap from the die (analytic profile);
+    // below the margin distance the margin gap. Vertices within 0.15 mm of the profile's
+    // creases are skipped (a vertex offset at a concave crease is nearer than the gap).
+    let creases: Vec<(f64, f64)> = die_profile(false);
+    let near_crease = |q: (f64, f64)| creases.iter().any(|c| (q.0 - c.0).hypot(q.1 - c.1) < 0.15);
+    let inner = f.intaglio_surface.as_ref().expect("intaglio");
+    let mut checked = 0;
+    for p in &inner.positions {
+        let q = cyl(p.map(f64::from));
+        if near_crease(q) {
+            continue;
+        }
+        let d = profile_distance(q, &dp);
+        let h = q.1; // the margin is flat at z = 0, up = z.
+        if h > 0.75 {
+            assert!((d - 0.08).abs() < 0.01, "gap {d} at {q:?}");
+            checked += 1;
+        } else if h < 0.45 && h > 0.1 {
+            assert!((d - 0.02).abs() < 0.01, "margin gap {d} at {q:?}");
+        }
+    }
+    assert!(checked > 500, "{checked} intaglio vertices checked");
+
+    // Thickness outer → intaglio equals the analytic distance to the die minus the gap.
+    let idx = SurfaceIndex::new(inner, |_| true);
+    let mut worst: f64 = 0.0;
+    for p in &f.outer {
+        let q = cyl(*p);
+        if q.1 < 1.5 || q.1 > 4.0 {
+            continue;
+        }
+        let measured = idx.closest(*p).expect("indexed").distance;
+        let analytic = profile_distance(q, &dp) - 0.08;
+        worst = worst.max((measured - analytic).abs());
+    }
+    assert!(worst < 0.02, "thickness error {worst} mm");
+}
+
+#[test]
+fn undercut_is_blocked_out_along_the_insertion_axis() {
+    let (crown, die, dp) = case(true);
+    let f = finish(&crown, &margin(), &die, &FinishOptions::default()).expect("solid");
+    assert!(f.solid.expect("report").is_valid());
+    assert!(
+        f.warnings.iter().any(|w| w.contains("blocked out")),
+        "{:?}",
+        f.warnings
+    );
+    // A straight pull along z clears the die: at every intaglio vertex, no die point above it
+    // reaches farther from the axis.
+    let inner = f.intaglio_surface.as_ref().expect("intaglio");
+    let max_r_above = |z: f64| {
+        dp.iter()
+            .filter(|q| q.1 >= z)
+            .map(|q| q.0)
+            .fold(0.0f64, f64::max)
+    };
+    let mut worst = f64::NEG_INFINITY;
+    for p in &inner.positions {
+        let (r, z) = cyl(p.map(f64::from));
+        if r < 3.0 {
+            continue; // the occlusal table faces the pull direction
+        }
+        worst = worst.max(max_r_above(z) - r);
+    }
+    assert!(worst < 1e-3, "undercut left: {worst} mm");
+    // Without block-out the neck would be 0.15 mm deep.
+    let neck = cyl(inner
+        .positions
+        .iter()
+        .map(|p| p.map(f64::from))
+        .filter(|p| (p[2] - 1.6).abs() < 0.05)
+        .min_by(|a, b| cyl(*a).0.total_cmp(&cyl(*b).0))
+        .expect("neck vertices"));
+    assert!(neck.0 > 3.85, "neck radius {}", neck.0);
+}
+
+#[test]
+fn outer_shell_is_open_at_the_margin_only() {
+    let (crown, die, _) = case(false);
+    let f = finish(
+        &crown,
+        &margin(),
+        &die,
+        &FinishOptions {
+            output: OutputKind::OuterShell,
+            ..FinishOptions::default()
+        },
+    )
+    .expect("shell");
+    assert_eq!(cut::boundary_loops_strict(&f.mesh).expect("loops").len(), 1);
+    assert!(f.intaglio_surface.is_none());
+}
+
+#[test]
+fn a_die_point_cloud_is_an_error_not_a_bad_solid() {
+    let (crown, die, _) = case(false);
+    let cloud = TriMesh {
+        positions: die.positions.clone(),
+        faces: Vec::new(),
+    };
+    let e = finish(&crown, &margin(), &cloud, &FinishOptions::default()).expect_err("no faces");
+    assert!(matches!(e, FinishError::Die(_)), "{e}");
+}
+
+#[test]
+fn options_out_of_range_name_the_field() {
+    let o = FinishOptions {
+        cement_gap_mm: -0.1,
+        ..FinishOptions::default()
+    };
+    assert_eq!(o.validate().expect_err("bad").0, "cement_gap_mm");
+    let o = FinishOptions {
+        insertion_axis: Some([0.0, 0.0, 0.0]),
+        ..FinishOptions::default()
+    };
+    assert_eq!(o.validate().expect_err("bad").0, "insertion_axis");
+    let (crown, die, _) = case(false);
+    let o = FinishOptions {
+        insertion_axis: Some([1.0, 0.0, 0.0]),
+        ..FinishOptions::default()
+    };
+    assert!(finish(&crown, &margin(), &die, &o).is_err());
+}
+
+#[test]
+fn self_intersection_and_pinched_vertex_are_found() {
+    // Two tetrahedra crossing each other.
+    let tet = |o: [f32; 3]| TriMesh {
+        positions: vec![
+            o,
+            [o[0] + 1.0, o[1], o[2]],
+            [o[0], o[1] + 1.0, o[2]],
+            [o[0], o[1], o[2] + 1.0],
+        ],
+        faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+    };
+    let a = tet([0.0; 3]);
+    let b = tet([0.2, 0.2, 0.2]);
+    let mut m = a.clone();
+    m.positions.extend(b.positions.iter());
+    m.faces.extend(b.faces.iter().map(|f| f.map(|i| i + 4)));
+    assert!(check::self_intersections(&m) > 0);
+    assert_eq!(check::self_intersections(&a), 0);
+    // Two tetrahedra sharing one vertex: a pinched (non-manifold) vertex.
+    let mut p = a.clone();
+    let c = tet([-1.0, -1.0, -1.0]);
+    p.positions.extend(c.positions[..3].iter());
+    // c's vertex 3 at (-1,-1,0) moved to a's vertex 0 at the origin: reuse index 0.
+    let map = [4u32, 5, 6, 0];
+    p.faces
+        .extend(c.faces.iter().map(|f| f.map(|i| map[i as usize])));
+    assert_eq!(check::non_manifold_vertices(&p), 1);
+    assert!(!solid_report(&p).is_valid());
+}
