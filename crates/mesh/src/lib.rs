@@ -2,8 +2,8 @@
 //!
 //! The geometry vocabulary of crownsmith: indexed triangle meshes ([`TriMesh`]) and point clouds
 //! ([`PointCloud`]) in **millimetres**, readers and writers for PLY, STL and OBJ that reject hostile
-//! input with a typed [`MeshError`], deterministic sampling (area-weighted surface samples, farthest
-//! point sampling), nearest-neighbour queries over `kiddo`, rigid transforms and topology checks
+//! input with a typed [`MeshError`], deterministic area-weighted surface sampling,
+//! nearest-neighbour queries over `kiddo` and topology checks
 //! (manifoldness, boundary loops, components, watertightness, signed volume).
 //!
 //! It does not know about dental cases, models or grids: those live in the crates above it.
@@ -27,12 +27,10 @@
 #![allow(clippy::needless_range_loop)]
 
 mod error;
-pub mod fps;
 pub mod io;
 pub mod sample;
 pub mod spatial;
 pub mod topology;
-pub mod transform;
 mod types;
 
 pub use error::MeshError;
