@@ -235,3 +235,60 @@ fn stl_welds_and_files_round_trip() {
         );
     }
 }
+
+/// Runs `f` on a thread and fails the test when it has not returned after `secs` (a reader that
+/// loops on a declared count never returns).
+fn within<T: Send + 'static>(secs: u64, f: impl FnOnce() -> T + Send + 'static) -> T {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(f());
+    });
+    rx.recv_timeout(std::time::Duration::from_secs(secs))
+        .expect("the reader did not return: unbounded work from a tiny file")
+}
+
+#[test]
+fn ply_element_without_properties_cannot_loop_on_its_declared_count() {
+    for encoding in ["binary_little_endian", "binary_big_endian", "ascii"] {
+        let mut b = format!(
+            "ply\nformat {encoding} 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nelement junk 9223372036854775807\nend_header\n"
+        )
+        .into_bytes();
+        b.extend_from_slice(b"\n");
+        let r = within(20, move || read(&b).map(|m| m.positions.len()));
+        let e = r.expect_err("a property-less element with a huge count is refused");
+        let msg = e.to_string();
+        assert!(msg.contains("junk"), "{encoding}: {msg}");
+    }
+}
+
+#[test]
+fn polygon_triangle_count_is_checked_before_triangulating() {
+    let lim = ReadLimits {
+        max_faces: 10,
+        ..ReadLimits::default()
+    };
+    // One 12-gon = 10 triangles fits; one 13-gon (11 triangles) does not.
+    let obj = |n: usize| {
+        let mut s = String::new();
+        for i in 0..n {
+            let a = i as f32 / n as f32 * std::f32::consts::TAU;
+            s += &format!("v {} {} 0\n", a.cos(), a.sin());
+        }
+        s += "f";
+        for i in 1..=n {
+            s += &format!(" {i}");
+        }
+        s += "\n";
+        s.into_bytes()
+    };
+    assert_eq!(
+        read_bytes(&obj(12), None, "x", &lim)
+            .expect("fits")
+            .faces
+            .len(),
+        10
+    );
+    let e = read_bytes(&obj(13), None, "x", &lim).unwrap_err();
+    assert!(matches!(e, MeshError::TooLarge { count: 11, .. }), "{e:?}");
+}

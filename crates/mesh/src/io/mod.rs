@@ -309,6 +309,46 @@ pub fn write_with_format(
         })
 }
 
+/// Fails when a polygon of `corners` vertices, fan-triangulated after `faces` triangles, would
+/// exceed `limits.max_faces`; called as the corners are gathered, before anything is pushed.
+pub(crate) fn check_polygon(
+    faces: usize,
+    corners: usize,
+    name: &str,
+    limits: &ReadLimits,
+) -> Result<(), MeshError> {
+    let total = faces as u64 + corners.saturating_sub(2) as u64;
+    if total > limits.max_faces {
+        return Err(MeshError::TooLarge {
+            source_name: name.to_string(),
+            what: "triangle count (after triangulating polygons)",
+            count: total,
+            limit: limits.max_faces,
+        });
+    }
+    Ok(())
+}
+
+/// A token from a file, made safe to put in a message: at most 32 characters, control
+/// characters escaped (a message must not carry file contents into logs or reports).
+pub(crate) fn quote(token: &str) -> String {
+    let mut out: String = token
+        .chars()
+        .take(32)
+        .flat_map(|c| {
+            if c.is_control() {
+                c.escape_default().collect::<Vec<_>>()
+            } else {
+                vec![c]
+            }
+        })
+        .collect();
+    if token.chars().nth(32).is_some() {
+        out.push('…');
+    }
+    out
+}
+
 /// Fan-triangulate a polygon given as indices; pushes `n − 2` triangles.
 pub(crate) fn fan(poly: &[u32], out: &mut Vec<[u32; 3]>) {
     for w in 1..poly.len().saturating_sub(1) {

@@ -40,9 +40,9 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                 let n = out.positions.len() as i64;
                 for tok in it {
                     let first = tok.split('/').next().unwrap_or("");
-                    let raw: i64 = first
-                        .parse()
-                        .map_err(|_| perr(lineno, &format!("bad face index `{tok}`")))?;
+                    let raw: i64 = first.parse().map_err(|_| {
+                        perr(lineno, &format!("bad face index `{}`", super::quote(tok)))
+                    })?;
                     // 1-based; negative counts back from the last vertex read so far.
                     let idx = if raw > 0 { raw - 1 } else { n + raw };
                     if raw == 0 || idx < 0 || idx >= n {
@@ -54,19 +54,14 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                         });
                     }
                     poly.push(idx as u32);
+                    // The limit is checked before the polygon is triangulated (and while its
+                    // indices are gathered), so a huge polygon costs no memory beyond the limit.
+                    super::check_polygon(out.faces.len(), poly.len(), name, limits)?;
                 }
                 if poly.len() < 3 {
                     return Err(perr(lineno, "a face needs at least 3 vertices"));
                 }
                 fan(&poly, &mut out.faces);
-                if out.faces.len() as u64 > limits.max_faces {
-                    return Err(MeshError::TooLarge {
-                        source_name: name.to_string(),
-                        what: "triangle count",
-                        count: out.faces.len() as u64,
-                        limit: limits.max_faces,
-                    });
-                }
             }
             _ => {}
         }

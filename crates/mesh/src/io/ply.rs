@@ -133,6 +133,7 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
         0
     };
     let mut min_needed: u64 = 0;
+    let mut lines_needed: u64 = 0;
     let mut has_vertex = false;
     for (_, el) in &header.elements {
         let count = el.count as u64;
@@ -175,14 +176,27 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                 PropertyType::List(t, _) => scalar_size(t) as u64,
             })
             .sum();
+        if count > 0 && el.properties.is_empty() {
+            // Such an element needs no payload bytes, so no size check bounds it: a header
+            // declaring 10¹⁸ of them would keep the parser looping. Real files never have one.
+            return Err(MeshError::Unsupported {
+                source_name: name.to_string(),
+                format: FORMAT,
+                detail: format!(
+                    "the element `{}` declares {count} entries but has no properties; remove it from the header",
+                    super::quote(&el.name)
+                ),
+            });
+        }
         min_needed = min_needed.saturating_add(count.saturating_mul(per_element));
-        if ascii && count > lines_left {
+        lines_needed = lines_needed.saturating_add(count);
+        if ascii && lines_needed > lines_left {
             return Err(MeshError::Truncated {
                 source_name: name.to_string(),
                 format: FORMAT,
                 detail: format!(
-                    "the header declares {count} `{}` elements but only {lines_left} lines follow",
-                    el.name
+                    "the header declares {lines_needed} elements (up to `{}`) but only {lines_left} lines follow",
+                    super::quote(&el.name)
                 ),
             });
         }
@@ -239,6 +253,7 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                     if f.idx.len() < 3 {
                         continue; // degenerate polygon: nothing to triangulate
                     }
+                    super::check_polygon(out.faces.len(), f.idx.len(), name, limits)?;
                     poly.clear();
                     for &i in &f.idx {
                         if i < 0 || i >= n {
@@ -252,14 +267,6 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                         poly.push(i as u32);
                     }
                     fan(&poly, &mut out.faces);
-                    if out.faces.len() as u64 > limits.max_faces {
-                        return Err(MeshError::TooLarge {
-                            source_name: name.to_string(),
-                            what: "triangle count",
-                            count: out.faces.len() as u64,
-                            limit: limits.max_faces,
-                        });
-                    }
                 }
             }
             _ => {

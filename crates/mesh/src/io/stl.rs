@@ -164,6 +164,7 @@ pub(super) fn read_ascii(
                     });
                 }
                 corner.push(w.vertex(p));
+                super::check_polygon(w.data.faces.len(), corner.len(), name, limits)?;
             }
             Some("endloop") => {
                 if !in_loop || corner.len() < 3 {
@@ -179,14 +180,6 @@ pub(super) fn read_ascii(
                 }
                 super::fan(&corner, &mut w.data.faces);
                 in_loop = false;
-                if w.data.faces.len() as u64 > limits.max_faces {
-                    return Err(MeshError::TooLarge {
-                        source_name: name.to_string(),
-                        what: "triangle count",
-                        count: w.data.faces.len() as u64,
-                        limit: limits.max_faces,
-                    });
-                }
             }
             _ => {}
         }
