@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crownsmith_mesh::{ReadLimits, TriMesh, io};
+use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh, io};
 
 use crate::PipelineError;
 
@@ -32,15 +32,146 @@ fn case_err(path: &Path, reason: impl Into<String>) -> PipelineError {
     }
 }
 
+/// Largest `case.json`, bytes (a real one is under 2 kB).
+pub const MAX_CASE_JSON_BYTES: u64 = 1 << 20;
+/// Largest margin-line file, bytes (a 10,000-point margin is ~300 kB).
+pub const MAX_MARGIN_BYTES: u64 = 16 << 20;
+
+/// Text from a file made safe for a message: control characters escaped, at most 40 characters.
+/// Messages of case errors go to logs and to `report.json`/`report.csv`, so they never carry more
+/// of a file than that.
+fn quoted(text: &str) -> String {
+    let mut out: String = text
+        .chars()
+        .take(40)
+        .flat_map(char::escape_default)
+        .collect();
+    if text.chars().nth(40).is_some() {
+        out.push('…');
+    }
+    out
+}
+
+/// Reads the file `path` whole, with a size cap, refusing anything but a regular file.
+///
+/// The file is opened without following a final symlink and, on Unix, with `O_NONBLOCK` (a FIFO
+/// would otherwise block the open until a writer comes); its type is checked on the open handle
+/// (`/dev/zero` reports size 0 and never ends), and the read stops at `cap + 1` bytes whatever
+/// the metadata said.
+///
+/// # Errors
+/// [`PipelineError::Case`] naming `path`: cannot open, not a regular file, larger than `cap`.
+pub fn read_capped(path: &Path, cap: u64) -> Result<Vec<u8>, PipelineError> {
+    use std::io::Read;
+    let mut open = std::fs::OpenOptions::new();
+    open.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        open.custom_flags(libc::O_NONBLOCK | libc::O_NOFOLLOW);
+    }
+    let file = open
+        .open(path)
+        .map_err(|e| case_err(path, format!("cannot open ({e})")))?;
+    let meta = file
+        .metadata()
+        .map_err(|e| case_err(path, format!("cannot stat ({e})")))?;
+    if !meta.is_file() {
+        return Err(case_err(
+            path,
+            "is not a regular file (a device, FIFO, socket or folder); a case may only name regular files",
+        ));
+    }
+    if meta.len() > cap {
+        return Err(case_err(
+            path,
+            format!(
+                "is {} bytes, more than the limit of {cap}; decimate the mesh or raise the limit",
+                meta.len()
+            ),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(cap + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| case_err(path, format!("cannot read ({e})")))?;
+    if bytes.len() as u64 > cap {
+        return Err(case_err(
+            path,
+            format!(
+                "holds more than the limit of {cap} bytes; decimate the mesh or raise the limit"
+            ),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// The file a `case.json` entry names, confined to the case folder `dir`.
+///
+/// The name must be a relative path of plain components (no absolute path, no `..`, not empty),
+/// and after resolving symlinks it must still lie inside `dir`; a symlink inside the folder to a
+/// file inside it is fine.
+///
+/// # Errors
+/// [`PipelineError::Case`] naming `case.json` and the entry; nothing outside `dir` is opened.
+pub fn case_file(dir: &Path, key: &str, name: &str) -> Result<PathBuf, PipelineError> {
+    use std::path::Component;
+    let meta_path = dir.join("case.json");
+    let rel = Path::new(name);
+    let plain = !name.is_empty()
+        && rel
+            .components()
+            .all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+    if !plain {
+        return Err(case_err(
+            &meta_path,
+            format!(
+                "entry {key:?} must name a file inside the case folder (a relative path without `..`), not \"{}\"",
+                quoted(name)
+            ),
+        ));
+    }
+    let joined = dir.join(rel);
+    let real_dir = dir
+        .canonicalize()
+        .map_err(|e| case_err(dir, format!("cannot resolve the case folder ({e})")))?;
+    match joined.canonicalize() {
+        Ok(real) if !real.starts_with(&real_dir) => Err(case_err(
+            &joined,
+            format!(
+                "entry {key:?} resolves (through a symlink) outside the case folder; copy the file into the case folder"
+            ),
+        )),
+        Ok(real) => Ok(real),
+        // Missing or unreadable: opening it gives the precise error, naming the file.
+        Err(_) => Ok(joined),
+    }
+}
+
 /// Reads a margin line file: one `x y z` per line (blank lines and `#` comments skipped).
 ///
 /// # Errors
 /// [`PipelineError::Case`] naming the file and line.
 pub fn read_margin(path: &Path) -> Result<Vec<[f64; 3]>, PipelineError> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
+    let bytes = read_capped(path, MAX_MARGIN_BYTES).map_err(|e| match e {
+        PipelineError::Case { path, reason } => PipelineError::Case {
+            path,
+            reason: format!("{reason}; check the margin_line name in case.json"),
+        },
+        other => other,
+    })?;
+    parse_margin(&bytes, path)
+}
+
+/// Parses margin-line text (see [`read_margin`]); `path` only names the input in errors.
+///
+/// # Errors
+/// [`PipelineError::Case`] naming `path` and the line; no content is quoted.
+pub fn parse_margin(bytes: &[u8], path: &Path) -> Result<Vec<[f64; 3]>, PipelineError> {
+    let text = std::str::from_utf8(bytes).map_err(|e| {
         case_err(
             path,
-            format!("cannot read: {e}; check the margin_line name in case.json"),
+            format!("is not UTF-8 text ({e}); write one `x y z` per line"),
         )
     })?;
     let mut out = Vec::new();
@@ -54,7 +185,7 @@ pub fn read_margin(path: &Path) -> Result<Vec<[f64; 3]>, PipelineError> {
             return Err(case_err(
                 path,
                 format!(
-                    "line {} has {} numbers, expected 'x y z'",
+                    "line {} has {} fields, expected 'x y z'",
                     i + 1,
                     parts.len()
                 ),
@@ -62,8 +193,11 @@ pub fn read_margin(path: &Path) -> Result<Vec<[f64; 3]>, PipelineError> {
         }
         let mut p = [0.0; 3];
         for (k, s) in parts.iter().enumerate() {
-            p[k] = s.parse().map_err(|e| {
-                case_err(path, format!("line {}: {s:?} is not a number ({e})", i + 1))
+            p[k] = s.parse().map_err(|_| {
+                case_err(
+                    path,
+                    format!("line {}: field {} is not a number", i + 1, k + 1),
+                )
             })?;
         }
         out.push(p);
@@ -71,40 +205,51 @@ pub fn read_margin(path: &Path) -> Result<Vec<[f64; 3]>, PipelineError> {
     Ok(out)
 }
 
-/// Reads `DIR/case.json` and the files it names. Meshes are checked by [`crate::validate_case`]
-/// later; this only reads.
+/// Reads `DIR/case.json` and the files it names — only regular files inside `DIR` (see
+/// [`case_file`] and [`read_capped`]), each at most `limits.max_bytes`. Meshes are checked by
+/// [`crate::validate_case`] later; this only reads. Error messages name files and lines, never
+/// quote their content.
 ///
 /// # Errors
-/// [`PipelineError::Case`] naming the file: missing, unreadable, wrong format or units.
+/// [`PipelineError::Case`] naming the file: missing, unreadable, outside the folder, not a
+/// regular file, too large, wrong format or units.
 pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError> {
     let meta_path = dir.join("case.json");
-    let text = std::fs::read_to_string(&meta_path).map_err(|e| {
+    let raw = read_capped(&meta_path, MAX_CASE_JSON_BYTES).map_err(|e| match e {
+        PipelineError::Case { path, reason } => PipelineError::Case {
+            path,
+            reason: format!("{reason}; point to a case folder that contains case.json"),
+        },
+        other => other,
+    })?;
+    let meta: serde_json::Value = serde_json::from_slice(&raw).map_err(|e| {
         case_err(
             &meta_path,
-            format!("cannot read ({e}); point to a case folder that contains case.json"),
+            format!(
+                "invalid JSON ({:?} error at line {} column {})",
+                e.classify(),
+                e.line(),
+                e.column()
+            ),
         )
     })?;
-    let meta: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| case_err(&meta_path, format!("invalid JSON ({e})")))?;
     let fmt = meta.get("format").and_then(|v| v.as_str()).unwrap_or("");
     if fmt != "crownsmith-case/1" {
         return Err(case_err(
             &meta_path,
-            format!("format is {fmt:?}, expected \"crownsmith-case/1\""),
+            "entry \"format\" is missing or not \"crownsmith-case/1\" (the only version read)",
         ));
     }
     let units = meta.get("units").and_then(|v| v.as_str()).unwrap_or("mm");
     if units != "mm" {
         return Err(case_err(
             &meta_path,
-            format!(
-                "units is {units:?}, only \"mm\" is supported; convert the case to millimetres"
-            ),
+            "entry \"units\" is not \"mm\", the only unit supported; convert the case to millimetres",
         ));
     }
     let file = |key: &str, required: bool| -> Result<Option<PathBuf>, PipelineError> {
         match meta.get(key) {
-            Some(serde_json::Value::String(s)) => Ok(Some(dir.join(s))),
+            Some(serde_json::Value::String(s)) => case_file(dir, key, s).map(Some),
             Some(_) => Err(case_err(
                 &meta_path,
                 format!("entry {key:?} must be a file name"),
@@ -116,6 +261,15 @@ pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError>
             None => Ok(None),
         }
     };
+    let read_mesh = |p: &Path| -> Result<TriMesh, PipelineError> {
+        let bytes = read_capped(p, limits.max_bytes)?;
+        let name = p.display().to_string();
+        Ok(
+            io::read_bytes(&bytes, MeshFormat::from_extension(p), &name, limits)
+                .map_err(|e| case_err(p, mesh_reason(&e.to_string(), &name)))?
+                .into_mesh(),
+        )
+    };
     let mesh = |key: &str| -> Result<TriMesh, PipelineError> {
         let Some(p) = file(key, true)? else {
             return Err(case_err(
@@ -123,9 +277,7 @@ pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError>
                 format!("required entry {key:?} is missing"),
             ));
         };
-        Ok(io::read_path(&p, limits)
-            .map_err(|e| case_err(&p, e.to_string()))?
-            .into_mesh())
+        read_mesh(&p)
     };
     let master = mesh("master_arch")?;
     let antagonist = mesh("antagonist_arch")?;
@@ -133,11 +285,7 @@ pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError>
     let margin_path = file("margin_line", true)?.unwrap_or_default();
     let margin = read_margin(&margin_path)?;
     let crown_gt = match file("crown_gt", false)? {
-        Some(p) if p.exists() => Some(
-            io::read_path(&p, limits)
-                .map_err(|e| case_err(&p, e.to_string()))?
-                .into_mesh(),
-        ),
+        Some(p) if p.exists() => Some(read_mesh(&p)?),
         _ => None,
     };
     let tooth_fdi = meta.get("tooth_fdi").and_then(|v| v.as_u64()).unwrap_or(0) as u32;
@@ -159,4 +307,25 @@ pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError>
         margin,
         crown_gt,
     })
+}
+
+/// A mesh reader's message without its leading source name (the case error names the file),
+/// control characters escaped and cut at 300 characters.
+fn mesh_reason(msg: &str, name: &str) -> String {
+    let m = msg.strip_prefix(&format!("{name}: ")).unwrap_or(msg);
+    let mut out: String = m
+        .chars()
+        .take(300)
+        .flat_map(|c| {
+            if c.is_control() {
+                c.escape_default().collect::<Vec<_>>()
+            } else {
+                vec![c]
+            }
+        })
+        .collect();
+    if m.chars().nth(300).is_some() {
+        out.push('…');
+    }
+    out
 }

@@ -7,6 +7,8 @@ pub enum ErrorKind {
     InvalidInput,
     /// The deadline passed (DEADLINE_EXCEEDED).
     DeadlineExceeded,
+    /// The run was cancelled (the client went away, or the server stopped it) (CANCELLED).
+    Cancelled,
     /// A server-side failure (INTERNAL).
     Internal,
 }
@@ -27,6 +29,14 @@ pub enum PipelineError {
         "deadline exceeded before stage `{stage}`; raise the client deadline or lower dpsr_resolution"
     )]
     DeadlineExceeded {
+        /// The stage that was about to run.
+        stage: &'static str,
+    },
+    /// The run was cancelled before `stage` (see [`crate::Options::cancel`]).
+    #[error(
+        "cancelled before stage `{stage}` (the client went away or the server stopped the request)"
+    )]
+    Cancelled {
         /// The stage that was about to run.
         stage: &'static str,
     },
@@ -62,6 +72,7 @@ impl PipelineError {
                 ErrorKind::InvalidInput
             }
             PipelineError::DeadlineExceeded { .. } => ErrorKind::DeadlineExceeded,
+            PipelineError::Cancelled { .. } => ErrorKind::Cancelled,
             PipelineError::Model(_) | PipelineError::Surface(_) => ErrorKind::Internal,
         }
     }

@@ -37,10 +37,12 @@ pub mod context;
 mod error;
 pub mod finish;
 mod linalg;
+pub mod plausibility;
 pub mod qa;
 pub mod validate;
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -67,6 +69,30 @@ pub struct Options {
     pub skip_qa: bool,
     /// Stop with [`PipelineError::DeadlineExceeded`] when a stage would start after this.
     pub deadline: Option<Instant>,
+    /// Cooperative cancellation: once set (by a server whose client went away, or a watchdog),
+    /// the run stops with [`PipelineError::Cancelled`] at the next check (between stages and
+    /// inside the long loops of validation); see [`Options::check`].
+    pub cancel: Option<Arc<AtomicBool>>,
+}
+
+impl Options {
+    /// `Err` when the run must stop before `stage`: the deadline passed or cancel was set.
+    ///
+    /// # Errors
+    /// [`PipelineError::Cancelled`] or [`PipelineError::DeadlineExceeded`] naming `stage`.
+    pub fn check(&self, stage: &'static str) -> Result<(), PipelineError> {
+        if self
+            .cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::Acquire))
+        {
+            return Err(PipelineError::Cancelled { stage });
+        }
+        match self.deadline {
+            Some(d) if Instant::now() >= d => Err(PipelineError::DeadlineExceeded { stage }),
+            _ => Ok(()),
+        }
+    }
 }
 
 /// Wall-clock time per stage.
@@ -135,11 +161,8 @@ impl std::fmt::Debug for Pipeline {
     }
 }
 
-fn check_deadline(deadline: Option<Instant>, stage: &'static str) -> Result<(), PipelineError> {
-    match deadline {
-        Some(d) if Instant::now() >= d => Err(PipelineError::DeadlineExceeded { stage }),
-        _ => Ok(()),
-    }
+fn check_deadline(options: &Options, stage: &'static str) -> Result<(), PipelineError> {
+    options.check(stage)
 }
 
 impl Pipeline {
@@ -193,14 +216,15 @@ impl Pipeline {
             ));
         }
 
+        check_deadline(options, "validate")?;
         let s = Instant::now();
-        {
+        let plausibility_warnings = {
             let _g = tracing::info_span!("validate").entered();
-            validate_case(case)?;
-        }
+            validate::validate_case_with(case, options)?
+        };
         t.validate = s.elapsed();
 
-        check_deadline(options.deadline, "context")?;
+        check_deadline(options, "context")?;
         let s = Instant::now();
         let ctx = {
             let _g = tracing::info_span!("context").entered();
@@ -208,7 +232,7 @@ impl Pipeline {
         };
         t.context = s.elapsed();
 
-        check_deadline(options.deadline, "infer")?;
+        check_deadline(options, "infer")?;
         let out = {
             let _g = tracing::info_span!("infer").entered();
             self.model.infer(&ModelInput {
@@ -220,7 +244,7 @@ impl Pipeline {
         t.queue = out.queue;
         t.infer = out.run;
 
-        check_deadline(options.deadline, "dpsr")?;
+        check_deadline(options, "dpsr")?;
         let frame = ctx.frame;
         let sc = frame.scale;
         let mut pts_local = Vec::with_capacity(out.points.len() / 3);
@@ -250,7 +274,7 @@ impl Pipeline {
         };
         t.dpsr = dt.total();
         t.mesh = mc;
-        let mut warnings = Vec::new();
+        let mut warnings = plausibility_warnings;
         if kept < pts_local.len() {
             warnings.push(format!(
                 "{} of {} predicted points fell outside the {} mm reconstruction cube and were ignored",
@@ -265,7 +289,7 @@ impl Pipeline {
             ));
         }
 
-        check_deadline(options.deadline, "finish")?;
+        check_deadline(options, "finish")?;
         let s = Instant::now();
         let margin_local: Vec<[f64; 3]> = ctx
             .margin_mm
@@ -282,7 +306,7 @@ impl Pipeline {
         let qa = if options.skip_qa {
             None
         } else {
-            check_deadline(options.deadline, "qa")?;
+            check_deadline(options, "qa")?;
             let s = Instant::now();
             let _g = tracing::info_span!("qa").entered();
             let r = manifest.context.crop_radius_mm + 2.0;

@@ -16,17 +16,40 @@ pub const MIN_MARGIN_POINTS: usize = 16;
 /// The closing segment of the margin longer than this × the median of the others = not closed.
 pub const MAX_CLOSING_SEGMENT_RATIO: f64 = 5.0;
 
-/// Decodes mesh file bytes for the request field `field`.
+/// Decodes mesh file bytes for the request field `field`. A declared `format` is honoured: when
+/// the content is recognisably another format the request is refused (a client that says STL
+/// and sends PLY has mixed up its files); when the content has no signature the declared
+/// format is used. `None` = detect from the content.
 ///
 /// # Errors
-/// [`PipelineError::InvalidInput`] naming `field`: unknown format, truncated, over the limits
-/// (checked from the header before allocating), non-finite coordinates, bad indices, empty.
+/// [`PipelineError::InvalidInput`] naming `field`: declared format contradicted by the content,
+/// unknown format, truncated, over the limits (checked from the header before allocating),
+/// non-finite coordinates, bad indices, empty.
 pub fn decode_mesh(
     field: &str,
     bytes: &[u8],
     format: Option<MeshFormat>,
     limits: &ReadLimits,
 ) -> Result<TriMesh, PipelineError> {
+    if let (Some(declared), Some(found)) = (format, MeshFormat::sniff(bytes)) {
+        // PLY ascii/binary is decided by its header, so both PLY values match any PLY.
+        let same = declared == found
+            || matches!(
+                (declared, found),
+                (
+                    MeshFormat::PlyAscii | MeshFormat::PlyBinary,
+                    MeshFormat::PlyAscii | MeshFormat::PlyBinary
+                )
+            );
+        if !same {
+            return Err(PipelineError::invalid(
+                field,
+                format!(
+                    "the request declares {declared:?} but the content is {found:?}; send the matching format value, or 0 to detect it"
+                ),
+            ));
+        }
+    }
     let data = io::read_bytes(bytes, format, field, limits).map_err(|e| mesh_error(field, e))?;
     Ok(data.into_mesh())
 }
@@ -178,14 +201,33 @@ pub fn check_margin(margin: &[[f64; 3]]) -> Result<(), PipelineError> {
     Ok(())
 }
 
-/// Stage 1: checks a whole case.
+/// Stage 1: checks a whole case (see [`validate_case_with`]; warnings are dropped).
 ///
 /// # Errors
 /// The first problem found, naming its field (`master_arch`, `antagonist_arch`, `die`,
 /// `margin_line`, `tooth_fdi`).
 pub fn validate_case(case: &Case) -> Result<(), PipelineError> {
+    validate_case_with(case, &crate::Options::default()).map(|_| ())
+}
+
+/// Stage 1: checks a whole case — each mesh and the margin on their own, then whether they
+/// make a plausible crown case together ([`crate::plausibility`]); stops early when
+/// `options` is cancelled or past its deadline.
+///
+/// Returns the warnings for the user (findings that do not stop the run).
+///
+/// # Errors
+/// The first problem found, naming its field (`master_arch`, `antagonist_arch`, `die`,
+/// `margin_line`, `tooth_fdi`), or [`PipelineError::Cancelled`] /
+/// [`PipelineError::DeadlineExceeded`].
+pub fn validate_case_with(
+    case: &Case,
+    options: &crate::Options,
+) -> Result<Vec<String>, PipelineError> {
     check_mesh("master_arch", &case.master, ARCH_EXTENT_MM)?;
+    options.check("validate")?;
     check_mesh("antagonist_arch", &case.antagonist, ARCH_EXTENT_MM)?;
+    options.check("validate")?;
     check_mesh("die", &case.die, TOOTH_EXTENT_MM)?;
     check_margin(&case.margin)?;
     let fdi = case.tooth_fdi;
@@ -195,5 +237,6 @@ pub fn validate_case(case: &Case) -> Result<(), PipelineError> {
             format!("{fdi} is not an FDI tooth number 11–48 (or 0 = unknown)"),
         ));
     }
-    Ok(())
+    options.check("validate")?;
+    crate::plausibility::check_case(case, options)
 }
