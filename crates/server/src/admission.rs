@@ -44,7 +44,42 @@ impl Drop for Slot {
     }
 }
 
+/// A reserved queue place; given back on drop (also when the waiting future is dropped).
+struct QueuePlace<'a> {
+    admission: &'a Admission,
+}
+
+impl<'a> QueuePlace<'a> {
+    /// Wraps a place already counted in `waiting`.
+    fn new(admission: &'a Admission) -> Self {
+        admission.metrics.queue_depth.inc();
+        QueuePlace { admission }
+    }
+}
+
+impl Drop for QueuePlace<'_> {
+    fn drop(&mut self) {
+        self.admission.waiting.fetch_sub(1, Ordering::AcqRel);
+        self.admission.metrics.queue_depth.dec();
+    }
+}
+
 impl Admission {
+    /// Requests waiting for a slot now.
+    pub fn queued(&self) -> usize {
+        self.waiting.load(Ordering::Acquire)
+    }
+
+    /// Slots taken now (running requests, including any stuck past their deadline).
+    pub fn running(&self) -> usize {
+        self.max_concurrent - self.slots.available_permits()
+    }
+
+    /// The number of slots.
+    pub fn capacity(&self) -> usize {
+        self.max_concurrent
+    }
+
     /// `max_concurrent` ≥ 1 slots, `max_queue` waiting places.
     pub fn new(max_concurrent: usize, max_queue: usize, metrics: Metrics) -> Admission {
         Admission {
@@ -85,10 +120,10 @@ impl Admission {
                 Err(now) => cur = now,
             }
         }
-        self.metrics.queue_depth.inc();
+        // The place is given back by a guard: tonic drops this future when the client's
+        // deadline passes or it cancels, and code after the `.await` would then never run.
+        let _place = QueuePlace::new(self);
         let r = tokio::time::timeout_at(deadline, Arc::clone(&self.slots).acquire_owned()).await;
-        self.waiting.fetch_sub(1, Ordering::AcqRel);
-        self.metrics.queue_depth.dec();
         match r {
             Ok(Ok(p)) => Ok(slot(p)),
             Ok(Err(_)) | Err(_) => Err(Refused::Deadline),
@@ -118,6 +153,39 @@ mod tests {
         );
         drop(s1);
         assert_eq!(waiter.await.expect("join"), Ok(()));
+    }
+
+    #[tokio::test]
+    async fn queue_places_come_back_when_waiters_are_cancelled() {
+        // tonic drops a handler's future when the client's deadline passes or the client
+        // cancels: a request waiting in the queue then never returns from `acquire`.
+        let a = Arc::new(Admission::new(1, 4, Metrics::new().expect("metrics")));
+        let far = Instant::now() + Duration::from_secs(30);
+        let held = a.acquire(far).await.expect("first runs");
+        for _round in 0..3 {
+            let mut waiters = Vec::new();
+            for _ in 0..4 {
+                let a2 = Arc::clone(&a);
+                waiters.push(tokio::spawn(
+                    async move { a2.acquire(far).await.map(|_| ()) },
+                ));
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            assert_eq!(a.queued(), 4, "all four wait");
+            for w in &waiters {
+                w.abort();
+            }
+            for w in waiters {
+                let _ = w.await;
+            }
+            assert_eq!(a.queued(), 0, "cancelled waiters give their places back");
+        }
+        drop(held);
+        assert_eq!(a.running(), 0);
+        let s = a.acquire(far).await.expect("a slot after the cancels");
+        assert_eq!(a.running(), 1);
+        drop(s);
+        assert_eq!(a.running(), 0);
     }
 
     #[tokio::test]

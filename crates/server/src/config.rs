@@ -37,6 +37,26 @@ pub struct ServerConfig {
     pub max_mesh_vertices: usize,
     /// Largest face count of one input mesh (default 10,000,000).
     pub max_mesh_faces: usize,
+    /// Serve `grpc.reflection.v1` (default false: the API is described by the .proto file).
+    pub reflection: bool,
+    /// File holding the bearer token every RPC must send as `authorization: Bearer <token>`
+    /// (surrounding whitespace ignored); `None` = no authentication (default). Use it with TLS:
+    /// over plain TCP the token crosses the network readable.
+    pub auth_token_file: Option<PathBuf>,
+    /// Let `grpc.health.v1` answer without the token (for orchestrator probes that cannot send
+    /// metadata; default false).
+    pub auth_exempt_health: bool,
+    /// PEM certificate chain for TLS; with `tls_key`, the server speaks only TLS (default none).
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key for TLS.
+    pub tls_key: Option<PathBuf>,
+    /// A connection that carries no byte either way for this long is closed, seconds (default
+    /// 120). Also bounds a client that connects and never sends its headers. HTTP/2 keepalive
+    /// pings go out every third of it, so a connection waiting for a long request stays open.
+    pub idle_timeout_s: f64,
+    /// A request still running this long after its deadline is reported as stuck; while every
+    /// slot is stuck, health is NOT_SERVING, seconds (default 30).
+    pub watchdog_grace_s: f64,
 }
 
 impl Default for ServerConfig {
@@ -55,6 +75,13 @@ impl Default for ServerConfig {
             drain_timeout_s: 30.0,
             max_mesh_vertices: 5_000_000,
             max_mesh_faces: 10_000_000,
+            reflection: false,
+            auth_token_file: None,
+            auth_exempt_health: false,
+            tls_cert: None,
+            tls_key: None,
+            idle_timeout_s: 120.0,
+            watchdog_grace_s: 30.0,
         }
     }
 }
@@ -78,6 +105,16 @@ pub enum ConfigError {
         /// Parser message (key and line).
         reason: String,
     },
+    /// A file named by the configuration (token, certificate, key) could not be read.
+    #[error("config `{key}`: cannot read {path}: {source}")]
+    File {
+        /// The key.
+        key: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
     /// A value is out of range.
     #[error("config `{key}`: {reason}")]
     Invalid {
@@ -86,101 +123,6 @@ pub enum ConfigError {
         /// Why.
         reason: String,
     },
-}
-
-/// Command-line flags of `serve`; each also reads an environment variable. Unset flags keep
-/// the config file's value (or the default).
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct ServeArgs {
-    /// TOML config file with any of the keys below (snake_case), e.g. `listen = "0.0.0.0:50051"`.
-    #[arg(long, env = "CROWNSMITH_CONFIG", value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// gRPC listen address, e.g. `0.0.0.0:50051` [default: 127.0.0.1:50051].
-    #[arg(long, env = "CROWNSMITH_LISTEN", value_name = "ADDR")]
-    pub listen: Option<SocketAddr>,
-    /// Prometheus /metrics address, or `off` [default: 127.0.0.1:9090].
-    #[arg(long, env = "CROWNSMITH_METRICS_LISTEN", value_name = "ADDR|off")]
-    pub metrics_listen: Option<String>,
-    /// Model directory (manifest.json + model.onnx) [default: models/default].
-    #[arg(long, env = "CROWNSMITH_MODEL", value_name = "DIR")]
-    pub model: Option<PathBuf>,
-    /// ONNX Runtime library (libonnxruntime.so.1.31.1) [default: $ORT_DYLIB_PATH, then
-    /// third_party/ort/onnxruntime/capi/ under the current dir or the executable's ancestors].
-    #[arg(long, env = "CROWNSMITH_ORT_LIB", value_name = "FILE")]
-    pub ort_lib: Option<PathBuf>,
-    /// ONNX Runtime sessions (parallel inferences) [default: 2].
-    #[arg(long, env = "CROWNSMITH_SESSIONS")]
-    pub sessions: Option<usize>,
-    /// Intra-op threads per session [default: 1].
-    #[arg(long, env = "CROWNSMITH_INTRA_THREADS")]
-    pub intra_threads: Option<usize>,
-    /// Requests processed at once [default: 2].
-    #[arg(long, env = "CROWNSMITH_MAX_CONCURRENT")]
-    pub max_concurrent: Option<usize>,
-    /// Requests allowed to wait; beyond that RESOURCE_EXHAUSTED [default: 16].
-    #[arg(long, env = "CROWNSMITH_MAX_QUEUE")]
-    pub max_queue: Option<usize>,
-    /// Largest gRPC message, MiB [default: 64].
-    #[arg(long, env = "CROWNSMITH_MAX_MESSAGE_MIB")]
-    pub max_message_mib: Option<usize>,
-    /// Time limit of a request without a client deadline, seconds [default: 60].
-    #[arg(long, env = "CROWNSMITH_REQUEST_TIMEOUT_S")]
-    pub request_timeout_s: Option<f64>,
-    /// Drain time after SIGTERM/SIGINT, seconds [default: 30].
-    #[arg(long, env = "CROWNSMITH_DRAIN_TIMEOUT_S")]
-    pub drain_timeout_s: Option<f64>,
-}
-
-impl ServeArgs {
-    /// Builds the configuration: defaults, then the config file, then flags/env.
-    pub fn resolve(&self) -> Result<ServerConfig, ConfigError> {
-        let mut c = match &self.config {
-            Some(p) => ServerConfig::from_file(p)?,
-            None => ServerConfig::default(),
-        };
-        if let Some(v) = self.listen {
-            c.listen = v;
-        }
-        if let Some(v) = &self.metrics_listen {
-            c.metrics_listen = if v.eq_ignore_ascii_case("off") {
-                None
-            } else {
-                Some(v.parse().map_err(|e| ConfigError::Invalid {
-                    key: "metrics_listen",
-                    reason: format!("{v:?} is not `off` or an address like 127.0.0.1:9090 ({e})"),
-                })?)
-            };
-        }
-        if let Some(v) = &self.model {
-            c.model = v.clone();
-        }
-        if let Some(v) = &self.ort_lib {
-            c.ort_library = Some(v.clone());
-        }
-        if let Some(v) = self.sessions {
-            c.sessions = v;
-        }
-        if let Some(v) = self.intra_threads {
-            c.intra_threads = v;
-        }
-        if let Some(v) = self.max_concurrent {
-            c.max_concurrent = v;
-        }
-        if let Some(v) = self.max_queue {
-            c.max_queue = v;
-        }
-        if let Some(v) = self.max_message_mib {
-            c.max_message_bytes = v << 20;
-        }
-        if let Some(v) = self.request_timeout_s {
-            c.request_timeout_s = v;
-        }
-        if let Some(v) = self.drain_timeout_s {
-            c.drain_timeout_s = v;
-        }
-        c.validate()?;
-        Ok(c)
-    }
 }
 
 impl ServerConfig {
@@ -221,9 +163,17 @@ impl ServerConfig {
                 reason: format!("{} is under 1 MiB", self.max_message_bytes),
             });
         }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err(ConfigError::Invalid {
+                key: "tls_cert",
+                reason: "tls_cert and tls_key go together: set both or neither".into(),
+            });
+        }
         for (key, v) in [
             ("request_timeout_s", self.request_timeout_s),
             ("drain_timeout_s", self.drain_timeout_s),
+            ("idle_timeout_s", self.idle_timeout_s),
+            ("watchdog_grace_s", self.watchdog_grace_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ConfigError::Invalid {
@@ -236,43 +186,53 @@ impl ServerConfig {
     }
 }
 
+impl ServerConfig {
+    /// The bearer token from `auth_token_file` (trimmed), `None` without one.
+    ///
+    /// # Errors
+    /// [`ConfigError::File`] when the file cannot be read, [`ConfigError::Invalid`] when it is
+    /// empty.
+    pub fn auth_token(&self) -> Result<Option<String>, ConfigError> {
+        let Some(path) = &self.auth_token_file else {
+            return Ok(None);
+        };
+        let t = std::fs::read_to_string(path).map_err(|source| ConfigError::File {
+            key: "auth_token_file",
+            path: path.clone(),
+            source,
+        })?;
+        let t = t.trim();
+        if t.is_empty() {
+            return Err(ConfigError::Invalid {
+                key: "auth_token_file",
+                reason: format!("{} is empty", path.display()),
+            });
+        }
+        Ok(Some(t.to_string()))
+    }
+
+    /// The TLS certificate chain and key (PEM), `None` without TLS.
+    ///
+    /// # Errors
+    /// [`ConfigError::File`] when a file cannot be read.
+    pub fn tls_pem(&self) -> Result<Option<(Vec<u8>, Vec<u8>)>, ConfigError> {
+        let (Some(c), Some(k)) = (&self.tls_cert, &self.tls_key) else {
+            return Ok(None);
+        };
+        let read = |key, p: &PathBuf| {
+            std::fs::read(p).map_err(|source| ConfigError::File {
+                key,
+                path: p.clone(),
+                source,
+            })
+        };
+        Ok(Some((read("tls_cert", c)?, read("tls_key", k)?)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        serve: ServeArgs,
-    }
-
-    #[test]
-    fn flags_override_file_which_overrides_defaults() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let f = dir.path().join("c.toml");
-        std::fs::write(
-            &f,
-            "listen = \"0.0.0.0:6000\"\nmax_queue = 3\nsessions = 4\n",
-        )
-        .expect("write");
-        let cli = Cli::try_parse_from([
-            "x",
-            "--config",
-            f.to_str().expect("utf8"),
-            "--sessions",
-            "1",
-            "--metrics-listen",
-            "off",
-        ])
-        .expect("parse");
-        let c = cli.serve.resolve().expect("resolve");
-        assert_eq!(c.listen.port(), 6000);
-        assert_eq!(c.max_queue, 3);
-        assert_eq!(c.sessions, 1);
-        assert_eq!(c.metrics_listen, None);
-        assert_eq!(c.max_message_bytes, 64 << 20);
-    }
 
     #[test]
     fn unknown_key_in_file_is_an_error_naming_the_file() {
@@ -293,9 +253,21 @@ mod tests {
     }
 
     #[test]
-    fn zero_sessions_is_refused() {
-        let cli = Cli::try_parse_from(["x", "--sessions", "0"]).expect("parse");
-        let err = cli.serve.resolve().unwrap_err().to_string();
-        assert!(err.contains("sessions"), "{err}");
+    fn tls_needs_both_files_and_the_token_file_must_not_be_empty() {
+        let c = ServerConfig {
+            tls_cert: Some("c.pem".into()),
+            ..ServerConfig::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("tls_key"));
+        let dir = tempfile::tempdir().expect("tempdir");
+        let f = dir.path().join("token");
+        std::fs::write(&f, " \n").expect("write");
+        let c = ServerConfig {
+            auth_token_file: Some(f.clone()),
+            ..ServerConfig::default()
+        };
+        assert!(c.auth_token().unwrap_err().to_string().contains("empty"));
+        std::fs::write(&f, "abc\n").expect("write");
+        assert_eq!(c.auth_token().expect("token").as_deref(), Some("abc"));
     }
 }

@@ -31,6 +31,7 @@ pub(crate) fn status_of(e: &PipelineError) -> Status {
             other => Status::invalid_argument(other.to_string()),
         },
         ErrorKind::DeadlineExceeded => Status::deadline_exceeded(e.to_string()),
+        ErrorKind::Cancelled => Status::cancelled(e.to_string()),
         ErrorKind::Internal => Status::internal(e.to_string()),
     }
 }
@@ -70,6 +71,9 @@ pub(crate) fn case_of(
     req: &mut proto::GenerateCrownRequest,
     limits: &ReadLimits,
 ) -> Result<Case, PipelineError> {
+    check_input_format("master_arch", req.master_arch.as_ref())?;
+    check_input_format("antagonist_arch", req.antagonist_arch.as_ref())?;
+    check_input_format("die", req.die.as_ref())?;
     let master = decode("master_arch", req.master_arch.take(), limits)?;
     let antagonist = decode("antagonist_arch", req.antagonist_arch.take(), limits)?;
     let die = decode("die", req.die.take(), limits)?;
@@ -95,14 +99,55 @@ pub(crate) fn case_of(
     })
 }
 
-fn options_of(o: &proto::GenerateOptions, deadline: Instant) -> Options {
+fn options_of(
+    o: &proto::GenerateOptions,
+    deadline: Instant,
+    cancel: Arc<std::sync::atomic::AtomicBool>,
+) -> Options {
     Options {
         dpsr_resolution: (o.dpsr_resolution != 0).then_some(o.dpsr_resolution as usize),
         dpsr_sigma: o.dpsr_sigma.map(f64::from),
         return_point_cloud: o.return_point_cloud,
         skip_qa: o.skip_qa,
         deadline: Some(deadline),
+        cancel: Some(cancel),
     }
+}
+
+/// Refuses an `output_format` that is not a known enum value (proto3 keeps unknown values).
+fn check_output_format(format: i32) -> Result<(), Status> {
+    if proto::MeshFormat::try_from(format).is_err() {
+        return Err(Status::invalid_argument(format!(
+            "field `options.output_format`: {format} is not a MeshFormat value (0 = binary STL, 1–6); use one of the values in crownsmith.proto"
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses an encoded mesh whose `format` is not a known enum value, or is PACKED (packed
+/// meshes go in the `packed` field).
+fn check_input_format(field: &str, mesh: Option<&proto::Mesh>) -> Result<(), PipelineError> {
+    if let Some(proto::mesh::Data::Encoded(e)) = mesh.and_then(|m| m.data.as_ref()) {
+        match proto::MeshFormat::try_from(e.format) {
+            Err(_) => {
+                return Err(PipelineError::invalid(
+                    format!("{field}.encoded.format"),
+                    format!(
+                        "{} is not a MeshFormat value; use 0 (detect) or 1–5",
+                        e.format
+                    ),
+                ));
+            }
+            Ok(proto::MeshFormat::Packed) => {
+                return Err(PipelineError::invalid(
+                    format!("{field}.encoded.format"),
+                    "MESH_FORMAT_PACKED is for the `packed` field; encoded bytes need a file format (or 0 = detect)",
+                ));
+            }
+            Ok(_) => {}
+        }
+    }
+    Ok(())
 }
 
 fn ms(d: Duration) -> f64 {
@@ -197,6 +242,7 @@ pub(crate) fn generate(
     mut req: proto::GenerateCrownRequest,
     deadline: Instant,
     queue_wait: Duration,
+    cancel: Arc<std::sync::atomic::AtomicBool>,
 ) -> Result<proto::GenerateCrownResponse, Status> {
     let started = Instant::now();
     let limits = ReadLimits {
@@ -205,11 +251,12 @@ pub(crate) fn generate(
         max_bytes: state.config.max_message_bytes as u64,
     };
     let opts = req.options.unwrap_or_default();
+    check_output_format(opts.output_format)?;
     let decode_t = Instant::now();
     let case = case_of(&mut req, &limits).map_err(|e| status_of(&e))?;
     let decode_ms = ms(decode_t.elapsed());
     let crown: Crown = pipeline
-        .generate(&case, &options_of(&opts, deadline))
+        .generate(&case, &options_of(&opts, deadline, cancel))
         .map_err(|e| status_of(&e))?;
     let enc = Instant::now();
     let mesh = encode_crown(&crown.mesh, opts.output_format);

@@ -1,7 +1,9 @@
 //! crownsmith-server: the gRPC service (`crownsmith.v1.Crownsmith`) around `crownsmith-pipeline`.
 //!
 //! What it adds to the pipeline: `grpc.health.v1` (NOT_SERVING until the model is loaded and
-//! warmed, NOT_SERVING again while draining), server reflection, Prometheus metrics on an HTTP
+//! warmed, NOT_SERVING again while draining or while every slot is stuck), optional server
+//! reflection, optional TLS and bearer-token authentication, idle-connection timeouts, a
+//! watchdog over running work, Prometheus metrics on an HTTP
 //! port, a concurrency limit with a bounded queue (RESOURCE_EXHAUSTED beyond it), explicit
 //! message-size limits (64 MiB by default, both directions), deadlines (the client's
 //! `grpc-timeout`, else `request_timeout_s` → DEADLINE_EXCEEDED), and a graceful drain on
@@ -17,22 +19,25 @@
 #![warn(missing_docs)]
 
 pub mod admission;
+pub mod auth;
 pub mod config;
 mod convert;
+pub mod idle;
 pub mod metrics;
 pub mod oversize;
 mod service;
+pub mod watchdog;
 
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use crownsmith_model::{Model, ModelOptions};
 use tokio::sync::{oneshot, watch};
-use tokio_stream::wrappers::TcpListenerStream;
 use tonic_health::ServingStatus;
 
-pub use config::{ConfigError, ServeArgs, ServerConfig};
+pub use config::{ConfigError, ServerConfig};
 
 /// Generated protobuf and gRPC code of `proto/crownsmith/v1/crownsmith.proto`.
 #[allow(missing_docs, clippy::all)]
@@ -69,6 +74,9 @@ pub enum ServerError {
     /// Metrics registry failed.
     #[error("metrics: {0}")]
     Metrics(#[from] prometheus::Error),
+    /// The configuration names a file that cannot be used (token, TLS certificate or key).
+    #[error("{0}")]
+    Config(#[from] ConfigError),
     /// The server task ended abnormally.
     #[error("server task: {0}")]
     Task(String),
@@ -80,7 +88,8 @@ pub(crate) struct AppState {
     pub(crate) pipeline: OnceLock<Arc<crownsmith_pipeline::Pipeline>>,
     pub(crate) admission: admission::Admission,
     pub(crate) metrics: metrics::Metrics,
-    pub(crate) draining: std::sync::atomic::AtomicBool,
+    pub(crate) draining: AtomicBool,
+    pub(crate) watchdog: Arc<watchdog::Watchdog>,
 }
 
 /// A started server (see [`start`]).
@@ -147,39 +156,32 @@ pub async fn shutdown_signal() {
     }
 }
 
-/// Installs the global `tracing` subscriber: text or JSON lines, filter from `RUST_LOG` when
-/// set, else `level`. Does nothing when one is already installed.
-pub fn init_logging(json: bool, level: &str) {
-    use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    let _ = if json {
-        builder.json().try_init()
-    } else {
-        builder.try_init()
-    };
+/// Sets `status` for the whole server (`""`) and for [`SERVICE_NAME`].
+async fn set_health(health: &tonic_health::server::HealthReporter, status: ServingStatus) {
+    health.set_service_status("", status).await;
+    health.set_service_status(SERVICE_NAME, status).await;
 }
 
-/// Binds the listeners, starts serving (health NOT_SERVING) and loads the model in the
-/// background; health turns SERVING once it is loaded and warm. `shutdown` starts the drain.
-pub async fn start(
-    config: ServerConfig,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> Result<RunningServer, ServerError> {
-    let metrics = metrics::Metrics::new()?;
-    let listener = tokio::net::TcpListener::bind(config.listen)
+/// The bound listeners (step 1 of [`start`]).
+struct Bound {
+    grpc: tokio::net::TcpListener,
+    grpc_addr: SocketAddr,
+    metrics: Option<tokio::net::TcpListener>,
+    metrics_addr: Option<SocketAddr>,
+}
+
+async fn bind(config: &ServerConfig) -> Result<Bound, ServerError> {
+    let grpc = tokio::net::TcpListener::bind(config.listen)
         .await
         .map_err(|source| ServerError::Bind {
             addr: config.listen,
             source,
         })?;
-    let grpc_addr = listener.local_addr().map_err(|source| ServerError::Bind {
+    let grpc_addr = grpc.local_addr().map_err(|source| ServerError::Bind {
         addr: config.listen,
         source,
     })?;
-    let metrics_listener = match config.metrics_listen {
+    let metrics = match config.metrics_listen {
         Some(addr) => Some(
             metrics::bind(addr)
                 .await
@@ -187,8 +189,119 @@ pub async fn start(
         ),
         None => None,
     };
-    let metrics_addr = metrics_listener.as_ref().and_then(|l| l.local_addr().ok());
+    let metrics_addr = metrics.as_ref().and_then(|l| l.local_addr().ok());
+    Ok(Bound {
+        grpc,
+        grpc_addr,
+        metrics,
+        metrics_addr,
+    })
+}
 
+/// Loads and warms the model in the background (step 3 of [`start`]); health turns SERVING when
+/// it is ready, unless the server is draining by then.
+fn load_model_in_background(
+    state: Arc<AppState>,
+    health: tonic_health::server::HealthReporter,
+    ready_tx: watch::Sender<Option<Result<(), String>>>,
+) {
+    tokio::spawn(async move {
+        let cfg = state.config.clone();
+        let loaded = tokio::task::spawn_blocking(move || {
+            Model::load(
+                &cfg.model,
+                &ModelOptions {
+                    ort_library: cfg.ort_library.clone(),
+                    sessions: cfg.sessions,
+                    intra_threads: cfg.intra_threads,
+                    warm_up: true,
+                },
+            )
+        })
+        .await;
+        match loaded {
+            Ok(Ok(model)) => {
+                let m = state.metrics.model_loaded.with_label_values(&[
+                    model.manifest().name.as_str(),
+                    model.manifest().version.as_str(),
+                ]);
+                m.set(1.0);
+                let _ = state
+                    .pipeline
+                    .set(Arc::new(crownsmith_pipeline::Pipeline::new(Arc::new(
+                        model,
+                    ))));
+                if !state.draining.load(Ordering::Acquire) {
+                    set_health(&health, ServingStatus::Serving).await;
+                }
+                tracing::info!("SERVING");
+                let _ = ready_tx.send(Some(Ok(())));
+            }
+            Ok(Err(e)) => {
+                tracing::error!(error = %e, "model load failed; staying NOT_SERVING");
+                let _ = ready_tx.send(Some(Err(e.to_string())));
+            }
+            Err(e) => {
+                let _ = ready_tx.send(Some(Err(format!("model load task: {e}"))));
+            }
+        }
+    });
+}
+
+/// The watchdog loop (see [`watchdog`]): every second, cancel overdue work, report stuck work,
+/// and hold health at NOT_SERVING while every slot is stuck.
+fn spawn_watchdog(state: Arc<AppState>, health: tonic_health::server::HealthReporter) {
+    tokio::spawn(async move {
+        let grace = Duration::from_secs_f64(state.config.watchdog_grace_s);
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        let mut wedged = false;
+        loop {
+            tick.tick().await;
+            if state.draining.load(Ordering::Acquire) {
+                return;
+            }
+            let s = state.watchdog.sweep(std::time::Instant::now(), grace);
+            for id in &s.newly_stuck {
+                tracing::error!(
+                    request_id = %id,
+                    grace_s = grace.as_secs_f64(),
+                    "request still running past its deadline + grace: its slot stays taken until it ends"
+                );
+            }
+            state.metrics.stuck.set(s.stuck as i64);
+            let now_wedged = s.stuck >= state.admission.capacity();
+            if now_wedged != wedged && state.pipeline.get().is_some() {
+                wedged = now_wedged;
+                if wedged {
+                    tracing::error!(
+                        stuck = s.stuck,
+                        "every processing slot is stuck: NOT_SERVING"
+                    );
+                    set_health(&health, ServingStatus::NotServing).await;
+                } else {
+                    tracing::warn!("stuck requests ended: SERVING again");
+                    set_health(&health, ServingStatus::Serving).await;
+                }
+            }
+        }
+    });
+}
+
+/// Binds the listeners, starts serving (health NOT_SERVING) and loads the model in the
+/// background; health turns SERVING once it is loaded and warm. `shutdown` starts the drain;
+/// after `drain_timeout_s` the server ends whatever is still running (its work is cancelled).
+///
+/// # Errors
+/// [`ServerError`]: an address cannot be bound, the token or TLS files cannot be read, the
+/// transport cannot be set up.
+pub async fn start(
+    config: ServerConfig,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<RunningServer, ServerError> {
+    let metrics = metrics::Metrics::new()?;
+    let token = config.auth_token()?;
+    let tls = config.tls_pem()?;
+    let bound = bind(&config).await?;
     let state = Arc::new(AppState {
         admission: admission::Admission::new(
             config.max_concurrent,
@@ -198,51 +311,23 @@ pub async fn start(
         config: config.clone(),
         pipeline: OnceLock::new(),
         metrics: metrics.clone(),
-        draining: std::sync::atomic::AtomicBool::new(false),
+        draining: AtomicBool::new(false),
+        watchdog: Arc::new(watchdog::Watchdog::default()),
     });
-
     let (health, health_service) = tonic_health::server::health_reporter();
-    health
-        .set_service_status("", ServingStatus::NotServing)
-        .await;
-    health
-        .set_service_status(SERVICE_NAME, ServingStatus::NotServing)
-        .await;
-
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
-
-    let limit = config.max_message_bytes;
-    let svc = proto::crownsmith_server::CrownsmithServer::new(service::CrownsmithService {
-        state: Arc::clone(&state),
-    })
-    .max_decoding_message_size(limit)
-    .max_encoding_message_size(limit);
+    set_health(&health, ServingStatus::NotServing).await;
 
     // Shutdown fan-out: the caller's future and RunningServer::shutdown both trigger the drain.
     let (tx_stop, rx_stop) = oneshot::channel::<()>();
     let (drain_tx, drain_rx) = watch::channel(false);
-    {
-        let drain_tx = drain_tx.clone();
-        tokio::spawn(async move {
-            tokio::select! {
-                _ = shutdown => {},
-                _ = rx_stop => {},
-            }
-            let _ = drain_tx.send(true);
-        });
-    }
-    let wait_drain = |mut rx: watch::Receiver<bool>| async move {
-        while !*rx.borrow() {
-            if rx.changed().await.is_err() {
-                break;
-            }
+    tokio::spawn(async move {
+        tokio::select! {
+            _ = shutdown => {},
+            _ = rx_stop => {},
         }
-    };
-
-    if let Some(l) = metrics_listener {
+        let _ = drain_tx.send(true);
+    });
+    if let Some(l) = bound.metrics {
         let m = metrics.clone();
         let stop = wait_drain(drain_rx.clone());
         tokio::spawn(async move {
@@ -251,107 +336,107 @@ pub async fn start(
             }
         });
     }
-
-    // Model load in the background; health flips to SERVING when done.
     let (ready_tx, ready_rx) = watch::channel(None);
-    {
-        let state = Arc::clone(&state);
-        let health = health.clone();
-        tokio::spawn(async move {
-            let cfg = state.config.clone();
-            let loaded = tokio::task::spawn_blocking(move || {
-                Model::load(
-                    &cfg.model,
-                    &ModelOptions {
-                        ort_library: cfg.ort_library.clone(),
-                        sessions: cfg.sessions,
-                        intra_threads: cfg.intra_threads,
-                        warm_up: true,
-                    },
-                )
-            })
-            .await;
-            match loaded {
-                Ok(Ok(model)) => {
-                    let m = state.metrics.model_loaded.with_label_values(&[
-                        model.manifest().name.as_str(),
-                        model.manifest().version.as_str(),
-                    ]);
-                    m.set(1.0);
-                    let _ = state
-                        .pipeline
-                        .set(Arc::new(crownsmith_pipeline::Pipeline::new(Arc::new(
-                            model,
-                        ))));
-                    if !state.draining.load(std::sync::atomic::Ordering::Acquire) {
-                        health.set_service_status("", ServingStatus::Serving).await;
-                        health
-                            .set_service_status(SERVICE_NAME, ServingStatus::Serving)
-                            .await;
-                    }
-                    tracing::info!("SERVING");
-                    let _ = ready_tx.send(Some(Ok(())));
-                }
-                Ok(Err(e)) => {
-                    tracing::error!(error = %e, "model load failed; staying NOT_SERVING");
-                    let _ = ready_tx.send(Some(Err(e.to_string())));
-                }
-                Err(e) => {
-                    let _ = ready_tx.send(Some(Err(format!("model load task: {e}"))));
-                }
-            }
-        });
-    }
-
-    let drain = Duration::from_secs_f64(config.drain_timeout_s);
-    let join = {
-        let state = Arc::clone(&state);
-        let health = health.clone();
-        let drain_rx2 = drain_rx.clone();
-        tokio::spawn(async move {
-            let stop = {
-                let state = Arc::clone(&state);
-                let rx = drain_rx2.clone();
-                async move {
-                    wait_drain(rx).await;
-                    state
-                        .draining
-                        .store(true, std::sync::atomic::Ordering::Release);
-                    health
-                        .set_service_status("", ServingStatus::NotServing)
-                        .await;
-                    health
-                        .set_service_status(SERVICE_NAME, ServingStatus::NotServing)
-                        .await;
-                    tracing::info!(
-                        "draining: refusing new connections, finishing in-flight requests"
-                    );
-                }
-            };
-            let server = tonic::transport::Server::builder()
-                .layer(oversize::OversizeLayer)
-                .add_service(health_service)
-                .add_service(reflection)
-                .add_service(svc)
-                .serve_with_incoming_shutdown(TcpListenerStream::new(listener), stop);
-            tokio::pin!(server);
-            tokio::select! {
-                r = &mut server => r.map_err(ServerError::from),
-                _ = async { wait_drain(drain_rx2).await; tokio::time::sleep(drain).await } => {
-                    tracing::warn!(seconds = drain.as_secs_f64(), "drain timeout: exiting with requests in flight");
-                    Ok(())
-                }
-            }
-        })
-    };
-    tracing::info!(grpc = %grpc_addr, metrics = ?metrics_addr, "listening");
+    load_model_in_background(Arc::clone(&state), health.clone(), ready_tx);
+    spawn_watchdog(Arc::clone(&state), health.clone());
+    let join = serve(
+        Arc::clone(&state),
+        bound.grpc,
+        health,
+        health_service,
+        token,
+        tls,
+        drain_rx,
+    )?;
+    tracing::info!(grpc = %bound.grpc_addr, metrics = ?bound.metrics_addr, "listening");
     Ok(RunningServer {
-        grpc_addr,
-        metrics_addr,
+        grpc_addr: bound.grpc_addr,
+        metrics_addr: bound.metrics_addr,
         shutdown: Some(tx_stop),
         ready: ready_rx,
         join,
     })
+}
+
+async fn wait_drain(mut rx: watch::Receiver<bool>) {
+    while !*rx.borrow() {
+        if rx.changed().await.is_err() {
+            break;
+        }
+    }
+}
+
+/// The gRPC server task (step 4 of [`start`]): services, limits, timeouts, TLS, the drain.
+fn serve(
+    state: Arc<AppState>,
+    listener: tokio::net::TcpListener,
+    health: tonic_health::server::HealthReporter,
+    health_service: tonic_health::pb::health_server::HealthServer<
+        impl tonic_health::pb::health_server::Health,
+    >,
+    token: Option<String>,
+    tls: Option<(Vec<u8>, Vec<u8>)>,
+    drain_rx: watch::Receiver<bool>,
+) -> Result<tokio::task::JoinHandle<Result<(), ServerError>>, ServerError> {
+    let config = &state.config;
+    let reflection = if config.reflection {
+        Some(
+            tonic_reflection::server::Builder::configure()
+                .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+                .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+                .build_v1()?,
+        )
+    } else {
+        None
+    };
+    let limit = config.max_message_bytes;
+    let svc = proto::crownsmith_server::CrownsmithServer::new(service::CrownsmithService {
+        state: Arc::clone(&state),
+    })
+    .max_decoding_message_size(limit)
+    .max_encoding_message_size(limit);
+    let idle = Duration::from_secs_f64(config.idle_timeout_s);
+    let mut builder = tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(idle / 3))
+        .http2_keepalive_timeout(Some((idle / 3).min(Duration::from_secs(20))));
+    if let Some((cert, key)) = tls {
+        builder = builder.tls_config(
+            tonic::transport::ServerTlsConfig::new()
+                .identity(tonic::transport::Identity::from_pem(cert, key)),
+        )?;
+    }
+    let mut router = builder
+        .layer(oversize::OversizeLayer)
+        .layer(auth::AuthLayer::new(token, config.auth_exempt_health))
+        .add_service(health_service)
+        .add_service(svc);
+    if let Some(r) = reflection {
+        router = router.add_service(r);
+    }
+    let drain = Duration::from_secs_f64(config.drain_timeout_s);
+    let incoming = idle::incoming(listener, idle);
+    Ok(tokio::spawn(async move {
+        let stop = {
+            let state = Arc::clone(&state);
+            let rx = drain_rx.clone();
+            async move {
+                wait_drain(rx).await;
+                state.draining.store(true, Ordering::Release);
+                set_health(&health, ServingStatus::NotServing).await;
+                tracing::info!("draining: refusing new connections, finishing in-flight requests");
+            }
+        };
+        let server = router.serve_with_incoming_shutdown(incoming, stop);
+        tokio::pin!(server);
+        tokio::select! {
+            r = &mut server => r.map_err(ServerError::from),
+            _ = async { wait_drain(drain_rx).await; tokio::time::sleep(drain).await } => {
+                let n = state.watchdog.cancel_all();
+                tracing::warn!(seconds = drain.as_secs_f64(), cancelled = n, "drain timeout: exiting with requests in flight (cancelled)");
+                Ok(())
+            }
+        }
+    }))
 }
 
 /// Starts the server and runs it until `shutdown` resolves and the drain ends. Fails when the

@@ -3,7 +3,8 @@
 //! Names: `crownsmith_requests_total{method, code, model, version}`,
 //! `crownsmith_stage_seconds{stage, model, version}` (validate, context, queue, infer, dpsr, mesh,
 //! finish, qa, encode, total), `crownsmith_in_flight`, `crownsmith_queue_depth`,
-//! `crownsmith_model_loaded{model, version}`.
+//! `crownsmith_model_loaded{model, version}`, `crownsmith_stuck_requests` (running past their
+//! deadline + `watchdog_grace_s`).
 
 use std::net::SocketAddr;
 
@@ -26,6 +27,8 @@ pub struct Metrics {
     pub queue_depth: IntGauge,
     /// 1 while a model is loaded and warm.
     pub model_loaded: GaugeVec,
+    /// Requests running past their deadline + the watchdog grace.
+    pub stuck: IntGauge,
 }
 
 impl Metrics {
@@ -62,6 +65,11 @@ impl Metrics {
             ),
             &["model", "version"],
         )?;
+        let stuck = IntGauge::new(
+            "crownsmith_stuck_requests",
+            "Requests still running past their deadline + watchdog_grace_s",
+        )?;
+        registry.register(Box::new(stuck.clone()))?;
         registry.register(Box::new(requests.clone()))?;
         registry.register(Box::new(stages.clone()))?;
         registry.register(Box::new(in_flight.clone()))?;
@@ -74,6 +82,7 @@ impl Metrics {
             in_flight,
             queue_depth,
             model_loaded,
+            stuck,
         })
     }
 

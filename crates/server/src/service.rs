@@ -3,7 +3,7 @@
 
 use std::pin::Pin;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use tokio::time::Instant;
@@ -70,6 +70,32 @@ impl CrownsmithService {
     }
 }
 
+/// Sets its flag on drop (see [`generate_guarded`]).
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+    }
+}
+
+/// A client-chosen id made safe for text logs: control characters (newlines, ANSI escapes)
+/// escaped, at most 128 characters.
+pub(crate) fn log_safe(id: &str) -> String {
+    let mut out = String::with_capacity(id.len().min(160));
+    for c in id.chars().take(128) {
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    if id.chars().nth(128).is_some() {
+        out.push('…');
+    }
+    out
+}
+
 /// Runs one generation under admission control and the deadline.
 pub(crate) async fn generate_guarded(
     state: &Arc<AppState>,
@@ -96,10 +122,18 @@ pub(crate) async fn generate_guarded(
     let queue_wait = queued_at.elapsed();
     let st = Arc::clone(state);
     let span = tracing::Span::current();
+    // Set when this future ends for any reason — answered, deadline, or dropped by tonic when
+    // the client cancels — so the pipeline stops at its next check and the slot comes back.
+    let cancel = Arc::new(AtomicBool::new(false));
+    let _cancel_on_drop = CancelOnDrop(Arc::clone(&cancel));
+    let tracked_id = log_safe(&req.request_id);
     let work = tokio::task::spawn_blocking(move || {
         let _slot = slot;
+        let _tracked = st
+            .watchdog
+            .track(tracked_id, deadline.into_std(), Arc::clone(&cancel));
         let _span = span.entered();
-        crate::convert::generate(&st, &pipeline, req, deadline.into_std(), queue_wait)
+        crate::convert::generate(&st, &pipeline, req, deadline.into_std(), queue_wait, cancel)
     });
     match tokio::time::timeout_at(deadline, work).await {
         Ok(Ok(r)) => r,
@@ -160,7 +194,7 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
     ) -> Result<Response<proto::GenerateCrownResponse>, Status> {
         let deadline = self.deadline(&request);
         let req = request.into_inner();
-        let id = req.request_id.clone();
+        let id = log_safe(&req.request_id);
         let span = tracing::info_span!("GenerateCrown", request_id = %id);
         let r = tracing::Instrument::instrument(generate_guarded(&self.state, req, deadline), span)
             .await;
@@ -262,6 +296,16 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn request_ids_cannot_forge_log_lines_or_colour_the_terminal() {
+        let id = "case-1\nINFO forged line\u{1b}[31mred\r";
+        let safe = log_safe(id);
+        assert!(!safe.contains('\n') && !safe.contains('\u{1b}') && !safe.contains('\r'));
+        assert!(safe.starts_with("case-1\\n"), "{safe}");
+        assert_eq!(log_safe("ok-42"), "ok-42");
+        assert_eq!(log_safe(&"x".repeat(500)).chars().count(), 129);
+    }
 
     #[test]
     fn grpc_timeout_units() {

@@ -54,7 +54,11 @@ async fn http_get(addr: std::net::SocketAddr, path: &str) -> String {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn serving_after_load_with_reflection_model_info_and_metrics() {
     let (_tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let mut server = start(config(fixture_model()), async {
+    let cfg = ServerConfig {
+        reflection: true,
+        ..config(fixture_model())
+    };
+    let mut server = start(cfg, async {
         let _ = rx.await;
     })
     .await
