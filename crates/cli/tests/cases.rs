@@ -208,3 +208,46 @@ fn eval_and_model_info_run() {
         "{text}"
     );
 }
+
+#[test]
+fn batch_exits_non_zero_when_a_case_failed_and_confines_case_files() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cases = dir.path().join("cases");
+    copy_case(&cases.join("good"));
+    copy_case(&cases.join("bad"));
+    // The bad case names another folder's die by an absolute path, and a margin line whose
+    // content must not end up in the reports.
+    let secret = dir.path().join("other-patient.ply");
+    std::fs::copy(cases.join("good").join("die.ply"), &secret).expect("copy");
+    let meta_path = cases.join("bad").join("case.json");
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&meta_path).expect("read")).expect("json");
+    meta["die"] = serde_json::Value::String(secret.display().to_string());
+    std::fs::write(&meta_path, meta.to_string()).expect("write");
+    let out = dir.path().join("out");
+    let status = bin()
+        .args([
+            "batch",
+            "--quiet",
+            "--jobs",
+            "1",
+            "--res",
+            "64",
+            "--model",
+            &fixture_model(),
+        ])
+        .arg("--cases")
+        .arg(&cases)
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .expect("run");
+    assert!(!status.success(), "a failed case must fail the batch");
+    let csv = std::fs::read_to_string(out.join("report.csv")).expect("csv written anyway");
+    assert!(csv.lines().any(|r| r.starts_with("good,ok,")), "{csv}");
+    let bad = csv
+        .lines()
+        .find(|r| r.starts_with("bad,failed,"))
+        .expect("bad row");
+    assert!(bad.contains("inside the case folder"), "{bad}");
+}

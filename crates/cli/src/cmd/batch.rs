@@ -5,6 +5,10 @@
 //! leaves a half-written case that looks finished; a rerun skips every case whose folder exists
 //! (failed cases too, unless `--retry-failed`) and removes stale partial folders. At the end,
 //! `report.json` and `report.csv` summarise every case.
+//!
+//! Exit status: 0 when every case is ok; non-zero (1) when any case failed — in this run or a
+//! resumed earlier one — after both summaries are written, so scripts and CI notice failures.
+//! Case folders may only name regular files inside themselves (see `crownsmith_pipeline::case`).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -217,6 +221,7 @@ fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<(
         reports.push(v);
     }
     let ok = reports.iter().filter(|r| r["status"] == "ok").count();
+    let failed = reports.len() - ok;
     let summary = serde_json::json!({ "cases": reports.len(), "ok": ok, "failed": reports.len() - ok, "reports": reports });
     write_json(&out.join("report.json"), &summary)?;
     std::fs::write(out.join("report.csv"), csv)?;
@@ -226,5 +231,11 @@ fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<(
         out.join("report.json").display(),
         out.join("report.csv").display()
     );
+    if failed > 0 {
+        anyhow::bail!(
+            "{failed} of {} cases failed (see report.json; rerun with --retry-failed)",
+            reports.len()
+        );
+    }
     Ok(())
 }
