@@ -83,7 +83,8 @@ where
                 .headers()
                 .get(http::header::AUTHORIZATION)
                 .map(http::HeaderValue::as_bytes);
-            if !(self.layer.exempt_health && health) && !bearer_matches(header, token) {
+            let exempt = self.layer.exempt_health && health;
+            if !exempt && !bearer_matches(header, token) {
                 let status = tonic::Status::unauthenticated(
                     "missing or wrong bearer token: send the metadata `authorization: Bearer <token>` with the server's token",
                 );

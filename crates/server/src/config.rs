@@ -186,6 +186,9 @@ impl ServerConfig {
     }
 }
 
+/// A PEM certificate chain and its private key, as read from `tls_cert` / `tls_key`.
+pub type TlsPem = (Vec<u8>, Vec<u8>);
+
 impl ServerConfig {
     /// The bearer token from `auth_token_file` (trimmed), `None` without one.
     ///
@@ -215,7 +218,7 @@ impl ServerConfig {
     ///
     /// # Errors
     /// [`ConfigError::File`] when a file cannot be read.
-    pub fn tls_pem(&self) -> Result<Option<(Vec<u8>, Vec<u8>)>, ConfigError> {
+    pub fn tls_pem(&self) -> Result<Option<TlsPem>, ConfigError> {
         let (Some(c), Some(k)) = (&self.tls_cert, &self.tls_key) else {
             return Ok(None);
         };

@@ -375,7 +375,7 @@ fn serve(
         impl tonic_health::pb::health_server::Health,
     >,
     token: Option<String>,
-    tls: Option<(Vec<u8>, Vec<u8>)>,
+    tls: Option<config::TlsPem>,
     drain_rx: watch::Receiver<bool>,
 ) -> Result<tokio::task::JoinHandle<Result<(), ServerError>>, ServerError> {
     let config = &state.config;
