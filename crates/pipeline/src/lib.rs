@@ -37,11 +37,13 @@ pub mod context;
 mod error;
 pub mod finish;
 mod linalg;
+pub mod plausibility;
 pub mod qa;
 mod surface;
 pub mod validate;
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -74,6 +76,30 @@ pub struct Options {
     pub finish: finish::FinishOptions,
     /// QA settings.
     pub qa: qa::QaOptions,
+    /// Cooperative cancellation: once set (by a server whose client went away, or a watchdog),
+    /// the run stops with [`PipelineError::Cancelled`] at the next check (between stages and
+    /// inside the long loops of validation); see [`Options::check`].
+    pub cancel: Option<Arc<AtomicBool>>,
+}
+
+impl Options {
+    /// `Err` when the run must stop before `stage`: the deadline passed or cancel was set.
+    ///
+    /// # Errors
+    /// [`PipelineError::Cancelled`] or [`PipelineError::DeadlineExceeded`] naming `stage`.
+    pub fn check(&self, stage: &'static str) -> Result<(), PipelineError> {
+        if self
+            .cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::Acquire))
+        {
+            return Err(PipelineError::Cancelled { stage });
+        }
+        match self.deadline {
+            Some(d) if Instant::now() >= d => Err(PipelineError::DeadlineExceeded { stage }),
+            _ => Ok(()),
+        }
+    }
 }
 
 /// Wall-clock time per stage.
@@ -142,18 +168,15 @@ impl std::fmt::Debug for Pipeline {
     }
 }
 
-fn check_deadline(deadline: Option<Instant>, stage: &'static str) -> Result<(), PipelineError> {
-    match deadline {
-        Some(d) if Instant::now() >= d => Err(PipelineError::DeadlineExceeded { stage }),
-        _ => Ok(()),
-    }
+fn check_deadline(options: &Options, stage: &'static str) -> Result<(), PipelineError> {
+    options.check(stage)
 }
 
-/// Runs one stage: the deadline check (unless `None`), a `tracing` span named after the stage,
-/// and its wall time into `$slot`.
+/// Runs one stage: the deadline and cancellation check ([`Options::check`]), a `tracing` span
+/// named after the stage, and its wall time into `$slot`.
 macro_rules! stage {
-    ($name:literal, $deadline:expr, $slot:expr, $body:expr) => {{
-        check_deadline($deadline, $name)?;
+    ($name:literal, $options:expr, $slot:expr, $body:expr) => {{
+        check_deadline($options, $name)?;
         let _g = tracing::info_span!($name).entered();
         let s = Instant::now();
         let r = $body;
@@ -198,23 +221,23 @@ impl Pipeline {
     /// [`PipelineError::Finish`] when no valid crown solid could be made.
     pub fn generate(&self, case: &Case, options: &Options) -> Result<Crown, PipelineError> {
         let manifest = self.model.manifest();
-        let deadline = options.deadline;
         let mut t = Timings::default();
         let (res, sigma) = surface_params(options, manifest)?;
-        stage!("validate", None, t.validate, validate_all(case, options))?;
-        let ctx = stage!("context", deadline, t.context, {
+        let plausibility = stage!("validate", options, t.validate, validate_all(case, options))?;
+        let ctx = stage!("context", options, t.context, {
             context::build_context(case, manifest)
         })?;
-        let out = stage!("infer", deadline, t.infer, self.infer(&ctx, case.tooth_fdi))?;
+        let out = stage!("infer", options, t.infer, self.infer(&ctx, case.tooth_fdi))?;
         (t.queue, t.infer) = (out.queue, out.run);
         let solver = self.solver(res, sigma)?;
-        let surf = stage!("dpsr", deadline, t.dpsr, {
+        let surf = stage!("dpsr", options, t.dpsr, {
             surface::reconstruct(&solver, manifest, &ctx.frame, &out)
         })?;
         (t.dpsr, t.mesh) = (surf.dpsr, surf.mc);
-        let mut warnings = surf.warnings.clone();
+        let mut warnings = plausibility;
+        warnings.extend(surf.warnings.iter().cloned());
         let local = Local::of(case, &ctx, manifest);
-        let finished = stage!("finish", deadline, t.finish, {
+        let finished = stage!("finish", options, t.finish, {
             finish_stage(&surf.mesh, &local, &options.finish, &ctx.frame)
         })?;
         warnings.extend(finished.warnings.iter().cloned());
@@ -223,7 +246,7 @@ impl Pipeline {
         } else {
             let (report, w) = stage!(
                 "qa",
-                deadline,
+                options,
                 t.qa,
                 Ok::<_, PipelineError>(qa_stage(case, &ctx, &local, &finished, options))
             )?;
@@ -275,8 +298,9 @@ fn surface_params(
     Ok((res, sigma))
 }
 
-fn validate_all(case: &Case, options: &Options) -> Result<(), PipelineError> {
-    validate_case(case)?;
+/// Validation of the case (with its plausibility warnings) and of the finish and QA options.
+fn validate_all(case: &Case, options: &Options) -> Result<Vec<String>, PipelineError> {
+    let warnings = validate::validate_case_with(case, options)?;
     options
         .finish
         .validate()
@@ -284,7 +308,8 @@ fn validate_all(case: &Case, options: &Options) -> Result<(), PipelineError> {
     options
         .qa
         .validate()
-        .map_err(|(f, r)| PipelineError::invalid(format!("options.qa.{f}"), r))
+        .map_err(|(f, r)| PipelineError::invalid(format!("options.qa.{f}"), r))?;
+    Ok(warnings)
 }
 
 /// The case around the tooth in model-frame mm: the resampled margin and the die crop.

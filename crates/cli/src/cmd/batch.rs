@@ -9,6 +9,10 @@
 //! `--shard INDEX/COUNT` keeps only the cases at positions `INDEX, INDEX+COUNT, …` of the sorted
 //! case list, so COUNT machines (e.g. a Kubernetes Indexed Job, INDEX = the completion index)
 //! split one case folder without overlap; each shard writes its own `--out`.
+//!
+//! Exit status: 0 when every case is ok; non-zero (1) when any case failed — in this run or a
+//! resumed earlier one — after both summaries are written, so scripts and CI notice failures.
+//! Case folders may only name regular files inside themselves (see `crownsmith_pipeline::case`).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -296,7 +300,8 @@ fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<(
         .map(|d| cases_out.join(case_name(d)).join("section.png"))
         .find(|p| p.is_file())
         .and_then(|p| p.strip_prefix(out).ok().map(|r| r.display().to_string()));
-    let summary = serde_json::json!({ "cases": reports.len(), "ok": ok, "failed": reports.len() - ok, "section_png": section_png, "reports": reports });
+    let failed = reports.len() - ok;
+    let summary = serde_json::json!({ "cases": reports.len(), "ok": ok, "failed": failed, "section_png": section_png, "reports": reports });
     write_json(&out.join("report.json"), &summary)?;
     std::fs::write(out.join("report.csv"), csv)?;
     eprintln!(
@@ -305,6 +310,12 @@ fn summarise(dirs: &[PathBuf], cases_out: &Path, out: &Path) -> anyhow::Result<(
         out.join("report.json").display(),
         out.join("report.csv").display()
     );
+    if failed > 0 {
+        anyhow::bail!(
+            "{failed} of {} cases failed (see report.json; rerun with --retry-failed)",
+            reports.len()
+        );
+    }
     Ok(())
 }
 
