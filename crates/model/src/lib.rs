@@ -246,10 +246,17 @@ impl Model {
         let runtime = runtime::runtime(options.ort_library.as_deref())?;
         let sessions = options.sessions.max(1);
         let threads = options.intra_threads.max(1);
-        let mut pool = Vec::with_capacity(sessions);
-        for _ in 0..sessions {
-            pool.push(build_session(&runtime, &bytes, threads, &onnx_path)?);
-        }
+        // Sessions are built in parallel: graph optimisation dominates a container's start to
+        // SERVING, and each build is independent.
+        let pool = std::thread::scope(|scope| {
+            let builds: Vec<_> = (0..sessions)
+                .map(|_| scope.spawn(|| build_session(&runtime, &bytes, threads, &onnx_path)))
+                .collect();
+            builds
+                .into_iter()
+                .map(|b| b.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                .collect::<Result<Vec<_>, _>>()
+        })?;
         let (inputs, outputs) = match pool.first() {
             Some(s) => (
                 s.inputs().iter().map(outlet_info).collect::<Vec<_>>(),

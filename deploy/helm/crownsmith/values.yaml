@@ -52,7 +52,8 @@ model:
     path: /model           # directory in that image with manifest.json + model.onnx
 
 # Optional TLS and bearer-token authentication (Secrets created outside the chart).
-# NOTE: the environment variable names must match crownsmith serve's flags.
+# Wired to crownsmith serve's CROWNSMITH_TLS_CERT/_KEY and CROWNSMITH_AUTH_TOKEN_FILE; with auth on,
+# the health service stays open (CROWNSMITH_AUTH_EXEMPT_HEALTH) so the probes work.
 tls:
   enabled: false
   secretName: crownsmith-tls        # kubernetes.io/tls: tls.crt, tls.key

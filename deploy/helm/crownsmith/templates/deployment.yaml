@@ -70,6 +70,9 @@ spec:
             {{- if .Values.auth.enabled }}
             - name: CROWNSMITH_AUTH_TOKEN_FILE
               value: /etc/crownsmith/auth/{{ .Values.auth.secretKey }}
+            # Kubernetes' gRPC probes cannot send the token: health answers without it.
+            - name: CROWNSMITH_AUTH_EXEMPT_HEALTH
+              value: "true"
             {{- end }}
           ports:
             - name: grpc
