@@ -165,7 +165,7 @@ async fn bench() {
     // One client, sequential.
     let cpu0 = cpu_seconds();
     let mut lat = Vec::with_capacity(n);
-    let mut stages = [0.0f64; 8];
+    let mut stages = [0.0f64; 9];
     for _ in 0..n {
         let (ms, t) = call(&mut c, req.clone()).await.expect("request");
         lat.push(ms);
@@ -177,6 +177,7 @@ async fn bench() {
             t.dpsr_ms,
             t.mesh_ms,
             t.finish_ms,
+            t.adapt_ms,
             t.qa_ms,
         ]) {
             *acc += v / n as f64;
@@ -244,7 +245,10 @@ async fn bench() {
     println!("| measure | value |");
     println!("|---|---|");
     println!("| 1 client: requests | {n} |");
-    println!("| 1 client: p50 latency | {p50:.0} ms |");
+    println!(
+        "| 1 client: p50 latency | {p50:.0} ms ({:.2}× the 250 ms target of finish + adapt end to end) |",
+        p50 / 250.0
+    );
     println!("| 1 client: p99 latency | {p99:.0} ms |");
     println!(
         "| 1 client: mean | {:.0} ms |",
@@ -288,12 +292,18 @@ async fn bench() {
         "dpsr",
         "mesh",
         "finish",
+        "adapt",
         "qa",
     ]
     .iter()
     .zip(stages)
     {
-        println!("| {name} | {v:.1} |");
+        // Targets: finish + QA ≤ 60 ms, adaptation ≤ 50 ms (median; here the mean).
+        let target = match *name {
+            "adapt" => format!(" ({:.2}× the 50 ms target)", v / 50.0),
+            _ => String::new(),
+        };
+        println!("| {name} | {v:.1}{target} |");
     }
     let _ = server.shutdown().await;
 }

@@ -14,6 +14,12 @@ echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"
 cargo clippy --workspace --all-targets --quiet -- -D warnings
+# The real held-out cases (all tooth positions of reference dentition 1 of ../shared/data) for the
+# adaptation property test; without the data that test skips with a message.
+if [ ! -f generated/heldout-real/index.json ] && [ -d ../shared/data/teeth-ssm ]; then
+    echo "== generated/heldout-real (crownsmith-train heldout-data, ~1 min)"
+    PYTHONPATH="$PWD/export" .venv/bin/python -m crownsmith_train.cli heldout-data --out generated/heldout-real --crop-mm 16 --quiet
+fi
 echo "== cargo test"
 cargo test --workspace
 echo "== pytest: Python gRPC client against the real server (tests/python_client/)"

@@ -234,6 +234,26 @@ impl SurfaceIndex {
         })
     }
 
+    /// Like [`SurfaceIndex::closest`], but `None` as well when the surface is farther than
+    /// `max_distance` mm from `p` (the BVH descent stops early, so this is cheaper for far
+    /// queries).
+    pub fn closest_within(&self, p: [f64; 3], max_distance: f64) -> Option<Closest> {
+        if !p.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        if let Some(m) = &self.mesh {
+            use parry3d_f64::query::PointQuery;
+            let proj = m.project_local_point_with_max_dist(dvec(p), false, max_distance)?;
+            let q = [proj.point.x, proj.point.y, proj.point.z];
+            return Some(Closest {
+                point: q,
+                distance: norm(sub(p, q)),
+                inside: proj.is_inside,
+            });
+        }
+        self.closest(p).filter(|c| c.distance <= max_distance)
+    }
+
     /// Signed distance from `p` to the surface, mm: `+` outside (in front of the surface),
     /// `−` inside within [`crate::tol::SIGN_TRUST_MM`] (scans are open surfaces, so deeper
     /// points count as outside). Unsigned (≥ 0) for a point cloud. `+∞` for an empty index.
@@ -307,6 +327,15 @@ mod tests {
         );
         assert!(!cloud.is_signed() && !cloud.is_empty());
         assert!((cloud.signed_distance([0.0, 0.0, -0.3]) - 0.3).abs() < 1e-6);
+        // The bounded query agrees with the unbounded one inside its range and stops outside.
+        for q in [[0.3, 0.1, 0.25], [0.3, 0.1, -0.04], [4.0, -2.0, 0.9]] {
+            let a = s.closest(q).expect("closest");
+            let b = s.closest_within(q, 1.0).expect("within 1 mm");
+            assert!((a.distance - b.distance).abs() < 1e-12 && a.inside == b.inside);
+        }
+        assert!(s.closest_within([0.3, 0.1, 1.5], 1.0).is_none());
+        assert!(cloud.closest_within([0.0, 0.0, -0.3], 0.2).is_none());
+        assert!(cloud.closest_within([0.0, 0.0, -0.3], 0.4).is_some());
     }
 
     /// Closed test solids with outward faces and their exact inside tests.

@@ -7,8 +7,11 @@
 //! 3. **infer**: ONNX Runtime via `crownsmith-model`;
 //! 4. **surface**: predicted points back to model-frame mm, DPSR in the manifest's cube;
 //! 5. **mesh**: marching cubes at ψ = 0;
-//! 6. **finish** ([`finish::finish`]): crown component, trimmed below the margin, closed, outward;
-//! 7. **QA**: margin fit, occlusal and proximal contacts, mesh validity.
+//! 6. **finish** ([`finish::finish`]): outer surface trimmed on the margin line, intaglio at the
+//!    cement gap, one closed solid;
+//! 7. **adapt** ([`adapt`]): the outer anatomy deformed to the antagonist and neighbour contact
+//!    targets within the material's minimum wall (on by default);
+//! 8. **QA**: margin fit, occlusal and proximal contacts, wall thickness, mesh validity.
 //!
 //! The crown comes back in millimetres in the case's (scanner) frame. The pipeline is
 //! deterministic: no stage draws random numbers (FPS is deterministic; `seed` only drives the
@@ -32,6 +35,7 @@
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod adapt;
 pub mod case;
 pub mod context;
 mod error;
@@ -52,6 +56,7 @@ use crownsmith_mesh::{PointCloud, TriMesh};
 use crownsmith_model::{Model, ModelInput};
 use serde::{Deserialize, Serialize};
 
+pub use adapt::{AdaptOptions, AdaptReport, ConflictPolicy, Material};
 pub use case::{Case, load_case};
 pub use error::{ErrorKind, PipelineError};
 pub use finish::{FinishError, FinishOptions, OutputKind, SolidReport};
@@ -76,6 +81,9 @@ pub struct Options {
     pub finish: finish::FinishOptions,
     /// QA settings.
     pub qa: qa::QaOptions,
+    /// Adaptation to the antagonist and the neighbours (on by default); the minimum wall it
+    /// keeps is [`finish::FinishOptions::min_thickness_mm`].
+    pub adapt: adapt::AdaptOptions,
     /// Cooperative cancellation: once set (by a server whose client went away, or a watchdog),
     /// the run stops with [`PipelineError::Cancelled`] at the next check (between stages and
     /// inside the long loops of validation); see [`Options::check`].
@@ -119,6 +127,8 @@ pub struct Timings {
     pub mesh: Duration,
     /// Finishing.
     pub finish: Duration,
+    /// Adaptation.
+    pub adapt: Duration,
     /// QA.
     pub qa: Duration,
 }
@@ -133,6 +143,7 @@ impl Timings {
             + self.dpsr
             + self.mesh
             + self.finish
+            + self.adapt
             + self.qa
     }
 }
@@ -144,6 +155,8 @@ pub struct Crown {
     pub mesh: TriMesh,
     /// QA report (`None` when skipped).
     pub qa: Option<Qa>,
+    /// What adaptation changed (`None` when it was turned off).
+    pub adaptation: Option<AdaptReport>,
     /// Stage times.
     pub timings: Timings,
     /// Findings for the user.
@@ -237,10 +250,23 @@ impl Pipeline {
         let mut warnings = plausibility;
         warnings.extend(surf.warnings.iter().cloned());
         let local = Local::of(case, &ctx, manifest);
-        let finished = stage!("finish", options, t.finish, {
+        let (mut finished, axis) = stage!("finish", options, t.finish, {
             finish_stage(&surf.mesh, &local, &options.finish, &ctx.frame)
         })?;
         warnings.extend(finished.warnings.iter().cloned());
+        let around = local.surroundings(case, &ctx.frame);
+        let adaptation = if options.adapt.enabled {
+            let (report, w) = stage!(
+                "adapt",
+                options,
+                t.adapt,
+                Ok::<_, PipelineError>(adapt_stage(&mut finished, &local, axis, &around, options))
+            )?;
+            warnings.extend(w);
+            Some(report)
+        } else {
+            None
+        };
         let qa = if options.skip_qa {
             None
         } else {
@@ -248,14 +274,21 @@ impl Pipeline {
                 "qa",
                 options,
                 t.qa,
-                Ok::<_, PipelineError>(qa_stage(case, &ctx, &local, &finished, options))
+                Ok::<_, PipelineError>(qa::assess(
+                    &finished,
+                    &local.margin,
+                    &around,
+                    case.master.faces.is_empty() && !case.master.positions.is_empty(),
+                    &local.die,
+                    &options.qa,
+                ))
             )?;
             warnings.extend(w);
             Some(report)
         };
-        Ok(assemble(
-            finished, qa, t, warnings, &surf, &ctx.frame, options,
-        ))
+        let mut crown = assemble(finished, qa, t, warnings, &surf, &ctx.frame, options);
+        crown.adaptation = adaptation;
+        Ok(crown)
     }
 
     fn infer(
@@ -302,6 +335,10 @@ fn surface_params(
 fn validate_all(case: &Case, options: &Options) -> Result<Vec<String>, PipelineError> {
     let warnings = validate::validate_case_with(case, options)?;
     options
+        .adapt
+        .validate()
+        .map_err(|(f, r)| PipelineError::invalid(format!("options.adapt.{f}"), r))?;
+    options
         .finish
         .validate()
         .map_err(|(f, r)| PipelineError::invalid(format!("options.finish.{f}"), r))?;
@@ -332,14 +369,25 @@ impl Local {
             crop_radius,
         }
     }
+
+    /// The antagonist and the neighbours around the tooth, indexed once for adaptation and QA.
+    fn surroundings(&self, case: &Case, frame: &context::Frame) -> adapt::Surroundings {
+        let master = qa::local_crop(&case.master, frame, self.crop_radius);
+        let antagonist = qa::local_crop(&case.antagonist, frame, self.crop_radius);
+        adapt::Surroundings {
+            antagonist: qa::antagonist_index(&antagonist),
+            neighbours: qa::neighbours(&master, &self.die),
+        }
+    }
 }
 
+/// The finished crown and the insertion axis used, model frame (unit).
 fn finish_stage(
     surface: &TriMesh,
     local: &Local,
     options: &finish::FinishOptions,
     frame: &context::Frame,
-) -> Result<finish::Finished, PipelineError> {
+) -> Result<(finish::Finished, [f64; 3]), PipelineError> {
     let mut o = *options;
     if let Some(a) = o.insertion_axis {
         // Case frame → model frame (rotation only).
@@ -355,28 +403,74 @@ fn finish_stage(
                 ),
             ));
         }
-        o.insertion_axis = Some(l);
+        o.insertion_axis = Some(l.map(|v| v / n));
     }
-    Ok(finish::finish(surface, &local.margin, &local.die, &o)?)
+    let axis = o.insertion_axis.unwrap_or([0.0, 0.0, 1.0]);
+    Ok((
+        finish::finish(surface, &local.margin, &local.die, &o)?,
+        axis,
+    ))
 }
 
-fn qa_stage(
-    case: &Case,
-    ctx: &context::Context,
+/// Adapts the finished crown; the solid is re-checked and, should the deformed one fail a
+/// check, the unadapted solid is kept with a warning (never an invalid solid).
+fn adapt_stage(
+    finished: &mut finish::Finished,
     local: &Local,
-    finished: &finish::Finished,
+    axis: [f64; 3],
+    around: &adapt::Surroundings,
     options: &Options,
-) -> (Qa, Vec<String>) {
-    let master = qa::local_crop(&case.master, &ctx.frame, local.crop_radius);
-    let antagonist = qa::local_crop(&case.antagonist, &ctx.frame, local.crop_radius);
-    qa::assess(
+) -> (AdaptReport, Vec<String>) {
+    let before = finished.clone();
+    let mut report = adapt::adapt(
         finished,
         &local.margin,
-        &master,
-        &antagonist,
-        &local.die,
-        &options.qa,
-    )
+        axis,
+        around,
+        options.finish.min_thickness_mm,
+        &options.adapt,
+    );
+    let mut warnings: Vec<String> = report
+        .conflicts
+        .iter()
+        .map(|c| format!("adaptation: {c}"))
+        .collect();
+    if report.max_displacement_mm > 0.0 && finished.solid.is_some() {
+        let check = finish::solid_report(&finished.mesh);
+        // Moving vertices keeps the topology; what can break is geometry: degenerate or
+        // crossing triangles, the volume's sign. Crossings the designed solid already had (and
+        // was allowed to have, see FinishOptions::reject_self_intersections; scanned dies
+        // bring thousands into the intaglio) may stay; adaptation must not add any that
+        // involve the outer surface, the only part it moves (its faces come first).
+        let n_outer = finished.outer_surface.faces.len() as u32;
+        let outer_pairs = |m: &TriMesh| {
+            finish::check::intersecting_pairs(m)
+                .iter()
+                .filter(|(i, j)| *i < n_outer || *j < n_outer)
+                .count()
+        };
+        let crossings_ok = check.self_intersections == 0
+            || (!options.finish.reject_self_intersections
+                && outer_pairs(&finished.mesh) <= outer_pairs(&before.mesh));
+        let rest_ok = finish::SolidReport {
+            self_intersections: 0,
+            ..check
+        }
+        .is_valid();
+        if crossings_ok && rest_ok {
+            finished.solid = Some(check);
+        } else {
+            let why = check.problem().unwrap_or_default();
+            *finished = before;
+            warnings.push(format!(
+                "adaptation undone: the deformed crown was not a valid solid ({why}); the crown is returned as designed, check its contacts"
+            ));
+            report.conflicts.push(format!("undone: {why}"));
+            report.max_displacement_mm = 0.0;
+            report.moved_area_mm2 = 0.0;
+        }
+    }
+    (report, warnings)
 }
 
 /// The crown in the case frame.
@@ -415,6 +509,7 @@ fn assemble(
     Crown {
         mesh,
         qa,
+        adaptation: None,
         timings,
         warnings,
         predicted,

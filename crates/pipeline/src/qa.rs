@@ -9,6 +9,7 @@ use crownsmith_metrics::{
 };
 use serde::{Deserialize, Serialize};
 
+use crate::adapt::Surroundings;
 use crate::context::Frame;
 use crate::finish::{Finished, SolidReport};
 use crate::linalg::V3;
@@ -138,40 +139,12 @@ pub fn local_crop(mesh: &TriMesh, frame: &Frame, radius: f64) -> TriMesh {
     TriMesh { positions, faces }
 }
 
-/// Computes the QA report. `margin` is the resampled margin in model-frame mm; `master`,
-/// `antagonist`, `die` are the crops from [`local_crop`].
-pub(crate) fn assess(
-    finished: &Finished,
-    margin: &[V3],
-    master: &TriMesh,
-    antagonist: &TriMesh,
-    die: &TriMesh,
-    options: &QaOptions,
-) -> (Qa, Vec<String>) {
-    let mut warnings = Vec::new();
-    let fit = margin_fit(&finished.rim, margin).ok();
-    let ant = SurfaceIndex::new(antagonist, |_| true);
-    let occlusal = occlusal_report(&finished.outer, &ant).ok();
-    if occlusal.is_none() {
-        warnings.push("antagonist has nothing near the crown: occlusal QA skipped".into());
-    } else if !ant.is_signed() {
-        // metrics-v1 §4: a point cloud gives unsigned distances; penetration cannot be seen.
-        warnings.push(
-            "antagonist is a point cloud (no faces): occlusal distances are unsigned, penetration cannot be measured; supply a meshed antagonist scan"
-                .into(),
-        );
-    }
-    if let Some(o) = &occlusal
-        && o.penetration
-    {
-        warnings.push(format!(
-            "crown penetrates the antagonist by {:.3} mm: adjust the occlusal surface",
-            o.penetration_depth_mm
-        ));
-    }
-    // Neighbours: master triangles away from the die (> 1 mm from every die vertex), above the
-    // gingiva (centroid z > 0.5 mm above the margin plane), beside the tooth along the arch
-    // (|x| > 2 mm), split by the sign of x.
+/// The neighbours of the tooth in the master crop, by side (model-frame mm): master triangles
+/// away from the die (> 1 mm from every die vertex), above the gingiva (centroid z > 0.5 mm
+/// above the margin plane), beside the tooth along the arch (|x| > 2 mm), split by the sign of
+/// x; a side with fewer than 10 such triangles has no neighbour. A point-cloud master gives
+/// unsigned indices (see [`SurfaceIndex::is_signed`]).
+pub(crate) fn neighbours(master: &TriMesh, die: &TriMesh) -> Vec<(Side, SurfaceIndex)> {
     let die_index = PointIndex::new(&die.positions);
     let centroid = |f: &[u32; 3]| -> V3 {
         let p = f.map(|i| master.positions[i as usize].map(f64::from));
@@ -197,25 +170,76 @@ pub(crate) fn assess(
             far_from_die.then_some(c[0] > 0.0)
         })
         .collect();
+    [(Side::NegativeX, false), (Side::PositiveX, true)]
+        .into_iter()
+        .filter_map(|(side, positive)| {
+            let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive));
+            (surf.len() >= 10).then_some((side, surf))
+        })
+        .collect()
+}
+
+/// The antagonist crop (from [`local_crop`]) indexed for distance queries; `None` when it has
+/// nothing near the crown.
+pub(crate) fn antagonist_index(antagonist: &TriMesh) -> Option<SurfaceIndex> {
+    let ant = SurfaceIndex::new(antagonist, |_| true);
+    (!ant.is_empty()).then_some(ant)
+}
+
+/// Computes the QA report. `margin` is the resampled margin in model-frame mm; `around` holds
+/// the antagonist and neighbours of the master crop (`master_is_cloud`: the master arch came as
+/// a point cloud), `die` the die crop from [`local_crop`].
+pub(crate) fn assess(
+    finished: &Finished,
+    margin: &[V3],
+    around: &Surroundings,
+    master_is_cloud: bool,
+    die: &TriMesh,
+    options: &QaOptions,
+) -> (Qa, Vec<String>) {
+    let mut warnings = Vec::new();
+    let fit = margin_fit(&finished.rim, margin).ok();
+    let occlusal = around
+        .antagonist
+        .as_ref()
+        .and_then(|ant| occlusal_report(&finished.outer, ant).ok());
+    match (&occlusal, &around.antagonist) {
+        (None, _) => {
+            warnings.push("antagonist has nothing near the crown: occlusal QA skipped".into())
+        }
+        (Some(_), Some(ant)) if !ant.is_signed() => {
+            // metrics-v1 §4: a point cloud gives unsigned distances; penetration cannot be seen.
+            warnings.push(
+                "antagonist is a point cloud (no faces): occlusal distances are unsigned, penetration cannot be measured; supply a meshed antagonist scan"
+                    .into(),
+            );
+        }
+        _ => {}
+    }
+    if let Some(o) = &occlusal
+        && o.penetration
+    {
+        warnings.push(format!(
+            "crown penetrates the antagonist by {:.3} mm: adjust the occlusal surface",
+            o.penetration_depth_mm
+        ));
+    }
     let mut proximal = Vec::new();
-    if master.faces.is_empty() && !master.positions.is_empty() {
+    if master_is_cloud {
         warnings.push(
             "master arch is a point cloud: proximal distances are unsigned (faces are needed for contacts); send it as a mesh"
                 .into(),
         );
     }
-    for (side, positive) in [(Side::NegativeX, false), (Side::PositiveX, true)] {
-        let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive));
-        if surf.len() < 10 {
-            continue;
-        }
+    for (side, surf) in &around.neighbours {
+        let positive = *side == Side::PositiveX;
         let pts: Vec<V3> = finished
             .outer
             .iter()
             .copied()
             .filter(|p| (p[0] > 0.0) == positive)
             .collect();
-        let d = min_signed_distance(&pts, &surf);
+        let d = min_signed_distance(&pts, surf);
         if !d.is_finite() {
             continue;
         }
@@ -226,7 +250,7 @@ pub(crate) fn assess(
             ));
         }
         proximal.push(ProximalReport {
-            side,
+            side: *side,
             min_signed_distance_mm: d,
             class,
         });

@@ -3,6 +3,7 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
+use crownsmith_pipeline::{AdaptOptions, ConflictPolicy, Material};
 use serde::{Deserialize, Serialize};
 
 /// Everything the server needs to start. Every field has a default; see each field.
@@ -57,6 +58,66 @@ pub struct ServerConfig {
     /// A request still running this long after its deadline is reported as stuck; while every
     /// slot is stuck, health is NOT_SERVING, seconds (default 30).
     pub watchdog_grace_s: f64,
+    /// Defaults of the adaptation stage for requests that leave its fields unset (`[adapt]`).
+    pub adapt: AdaptConfig,
+}
+
+/// `[adapt]`: server-side defaults of adaptation; a request's fields override them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdaptConfig {
+    /// Adapt unless the request sets `skip_adaptation` (default true).
+    pub enabled: bool,
+    /// Material when the request leaves it unspecified: `zirconia` (default),
+    /// `lithium-disilicate`, `pmma`.
+    pub material: Material,
+    /// Minimum wall, mm, overriding the material's (default none).
+    pub min_thickness_mm: Option<f64>,
+    /// Occlusal target band, mm (default `[0.0, 0.02]`).
+    pub occlusal_target_mm: [f64; 2],
+    /// Proximal target band, mm (default `[-0.02, 0.0]`).
+    pub proximal_target_mm: [f64; 2],
+    /// `keep-thickness` (default) or `keep-contact`.
+    pub policy: ConflictPolicy,
+    /// Largest move of the anatomy, mm (default 1.0); deeper overlaps are reported.
+    pub max_move_mm: f64,
+}
+
+impl Default for AdaptConfig {
+    fn default() -> Self {
+        let d = AdaptOptions::default();
+        AdaptConfig {
+            enabled: true,
+            material: Material::default(),
+            min_thickness_mm: None,
+            occlusal_target_mm: [d.occlusal_min_mm, d.occlusal_max_mm],
+            proximal_target_mm: [d.proximal_min_mm, d.proximal_max_mm],
+            policy: ConflictPolicy::default(),
+            max_move_mm: d.max_move_mm,
+        }
+    }
+}
+
+impl AdaptConfig {
+    /// The adaptation options these defaults give.
+    pub fn options(&self) -> AdaptOptions {
+        AdaptOptions {
+            enabled: self.enabled,
+            occlusal_min_mm: self.occlusal_target_mm[0],
+            occlusal_max_mm: self.occlusal_target_mm[1],
+            proximal_min_mm: self.proximal_target_mm[0],
+            proximal_max_mm: self.proximal_target_mm[1],
+            policy: self.policy,
+            max_move_mm: self.max_move_mm,
+            ..AdaptOptions::default()
+        }
+    }
+
+    /// The minimum wall, mm.
+    pub fn min_thickness_mm(&self) -> f64 {
+        self.min_thickness_mm
+            .unwrap_or_else(|| self.material.min_thickness_mm())
+    }
 }
 
 impl Default for ServerConfig {
@@ -82,6 +143,7 @@ impl Default for ServerConfig {
             tls_key: None,
             idle_timeout_s: 120.0,
             watchdog_grace_s: 30.0,
+            adapt: AdaptConfig::default(),
         }
     }
 }
@@ -181,6 +243,23 @@ impl ServerConfig {
                     reason: format!("{v} is not a positive number of seconds"),
                 });
             }
+        }
+        if let Err((field, reason)) = self.adapt.options().validate() {
+            return Err(ConfigError::Invalid {
+                key: match field {
+                    "occlusal_min_mm" | "occlusal_max_mm" => "adapt.occlusal_target_mm",
+                    "proximal_min_mm" | "proximal_max_mm" => "adapt.proximal_target_mm",
+                    _ => "adapt",
+                },
+                reason,
+            });
+        }
+        let t = self.adapt.min_thickness_mm();
+        if !(t.is_finite() && (0.0..=3.0).contains(&t)) {
+            return Err(ConfigError::Invalid {
+                key: "adapt.min_thickness_mm",
+                reason: format!("{t} mm is not in 0–3 mm"),
+            });
         }
         Ok(())
     }

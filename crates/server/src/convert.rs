@@ -8,12 +8,13 @@ use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh, io};
 use crownsmith_model::Model;
 use crownsmith_pipeline::context::Frame;
 use crownsmith_pipeline::{
-    Case, Crown, ErrorKind, FinishOptions, Options, OutputKind, Pipeline, PipelineError, QaOptions,
-    Side,
+    AdaptOptions, AdaptReport, Case, ConflictPolicy, Crown, ErrorKind, FinishOptions, Material,
+    Options, OutputKind, Pipeline, PipelineError, QaOptions, Side,
 };
 use tonic::Status;
 
 use crate::AppState;
+use crate::config::AdaptConfig;
 use crate::proto;
 
 /// The model's name/version/sha256 for responses.
@@ -107,8 +108,62 @@ fn options_of(
     o: &proto::GenerateOptions,
     deadline: Instant,
     cancel: Arc<std::sync::atomic::AtomicBool>,
+    server: &AdaptConfig,
 ) -> Result<Options, PipelineError> {
     let defaults = FinishOptions::default();
+    let material = match proto::Material::try_from(o.material) {
+        Ok(proto::Material::Unspecified) => server.material,
+        Ok(proto::Material::Zirconia) => Material::Zirconia,
+        Ok(proto::Material::LithiumDisilicate) => Material::LithiumDisilicate,
+        Ok(proto::Material::Pmma) => Material::Pmma,
+        Err(_) => {
+            return Err(PipelineError::invalid(
+                "options.material",
+                format!(
+                    "{} is not a Material (1 zirconia, 2 lithium disilicate, 3 PMMA)",
+                    o.material
+                ),
+            ));
+        }
+    };
+    let policy = match proto::ConflictPolicy::try_from(o.conflict_policy) {
+        Ok(proto::ConflictPolicy::Unspecified) => server.policy,
+        Ok(proto::ConflictPolicy::KeepThickness) => ConflictPolicy::KeepThickness,
+        Ok(proto::ConflictPolicy::KeepContact) => ConflictPolicy::KeepContact,
+        Err(_) => {
+            return Err(PipelineError::invalid(
+                "options.conflict_policy",
+                format!(
+                    "{} is not a ConflictPolicy (1 keep thickness, 2 keep contact)",
+                    o.conflict_policy
+                ),
+            ));
+        }
+    };
+    // The request's number, else the server's configured number, else the material's.
+    let min_thickness = match (o.min_thickness_mm, o.material) {
+        (Some(t), _) => f64::from(t),
+        (None, 0) => server.min_thickness_mm(),
+        (None, _) => material.min_thickness_mm(),
+    };
+    let base = server.options();
+    let adapt = AdaptOptions {
+        enabled: server.enabled && !o.skip_adaptation,
+        occlusal_min_mm: o
+            .occlusal_target_min_mm
+            .map_or(base.occlusal_min_mm, f64::from),
+        occlusal_max_mm: o
+            .occlusal_target_max_mm
+            .map_or(base.occlusal_max_mm, f64::from),
+        proximal_min_mm: o
+            .proximal_target_min_mm
+            .map_or(base.proximal_min_mm, f64::from),
+        proximal_max_mm: o
+            .proximal_target_max_mm
+            .map_or(base.proximal_max_mm, f64::from),
+        policy,
+        ..base
+    };
     let output = match proto::OutputKind::try_from(o.output_kind) {
         Ok(proto::OutputKind::Unspecified | proto::OutputKind::Solid) => OutputKind::Solid,
         Ok(proto::OutputKind::OuterShell) => OutputKind::OuterShell,
@@ -143,12 +198,11 @@ fn options_of(
             .as_ref()
             .map(|a| [f64::from(a.x), f64::from(a.y), f64::from(a.z)]),
         output,
+        min_thickness_mm: min_thickness,
         ..defaults
     };
     let qa = QaOptions {
-        min_thickness_mm: o
-            .min_thickness_mm
-            .map_or(QaOptions::default().min_thickness_mm, f64::from),
+        min_thickness_mm: min_thickness,
         ..QaOptions::default()
     };
     Ok(Options {
@@ -159,6 +213,7 @@ fn options_of(
         deadline: Some(deadline),
         finish,
         qa,
+        adapt,
         cancel: Some(cancel),
     })
 }
@@ -225,7 +280,6 @@ fn encode_crown(mesh: &TriMesh, format: i32) -> proto::Mesh {
 }
 
 fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
-    use crownsmith_metrics::{OcclusalClass as O, ProximalClass as P};
     proto::QaReport {
         margin_fit: qa.margin_fit.map(|f| proto::MarginFit {
             max_mm: f.max,
@@ -236,12 +290,7 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
         }),
         occlusal: qa.occlusal.map(|o| proto::OcclusalReport {
             min_signed_distance_mm: o.min_signed_distance_mm,
-            contact_class: match o.class {
-                O::NoContact => proto::OcclusalClass::NoContact,
-                O::Planned => proto::OcclusalClass::Planned,
-                O::LightPremature => proto::OcclusalClass::LightPremature,
-                O::HeavyPremature => proto::OcclusalClass::HeavyPremature,
-            } as i32,
+            contact_class: occlusal_class(o.class) as i32,
             penetration: o.penetration,
             penetration_depth_mm: o.penetration_depth_mm,
             contact_share: o.contact_share,
@@ -250,16 +299,9 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
             .proximal
             .iter()
             .map(|p| proto::ProximalReport {
-                side: match p.side {
-                    Side::NegativeX => proto::ProximalSide::NegativeX,
-                    Side::PositiveX => proto::ProximalSide::PositiveX,
-                } as i32,
+                side: proximal_side(p.side) as i32,
                 min_signed_distance_mm: p.min_signed_distance_mm,
-                contact_class: match p.class {
-                    P::Open => proto::ProximalClass::Open,
-                    P::Optimal => proto::ProximalClass::Optimal,
-                    P::Heavy => proto::ProximalClass::Heavy,
-                } as i32,
+                contact_class: proximal_class(p.class) as i32,
             })
             .collect(),
         mesh: Some(proto::MeshValidity {
@@ -329,7 +371,7 @@ pub(crate) fn generate(
     let crown: Crown = pipeline
         .generate(
             &case,
-            &options_of(&opts, deadline, cancel).map_err(|e| status_of(&e))?,
+            &options_of(&opts, deadline, cancel, &state.config.adapt).map_err(|e| status_of(&e))?,
         )
         .map_err(|e| status_of(&e))?;
     let enc = Instant::now();
@@ -350,6 +392,7 @@ pub(crate) fn generate(
         ("dpsr", t.dpsr),
         ("mesh", t.mesh),
         ("finish", t.finish),
+        ("adapt", t.adapt),
         ("qa", t.qa),
         ("encode", encode),
         ("total", total),
@@ -379,6 +422,7 @@ pub(crate) fn generate(
             mesh_ms: ms(t.mesh),
             finish_ms: ms(t.finish),
             qa_ms: ms(t.qa),
+            adapt_ms: ms(t.adapt),
             encode_ms: ms(encode),
             total_ms: ms(total),
         }),
@@ -387,5 +431,83 @@ pub(crate) fn generate(
         predicted_points: pp,
         predicted_normals: pn,
         request_id: req.request_id,
+        adaptation: crown
+            .adaptation
+            .as_ref()
+            .map(|a| adaptation_of(a, &crown.frame)),
     })
+}
+
+fn contact_of(c: &crownsmith_pipeline::adapt::ContactChange) -> proto::ContactChange {
+    proto::ContactChange {
+        before_mm: c.before_mm,
+        after_mm: c.after_mm,
+        penetration_after_mm: c.penetration_after_mm,
+        target_min_mm: c.target_mm[0],
+        target_max_mm: c.target_mm[1],
+        met: c.met,
+        contact_area_mm2: c.contact_area_mm2,
+        closest_height_mm: c.closest_height_mm,
+    }
+}
+
+fn adaptation_of(a: &AdaptReport, frame: &Frame) -> proto::AdaptationReport {
+    proto::AdaptationReport {
+        occlusal: a.occlusal.as_ref().map(contact_of),
+        occlusal_class: a.occlusal_class.map_or(0, |c| occlusal_class(c) as i32),
+        proximal: a
+            .proximal
+            .iter()
+            .map(|p| proto::ProximalChange {
+                side: proximal_side(p.side) as i32,
+                contact: Some(contact_of(&p.contact)),
+                contact_class: proximal_class(p.class) as i32,
+            })
+            .collect(),
+        max_displacement_mm: a.max_displacement_mm,
+        moved_area_mm2: a.moved_area_mm2,
+        min_thickness_required_mm: a.min_thickness_required_mm,
+        min_thickness_moved_mm: a.min_thickness_moved_mm,
+        min_thickness_location: a.min_thickness_location_model_mm.map(|p| {
+            let q = frame.local_mm_to_scanner(p);
+            proto::Point3 {
+                x: q[0] as f32,
+                y: q[1] as f32,
+                z: q[2] as f32,
+            }
+        }),
+        thickness_limited_vertices: a.thickness_limited_vertices as u32,
+        thin_vertices: a.thin_vertices as u32,
+        policy: match a.policy {
+            ConflictPolicy::KeepThickness => proto::ConflictPolicy::KeepThickness,
+            ConflictPolicy::KeepContact => proto::ConflictPolicy::KeepContact,
+        } as i32,
+        conflicts: a.conflicts.clone(),
+    }
+}
+
+fn occlusal_class(c: crownsmith_metrics::OcclusalClass) -> proto::OcclusalClass {
+    use crownsmith_metrics::OcclusalClass as O;
+    match c {
+        O::NoContact => proto::OcclusalClass::NoContact,
+        O::Planned => proto::OcclusalClass::Planned,
+        O::LightPremature => proto::OcclusalClass::LightPremature,
+        O::HeavyPremature => proto::OcclusalClass::HeavyPremature,
+    }
+}
+
+fn proximal_class(c: crownsmith_metrics::ProximalClass) -> proto::ProximalClass {
+    use crownsmith_metrics::ProximalClass as P;
+    match c {
+        P::Open => proto::ProximalClass::Open,
+        P::Optimal => proto::ProximalClass::Optimal,
+        P::Heavy => proto::ProximalClass::Heavy,
+    }
+}
+
+fn proximal_side(s: Side) -> proto::ProximalSide {
+    match s {
+        Side::NegativeX => proto::ProximalSide::NegativeX,
+        Side::PositiveX => proto::ProximalSide::PositiveX,
+    }
 }

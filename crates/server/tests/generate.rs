@@ -394,3 +394,99 @@ async fn message_over_the_size_limit_is_refused_with_the_limit_named() {
     assert!(st.message().contains("1048576"), "{}", st.message());
     server.shutdown().await.expect("drain");
 }
+
+/// Adaptation over gRPC with the default model on the sample case at 128³: on by default,
+/// reported, consistent with QA; `skip_adaptation` returns the crown as designed; the material
+/// sets the minimum wall; an unknown material is refused naming the field.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn adaptation_is_on_by_default_reported_and_can_be_turned_off() {
+    let cfg = ServerConfig {
+        model: root().join("models/default"),
+        ..config()
+    };
+    let (server, mut client) = started(cfg).await;
+    let request = |o: proto::GenerateOptions| proto::GenerateCrownRequest {
+        options: Some(proto::GenerateOptions {
+            dpsr_resolution: 128,
+            ..o
+        }),
+        ..sample_request()
+    };
+    let adapted = client
+        .generate_crown(request(Default::default()))
+        .await
+        .expect("GenerateCrown")
+        .into_inner();
+    let a = adapted.adaptation.expect("adaptation report by default");
+    let occ = a.occlusal.expect("the sample antagonist is a mesh");
+    let qa = adapted.qa.expect("qa").occlusal.expect("occlusal");
+    assert!(
+        (qa.min_signed_distance_mm - occ.after_mm).abs() < 1e-6,
+        "{qa:?} vs {occ:?}"
+    );
+    if occ.met {
+        assert!(qa.penetration_depth_mm <= 0.005, "{qa:?}");
+        assert_eq!(qa.contact_class, proto::OcclusalClass::Planned as i32);
+    } else {
+        assert!(
+            a.conflicts.iter().any(|c| c.contains("occlusal")),
+            "unmet target without a conflict: {a:?}"
+        );
+    }
+    assert!(adapted.timings.expect("timings").adapt_ms > 0.0);
+    for c in &a.conflicts {
+        assert!(
+            adapted.warnings.iter().any(|w| w.ends_with(c.as_str())),
+            "{c}"
+        );
+    }
+
+    let designed = client
+        .generate_crown(request(proto::GenerateOptions {
+            skip_adaptation: true,
+            ..Default::default()
+        }))
+        .await
+        .expect("GenerateCrown")
+        .into_inner();
+    assert!(designed.adaptation.is_none());
+    let before = designed
+        .qa
+        .expect("qa")
+        .occlusal
+        .expect("occlusal")
+        .min_signed_distance_mm;
+    assert!((before - occ.before_mm).abs() < 1e-6, "{before} vs {occ:?}");
+
+    let emax = client
+        .generate_crown(request(proto::GenerateOptions {
+            material: proto::Material::LithiumDisilicate as i32,
+            ..Default::default()
+        }))
+        .await
+        .expect("GenerateCrown")
+        .into_inner();
+    let t = emax.qa.expect("qa").thickness.expect("thickness");
+    assert_eq!(t.min_allowed_mm, 1.0);
+    assert_eq!(
+        emax.adaptation
+            .expect("adaptation")
+            .min_thickness_required_mm,
+        1.0
+    );
+
+    let err = client
+        .generate_crown(request(proto::GenerateOptions {
+            material: 9,
+            ..Default::default()
+        }))
+        .await
+        .expect_err("unknown material");
+    assert_eq!(err.code(), tonic::Code::InvalidArgument);
+    assert!(
+        err.message().contains("options.material"),
+        "{}",
+        err.message()
+    );
+    server.shutdown().await.expect("drain");
+}

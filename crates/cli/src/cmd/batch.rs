@@ -187,6 +187,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                                 dpsr_sigma: args.surface.sigma,
                                 finish: args.finish.options().0,
                                 qa: args.finish.options().1,
+                                adapt: args.finish.options().2,
                                 ..Options::default()
                             },
                         )
@@ -215,6 +216,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                             error: None,
                             model: model_id.clone(),
                             qa: crown.qa.clone(),
+                            adaptation: crown.adaptation.clone(),
                             timings_ms: Some(timings_json(&crown)),
                             warnings: crown.warnings.clone(),
                             crown: Some("crown.stl".into()),
@@ -229,6 +231,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                             error: Some(e.to_string()),
                             model: model_id.clone(),
                             qa: None,
+                            adaptation: None,
                             timings_ms: None,
                             warnings: Vec::new(),
                             crown: None,

@@ -28,7 +28,9 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use crownsmith_model::{Model, ModelOptions};
-use crownsmith_pipeline::{Crown, FinishOptions, OutputKind, Pipeline, QaOptions};
+use crownsmith_pipeline::{
+    AdaptOptions, ConflictPolicy, Crown, FinishOptions, Material, OutputKind, Pipeline, QaOptions,
+};
 use serde::Serialize;
 
 /// Where the model and ONNX Runtime are.
@@ -106,9 +108,50 @@ pub struct FinishArgs {
     /// Write only the outer anatomy (open at the margin) instead of the closed solid.
     #[arg(long)]
     pub outer_shell: bool,
-    /// Wall thickness QA counts as too thin below, mm.
-    #[arg(long, default_value_t = 0.5, value_name = "MM")]
-    pub min_thickness: f64,
+    /// Crown material; sets the minimum wall (zirconia 0.5 mm, lithium-disilicate 1.0, pmma 1.0).
+    #[arg(long, default_value = "zirconia", value_name = "MATERIAL", value_parser = Material::parse)]
+    pub material: Material,
+    /// Minimum wall thickness, mm, overriding the material's: finishing thickens to it,
+    /// adaptation keeps it (see --conflict-policy), QA reports walls below it.
+    #[arg(long, value_name = "MM")]
+    pub min_thickness: Option<f64>,
+    /// Do not adapt the crown to the antagonist and the neighbours.
+    #[arg(long)]
+    pub no_adapt: bool,
+    /// Occlusal contact target band, signed clearance crown → antagonist, mm (negative = inside).
+    #[arg(long, default_value = "0,0.02", value_name = "LO,HI", value_parser = parse_band)]
+    pub occlusal_target: [f64; 2],
+    /// Proximal contact target band, signed distance crown → neighbour, mm.
+    #[arg(long, default_value = "-0.02,0", value_name = "LO,HI", value_parser = parse_band, allow_hyphen_values = true)]
+    pub proximal_target: [f64; 2],
+    /// When a contact target and the minimum wall conflict: keep-thickness (report the contact)
+    /// or keep-contact (report the thin area).
+    #[arg(long, default_value = "keep-thickness", value_name = "POLICY", value_parser = parse_policy)]
+    pub conflict_policy: ConflictPolicy,
+    /// Largest move of the anatomy by adaptation, mm; deeper overlaps are reported instead.
+    #[arg(long, default_value_t = 1.0, value_name = "MM")]
+    pub adapt_max_move: f64,
+}
+
+fn parse_band(s: &str) -> Result<[f64; 2], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{s:?}: {e} (expected two numbers \"LO,HI\" in mm)"))?;
+    match v.as_slice() {
+        [lo, hi] if lo < hi => Ok([*lo, *hi]),
+        [_, _] => Err(format!("{s:?}: LO must be below HI")),
+        _ => Err(format!("{s:?}: expected two numbers \"LO,HI\" in mm")),
+    }
+}
+
+fn parse_policy(s: &str) -> Result<ConflictPolicy, String> {
+    match s {
+        "keep-thickness" => Ok(ConflictPolicy::KeepThickness),
+        "keep-contact" => Ok(ConflictPolicy::KeepContact),
+        _ => Err(format!("{s:?}: expected keep-thickness or keep-contact")),
+    }
 }
 
 fn parse_axis(s: &str) -> Result<[f64; 3], String> {
@@ -124,8 +167,11 @@ fn parse_axis(s: &str) -> Result<[f64; 3], String> {
 }
 
 impl FinishArgs {
-    /// The pipeline options these flags set.
-    pub fn options(&self) -> (FinishOptions, QaOptions) {
+    /// The pipeline options these flags set (finish, QA, adaptation).
+    pub fn options(&self) -> (FinishOptions, QaOptions, AdaptOptions) {
+        let min_thickness = self
+            .min_thickness
+            .unwrap_or_else(|| self.material.min_thickness_mm());
         (
             FinishOptions {
                 cement_gap_mm: self.cement_gap,
@@ -138,11 +184,22 @@ impl FinishArgs {
                 } else {
                     OutputKind::Solid
                 },
+                min_thickness_mm: min_thickness,
                 ..FinishOptions::default()
             },
             QaOptions {
-                min_thickness_mm: self.min_thickness,
+                min_thickness_mm: min_thickness,
                 ..QaOptions::default()
+            },
+            AdaptOptions {
+                enabled: !self.no_adapt,
+                occlusal_min_mm: self.occlusal_target[0],
+                occlusal_max_mm: self.occlusal_target[1],
+                proximal_min_mm: self.proximal_target[0],
+                proximal_max_mm: self.proximal_target[1],
+                policy: self.conflict_policy,
+                max_move_mm: self.adapt_max_move,
+                ..AdaptOptions::default()
             },
         )
     }
@@ -161,6 +218,8 @@ pub struct CaseReport {
     pub model: ModelId,
     /// QA.
     pub qa: Option<crownsmith_pipeline::Qa>,
+    /// What adaptation changed (`None` when turned off or failed).
+    pub adaptation: Option<crownsmith_pipeline::AdaptReport>,
     /// Stage times, ms.
     pub timings_ms: Option<serde_json::Value>,
     /// Warnings.
@@ -198,7 +257,7 @@ pub fn timings_json(c: &Crown) -> serde_json::Value {
     serde_json::json!({
         "validate": ms(t.validate), "context": ms(t.context), "queue": ms(t.queue),
         "infer": ms(t.infer), "dpsr": ms(t.dpsr), "mesh": ms(t.mesh),
-        "finish": ms(t.finish), "qa": ms(t.qa), "total": ms(t.total()),
+        "finish": ms(t.finish), "adapt": ms(t.adapt), "qa": ms(t.qa), "total": ms(t.total()),
     })
 }
 

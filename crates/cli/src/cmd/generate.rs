@@ -47,6 +47,10 @@ pub struct Args {
     /// Also write a PNG of the crown's mesio-distal cross-section over the die.
     #[arg(long, value_name = "FILE.png")]
     pub section_png: Option<PathBuf>,
+    /// Also write the occlusal contact map (crown seen from the antagonist, coloured by
+    /// clearance: red < 0, orange 0–0.02, yellow ≤ 0.1, green ≤ 0.3, blue ≤ 0.5 mm).
+    #[arg(long, value_name = "FILE.png")]
+    pub contact_png: Option<PathBuf>,
     /// Also write the model's predicted oriented points (PLY, mm, case frame).
     #[arg(long, value_name = "FILE.ply")]
     pub points: Option<PathBuf>,
@@ -96,6 +100,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 dpsr_sigma: args.surface.sigma,
                 finish: args.finish.options().0,
                 qa: args.finish.options().1,
+                adapt: args.finish.options().2,
                 return_point_cloud: args.points.is_some(),
                 ..Options::default()
             },
@@ -105,6 +110,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", args.output.display()))?;
     if let Some(p) = &args.png {
         super::render::render_png(p, &case, &crown.mesh, &crown.frame)?;
+    }
+    if let Some(p) = &args.contact_png {
+        super::render::render_contact_png(p, &case, &crown.mesh, &crown.frame)?;
     }
     if let Some(p) = &args.section_png {
         super::render::render_section_png(p, &case, &crown.mesh, &crown.frame)?;
@@ -122,6 +130,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         error: None,
         model: ModelId::of(pipeline.model()),
         qa: crown.qa.clone(),
+        adaptation: crown.adaptation.clone(),
         timings_ms: Some(timings_json(&crown)),
         warnings: crown.warnings.clone(),
         crown: args
@@ -138,6 +147,27 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         total,
         report_path.display()
     );
+    if let Some(a) = &crown.adaptation {
+        let contact = |c: &crownsmith_pipeline::adapt::ContactChange| {
+            format!("{:+.3} → {:+.3} mm", c.before_mm, c.after_mm)
+        };
+        let occ = a.occlusal.as_ref().map_or("none".into(), contact);
+        let prox: Vec<String> = a
+            .proximal
+            .iter()
+            .map(|p| format!("{:?} {}", p.side, contact(&p.contact)))
+            .collect();
+        eprintln!(
+            "adaptation: antagonist {occ}; neighbours {}; max move {:.3} mm over {:.1} mm²",
+            if prox.is_empty() {
+                "none".into()
+            } else {
+                prox.join(", ")
+            },
+            a.max_displacement_mm,
+            a.moved_area_mm2
+        );
+    }
     for w in &crown.warnings {
         eprintln!("warning: {w}");
     }

@@ -231,3 +231,54 @@ pub fn render_section_png(
     }
     write_rgb(path, &rgb)
 }
+
+/// Colour of a signed distance crown → antagonist, mm (the usual contact-map scale): red inside
+/// the antagonist, orange in the planned-contact band (0 … 0.02), yellow to 0.1, green to 0.3,
+/// blue to 0.5, the crown's gold beyond.
+fn contact_colour(d: f64) -> [f32; 3] {
+    if d < 0.0 {
+        [0.9, 0.1, 0.1]
+    } else if d <= 0.02 {
+        [1.0, 0.5, 0.0]
+    } else if d <= 0.1 {
+        [1.0, 0.95, 0.2]
+    } else if d <= 0.3 {
+        [0.3, 0.8, 0.3]
+    } else if d <= 0.5 {
+        [0.35, 0.6, 0.95]
+    } else {
+        [1.0, 0.85, 0.55]
+    }
+}
+
+/// Renders the occlusal contact map of `crown` (mm, case frame): the crown seen from the
+/// antagonist (model frame +z looking down, image right = +x along the arch, up = +y), each
+/// triangle coloured by the smallest signed distance of its vertices to the antagonist (see
+/// [`contact_colour`]: red = penetration, orange = planned contact 0–0.02 mm, yellow ≤ 0.1,
+/// green ≤ 0.3, blue ≤ 0.5 mm), 24 mm tall.
+pub fn render_contact_png(
+    path: &Path,
+    case: &Case,
+    crown: &TriMesh,
+    frame: &Frame,
+) -> anyhow::Result<()> {
+    let antagonist = local_crop(&case.antagonist, frame, 16.0);
+    let index = crownsmith_metrics::SurfaceIndex::new(&antagonist, |_| true);
+    let local: Vec<[f64; 3]> = crown
+        .positions
+        .iter()
+        .map(|p| frame.to_local_mm(p.map(f64::from)))
+        .collect();
+    let d: Vec<f64> = local.iter().map(|p| index.signed_distance(*p)).collect();
+    // (x, y, z) → (x, −z, y): the buccal projection of `Canvas` then shows the occlusal view.
+    let view = |p: [f64; 3]| [p[0] as f32, -p[2] as f32, p[1] as f32];
+    let mut cv = Canvas::new();
+    for f in &crown.faces {
+        let dmin = f
+            .iter()
+            .map(|&i| d[i as usize])
+            .fold(f64::INFINITY, f64::min);
+        cv.triangle(f.map(|i| view(local[i as usize])), contact_colour(dmin));
+    }
+    write_rgb(path, &cv.rgb)
+}

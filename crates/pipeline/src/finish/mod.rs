@@ -25,7 +25,7 @@
 pub mod check;
 mod cut;
 mod intaglio;
-mod margin;
+pub(crate) mod margin;
 mod remesh;
 mod stitch;
 mod trim;
@@ -332,4 +332,4 @@ fn thicken(
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -72,7 +72,9 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
         })
         .collect();
     edges.extend(tiny.iter().map(|&(a, b)| (-1.0, a, b)));
-    edges.sort_by(|x, y| x.0.total_cmp(&y.0));
+    // Ties broken by the vertex ids: the hash maps above iterate in a random order, and the
+    // result must not depend on it (the pipeline is deterministic).
+    edges.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
     let mut dead = vec![false; pos.len()];
     for _pass in 0..3 {
         let mut any = false;
@@ -175,7 +177,9 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             .map(|(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
             .filter(|e| e.0 < short)
             .collect();
-        edges.sort_by(|x, y| x.0.total_cmp(&y.0));
+        // Ties broken by the vertex ids: the hash maps above iterate in a random order, and the
+        // result must not depend on it (the pipeline is deterministic).
+        edges.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
     }
     let mut out = TriMesh {
         positions: pos.iter().map(|p| p.map(|v| v as f32)).collect(),

@@ -6,7 +6,7 @@ use crownsmith_metrics::{SurfaceIndex, point_polyline_distance};
 
 /// A surface of revolution about z from a profile `(r, z)` (bottom → top); an end with r = 0
 /// becomes a pole. Faces outward.
-fn revolve(profile: &[(f64, f64)], n: usize) -> TriMesh {
+pub(crate) fn revolve(profile: &[(f64, f64)], n: usize) -> TriMesh {
     let mut positions = Vec::new();
     let mut row_ids: Vec<Vec<u32>> = Vec::new();
     for &(r, z) in profile {
@@ -41,7 +41,7 @@ fn revolve(profile: &[(f64, f64)], n: usize) -> TriMesh {
 }
 
 /// Resamples a polyline profile to steps of at most `step` mm.
-fn dense(profile: &[(f64, f64)], step: f64) -> Vec<(f64, f64)> {
+pub(crate) fn dense(profile: &[(f64, f64)], step: f64) -> Vec<(f64, f64)> {
     let mut out = vec![profile[0]];
     for w in profile.windows(2) {
         let (a, b) = (w[0], w[1]);
@@ -65,7 +65,7 @@ fn profile_distance(p: (f64, f64), profile: &[(f64, f64)]) -> f64 {
 const MARGIN_R: f64 = 4.5;
 
 /// Root below the margin, a chamfer to the axial wall (taper ~6°), a rounded occlusal table.
-fn die_profile(undercut: bool) -> Vec<(f64, f64)> {
+pub(crate) fn die_profile(undercut: bool) -> Vec<(f64, f64)> {
     let mut p = vec![(MARGIN_R, -3.0), (MARGIN_R, 0.0), (3.9, 0.6)];
     if undercut {
         // The wall narrows to a neck at z = 1.6 and widens again above it.
@@ -77,7 +77,7 @@ fn die_profile(undercut: bool) -> Vec<(f64, f64)> {
     p
 }
 
-fn crown_profile() -> Vec<(f64, f64)> {
+pub(crate) fn crown_profile() -> Vec<(f64, f64)> {
     vec![
         (0.0, -1.0),
         (4.75, -1.0),
@@ -92,7 +92,7 @@ fn crown_profile() -> Vec<(f64, f64)> {
     ]
 }
 
-fn margin() -> Vec<V3> {
+pub(crate) fn margin() -> Vec<V3> {
     (0..128)
         .map(|k| {
             let t = k as f64 / 128.0 * std::f64::consts::TAU;

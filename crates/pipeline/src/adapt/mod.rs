@@ -1,0 +1,901 @@
+//! Stage 7, adapt (model-frame mm: origin at the margin centroid, z toward the antagonist):
+//! deform the finished crown's outer anatomy so that it meets the antagonist and the
+//! neighbours at clinical target distances, within the material's minimum wall.
+//!
+//! The network only learns to avoid penetration (the thesis's best variant still penetrates in
+//! 37.5 % of cases); CAD systems adapt the designed anatomy afterwards. This stage does that
+//! deterministically on the outer surface only — the rim (on the margin line), the margin face
+//! and the intaglio never move.
+//!
+//! # Method
+//! For each surface (antagonist, then each neighbour) with a target band `[lo, hi]` of signed
+//! distances (crown vertex → surface; negative = inside it):
+//! 1. the outer vertices closer than `lo` are *violators*, each needing a move `e = t − d` away
+//!    from the surface (`t` = the band's middle);
+//! 2. the displacement field is `f(x) = max_j e_j · K(|x − x_j| / R_j)` with a compact C¹
+//!    kernel that is flat (1) up to 0.4 R and falls to 0 at R as a biweight, and a radius
+//!    that grows with the move, `R_j = 1.5 mm + 3 · e_j`: the cusp around a violator is
+//!    *lowered* as a whole (its shape kept) rather than cut flat, and anatomy farther than
+//!    `R_j` from every violator does not move;
+//! 3. vertices move along the stage's direction (−z away from the antagonist, along ∓x away
+//!    from a neighbour), weighted by a smoothstep of their height above the margin (0 below
+//!    0.5 mm, 1 above 1.5 mm) so the rim stays on the margin line;
+//! 4. repeated (distances re-measured) until nothing is closer than `lo`, at most
+//!    [`MAX_ITERATIONS`] times.
+//!
+//! An *open* contact (nearest vertex farther than `hi`) within the reach option is closed the
+//! same way, by a single kernel bump toward the surface at the nearest vertex, and then
+//! re-checked for penetration. Farther gaps are reported, not bridged.
+//!
+//! The wall under a moved vertex (outer → intaglio) is re-measured; where it would fall below
+//! the material's minimum, the [`ConflictPolicy`] decides: keep the thickness (the move is cut
+//! back, the remaining penetration is reported) or keep the contact (the thin spot is
+//! reported). A wall is never made thinner than [`HARD_FLOOR_MM`], so the solid stays valid.
+
+use crownsmith_metrics::{OcclusalClass, ProximalClass, SurfaceIndex};
+use serde::{Deserialize, Serialize};
+
+use crate::finish::Finished;
+use crate::finish::margin::MarginFrame;
+use std::collections::{BTreeMap, BTreeSet};
+
+use crate::linalg::{V3, dist2, dot, norm, sub};
+use crate::qa::Side;
+
+/// Passes of measure → move per surface.
+pub const MAX_ITERATIONS: usize = 12;
+
+/// The thinnest wall the stage ever leaves under a vertex it moved, mm (either policy).
+pub const HARD_FLOOR_MM: f64 = 0.1;
+
+/// Inside a scan deeper than this counts as outside, mm: the stage looks deeper than QA's
+/// 1.5 mm (metrics-v1 §4) because generated crowns can sink up to ~3 mm into the antagonist.
+const SIGN_TRUST_MM: f64 = 3.5;
+
+/// Kernel radius `R = R0 + GROWTH · e`, mm.
+const R0_MM: f64 = 1.5;
+const GROWTH: f64 = 3.0;
+
+/// Height band of the margin weight (0 below, 1 above), mm.
+const WEIGHT_FROM_MM: f64 = 0.5;
+const WEIGHT_TO_MM: f64 = 1.5;
+
+/// Smallest weight a violator's need is divided by (see `solve`).
+const MIN_SOURCE_WEIGHT: f64 = 0.5;
+
+/// Share of the kernel radius over which the kernel is flat.
+const PLATEAU: f64 = 0.4;
+
+/// Crown materials with a manufacturer-style minimum wall.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Material {
+    /// Monolithic zirconia: 0.5 mm (default).
+    #[default]
+    Zirconia,
+    /// Lithium disilicate (e.g. IPS e.max CAD): 1.0 mm.
+    LithiumDisilicate,
+    /// Temporary PMMA: 1.0 mm.
+    Pmma,
+}
+
+impl Material {
+    /// The material's minimum wall thickness, mm.
+    pub fn min_thickness_mm(self) -> f64 {
+        match self {
+            Material::Zirconia => 0.5,
+            Material::LithiumDisilicate | Material::Pmma => 1.0,
+        }
+    }
+
+    /// Parses `zirconia`, `lithium-disilicate` (or `emax`), `pmma`.
+    ///
+    /// # Errors
+    /// A message naming the accepted values.
+    pub fn parse(s: &str) -> Result<Material, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "zirconia" => Ok(Material::Zirconia),
+            "lithium-disilicate" | "lithium_disilicate" | "emax" => Ok(Material::LithiumDisilicate),
+            "pmma" => Ok(Material::Pmma),
+            _ => Err(format!(
+                "{s:?} is not a material (zirconia = 0.5 mm, lithium-disilicate = 1.0 mm, pmma = 1.0 mm)"
+            )),
+        }
+    }
+}
+
+/// What wins when a contact target and the minimum wall cannot both be met.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ConflictPolicy {
+    /// Keep the minimum wall; the contact stays closer than its target and is reported
+    /// (default: a crown that fractures is worse than one that needs a grind).
+    #[default]
+    KeepThickness,
+    /// Reach the contact target; the wall may go below the minimum (never below
+    /// [`HARD_FLOOR_MM`]) and the thin spot is reported.
+    KeepContact,
+}
+
+/// Adaptation settings; distances are signed (negative = inside the other surface), mm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AdaptOptions {
+    /// Run the stage (default true).
+    pub enabled: bool,
+    /// Occlusal target band, mm (default 0 … +0.02: the thesis's "planned contact").
+    pub occlusal_min_mm: f64,
+    /// Upper end of the occlusal band, mm.
+    pub occlusal_max_mm: f64,
+    /// Proximal target band, mm (default −0.02 … 0: the thesis's "optimal" contact).
+    pub proximal_min_mm: f64,
+    /// Upper end of the proximal band, mm.
+    pub proximal_max_mm: f64,
+    /// An open occlusal contact at most this far beyond the band is raised into contact, mm
+    /// (default 0.3; 0 = never raise).
+    pub occlusal_reach_mm: f64,
+    /// An open proximal contact at most this far beyond the band is closed, mm (default 0.5).
+    pub proximal_reach_mm: f64,
+    /// Largest move of the anatomy, mm (default 1.0): a crown that sinks deeper into the
+    /// antagonist or a neighbour does not fit the bite and is reported, not bent into place.
+    pub max_move_mm: f64,
+    /// Thickness vs contact.
+    pub policy: ConflictPolicy,
+}
+
+impl Default for AdaptOptions {
+    fn default() -> Self {
+        AdaptOptions {
+            enabled: true,
+            occlusal_min_mm: 0.0,
+            occlusal_max_mm: 0.02,
+            proximal_min_mm: -0.02,
+            proximal_max_mm: 0.0,
+            occlusal_reach_mm: 0.3,
+            proximal_reach_mm: 0.5,
+            max_move_mm: 1.0,
+            policy: ConflictPolicy::KeepThickness,
+        }
+    }
+}
+
+impl AdaptOptions {
+    /// Checks ranges; the error names the field.
+    ///
+    /// # Errors
+    /// `(field, reason)` for a value outside its range or an empty band.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let range = |name: &'static str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err((name, format!("{v} mm is not in {lo}–{hi} mm")))
+            }
+        };
+        range("occlusal_min_mm", self.occlusal_min_mm, -0.3, 0.5)?;
+        range("occlusal_max_mm", self.occlusal_max_mm, -0.3, 0.5)?;
+        range("proximal_min_mm", self.proximal_min_mm, -0.3, 0.5)?;
+        range("proximal_max_mm", self.proximal_max_mm, -0.3, 0.5)?;
+        range("occlusal_reach_mm", self.occlusal_reach_mm, 0.0, 2.0)?;
+        range("proximal_reach_mm", self.proximal_reach_mm, 0.0, 2.0)?;
+        range("max_move_mm", self.max_move_mm, 0.0, 3.0)?;
+        // A band needs some width: the stage aims at its middle and accepts either end.
+        if self.occlusal_max_mm - self.occlusal_min_mm < 0.005 {
+            return Err((
+                "occlusal_max_mm",
+                format!(
+                    "the occlusal band {}…{} mm is narrower than 0.005 mm",
+                    self.occlusal_min_mm, self.occlusal_max_mm
+                ),
+            ));
+        }
+        if self.proximal_max_mm - self.proximal_min_mm < 0.005 {
+            return Err((
+                "proximal_max_mm",
+                format!(
+                    "the proximal band {}…{} mm is narrower than 0.005 mm",
+                    self.proximal_min_mm, self.proximal_max_mm
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What the other surfaces are, model-frame mm, prepared for distance queries.
+pub struct Surroundings {
+    /// The antagonist crop (`None` without triangles near the crown).
+    pub antagonist: Option<SurfaceIndex>,
+    /// The neighbours found, by side (triangle meshes only).
+    pub neighbours: Vec<(Side, SurfaceIndex)>,
+}
+
+/// One contact before and after adaptation, mm (signed: negative = inside the other surface).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ContactChange {
+    /// Minimum signed distance before, mm.
+    pub before_mm: f64,
+    /// Minimum signed distance after, mm.
+    pub after_mm: f64,
+    /// Deepest penetration after, mm (≥ 0).
+    pub penetration_after_mm: f64,
+    /// The target band, mm.
+    pub target_mm: [f64; 2],
+    /// `after_mm` lies in the band.
+    pub met: bool,
+    /// Outer-surface area within 0.01 mm of the band's upper end or closer (the contact
+    /// patches), mm².
+    pub contact_area_mm2: f64,
+    /// Height above the margin of the vertex closest to (or deepest in) the surface after
+    /// adaptation, mm: below 0.5 mm the crown does not move (the rim stays on the line).
+    pub closest_height_mm: f64,
+}
+
+/// A proximal contact by side.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ProximalChange {
+    /// Which neighbour.
+    pub side: Side,
+    /// Before/after.
+    pub contact: ContactChange,
+    /// Class after adaptation.
+    pub class: ProximalClass,
+}
+
+/// What adaptation changed, model-frame mm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdaptReport {
+    /// Against the antagonist (`None` when there was none near the crown).
+    pub occlusal: Option<ContactChange>,
+    /// Occlusal class after adaptation.
+    pub occlusal_class: Option<OcclusalClass>,
+    /// One per neighbour found.
+    pub proximal: Vec<ProximalChange>,
+    /// Largest vertex displacement, mm.
+    pub max_displacement_mm: f64,
+    /// Outer-surface area whose vertices moved more than 0.005 mm, mm².
+    pub moved_area_mm2: f64,
+    /// The minimum wall applied, mm.
+    pub min_thickness_required_mm: f64,
+    /// Thinnest wall under a moved vertex after adaptation, mm (`None`: nothing moved or no
+    /// intaglio).
+    pub min_thickness_moved_mm: Option<f64>,
+    /// Where, model-frame mm.
+    pub min_thickness_location_model_mm: Option<V3>,
+    /// Vertices whose move the minimum wall cut back (policy keep-thickness).
+    pub thickness_limited_vertices: usize,
+    /// Vertices left below the minimum wall (policy keep-contact).
+    pub thin_vertices: usize,
+    /// The policy applied.
+    pub policy: ConflictPolicy,
+    /// Targets that were not met, in words.
+    pub conflicts: Vec<String>,
+}
+
+/// Thickness guard: the intaglio index and the minimum wall.
+struct Wall<'a> {
+    intaglio: Option<&'a SurfaceIndex>,
+    min: f64,
+    policy: ConflictPolicy,
+}
+
+impl Wall<'_> {
+    /// Required wall at height `h` above the margin (as the finish stage's thickening).
+    fn required(&self, h: f64) -> f64 {
+        self.min.min(0.6 * h.max(0.0))
+    }
+
+    /// Wall under `p`, mm (`+∞` without an intaglio).
+    fn at(&self, p: V3) -> f64 {
+        match self.intaglio {
+            // The intaglio faces the die: the crown material is its "inside".
+            Some(i) => -i.signed_distance_unbounded(p),
+            None => f64::INFINITY,
+        }
+    }
+}
+
+/// One adaptation target.
+struct Target<'a> {
+    surface: &'a SurfaceIndex,
+    /// Unit move direction away from the surface.
+    dir: V3,
+    lo: f64,
+    hi: f64,
+    reach: f64,
+    /// Which outer vertices face this surface.
+    select: &'a dyn Fn(V3) -> bool,
+    /// Moves stay in the occlusal plane (neighbours).
+    horizontal: bool,
+    /// Largest amplitude, mm.
+    max_move: f64,
+}
+
+fn smoothstep(x: f64) -> f64 {
+    let t = x.clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// The kernel of the squared relative distance `s2 = (|x − x_j| / R)²`: 1 up to
+/// [`PLATEAU`], then a biweight falling to 0 at 1 (C¹ at both ends).
+fn kernel(s2: f64) -> f64 {
+    if s2 >= 1.0 {
+        return 0.0;
+    }
+    let s = s2.sqrt();
+    if s <= PLATEAU {
+        return 1.0;
+    }
+    let u = (s - PLATEAU) / (1.0 - PLATEAU);
+    (1.0 - u * u) * (1.0 - u * u)
+}
+
+fn signed(surface: &SurfaceIndex, p: V3, max: f64) -> Option<f64> {
+    signed_away(surface, p, max).map(|(d, _)| d)
+}
+
+/// Signed distance and the unit direction that leads away from the surface (out of it for a
+/// point inside, further from it for a point outside; `None` at the surface itself).
+fn signed_away(surface: &SurfaceIndex, p: V3, max: f64) -> Option<(f64, Option<V3>)> {
+    let c = surface.closest_within(p, max)?;
+    let inside = c.inside && c.distance <= SIGN_TRUST_MM;
+    let v = if inside {
+        sub(c.point, p)
+    } else {
+        sub(p, c.point)
+    };
+    let l = norm(v);
+    let dir = (l > 1e-9).then(|| [v[0] / l, v[1] / l, v[2] / l]);
+    Some((if inside { -c.distance } else { c.distance }, dir))
+}
+
+/// Adapts `finished` in place (its outer vertices in `mesh`, `outer` and `outer_surface`).
+/// `margin` is the resampled margin and `axis` the insertion axis (unit), model-frame mm;
+/// `min_thickness_mm` the material's minimum wall.
+pub(crate) fn adapt(
+    finished: &mut Finished,
+    margin: &[V3],
+    axis: V3,
+    surroundings: &Surroundings,
+    min_thickness_mm: f64,
+    options: &AdaptOptions,
+) -> AdaptReport {
+    let n = finished.outer_surface.positions.len();
+    let mut pos: Vec<V3> = finished
+        .outer_surface
+        .positions
+        .iter()
+        .map(|p| p.map(f64::from))
+        .collect();
+    let start = pos.clone();
+    let frame = MarginFrame::new(margin, axis);
+    let heights: Vec<f64> = pos
+        .iter()
+        .map(|p| frame.as_ref().map_or(f64::INFINITY, |f| f.locate(*p).h))
+        .collect();
+    let weight: Vec<f64> = heights
+        .iter()
+        .map(|h| smoothstep((h - WEIGHT_FROM_MM) / (WEIGHT_TO_MM - WEIGHT_FROM_MM)))
+        .collect();
+    let intaglio = finished
+        .intaglio_surface
+        .as_ref()
+        .map(|m| SurfaceIndex::new(m, |_| true));
+    let wall = Wall {
+        intaglio: intaglio.as_ref().filter(|i| i.is_signed()),
+        min: min_thickness_mm,
+        policy: options.policy,
+    };
+    let mut report = AdaptReport {
+        occlusal: None,
+        occlusal_class: None,
+        proximal: Vec::new(),
+        max_displacement_mm: 0.0,
+        moved_area_mm2: 0.0,
+        min_thickness_required_mm: min_thickness_mm,
+        min_thickness_moved_mm: None,
+        min_thickness_location_model_mm: None,
+        thickness_limited_vertices: 0,
+        thin_vertices: 0,
+        policy: options.policy,
+        conflicts: Vec::new(),
+    };
+    let mut limited = vec![false; n];
+    let mut thin = vec![false; n];
+    let all = |_: V3| true;
+    if let Some(ant) = surroundings.antagonist.as_ref().filter(|a| !a.is_empty()) {
+        let t = Target {
+            surface: ant,
+            dir: [0.0, 0.0, -1.0],
+            lo: options.occlusal_min_mm,
+            hi: options.occlusal_max_mm,
+            reach: options.occlusal_reach_mm,
+            select: &all,
+            horizontal: false,
+            max_move: options.max_move_mm,
+        };
+        let before = min_over_selected(&t, &pos);
+        solve(
+            &t,
+            &mut pos,
+            &weight,
+            &heights,
+            &wall,
+            &mut limited,
+            &mut thin,
+        );
+        let c = change(&t, &pos, &heights, &finished.outer_surface, before);
+        report.occlusal = c.after_mm.is_finite().then_some(c);
+    }
+    let pos_x = |p: V3| p[0] > 0.0;
+    let neg_x = |p: V3| p[0] <= 0.0;
+    for (side, surf) in &surroundings.neighbours {
+        let (dir, select): (V3, &dyn Fn(V3) -> bool) = match side {
+            Side::PositiveX => ([-1.0, 0.0, 0.0], &pos_x),
+            Side::NegativeX => ([1.0, 0.0, 0.0], &neg_x),
+        };
+        let t = Target {
+            surface: surf,
+            dir,
+            lo: options.proximal_min_mm,
+            hi: options.proximal_max_mm,
+            reach: options.proximal_reach_mm,
+            select,
+            horizontal: true,
+            max_move: options.max_move_mm,
+        };
+        let before = min_over_selected(&t, &pos);
+        solve(
+            &t,
+            &mut pos,
+            &weight,
+            &heights,
+            &wall,
+            &mut limited,
+            &mut thin,
+        );
+        // A neighbour out of reach is still reported (an open contact, with its gap).
+        let contact = change(&t, &pos, &heights, &finished.outer_surface, before);
+        if contact.after_mm.is_finite() {
+            report.proximal.push(ProximalChange {
+                side: *side,
+                contact,
+                class: ProximalClass::of(contact.after_mm),
+            });
+        }
+    }
+    // The proximal moves run along x and may have brought a cusp slope back down onto the
+    // antagonist: one more occlusal pass, and the final occlusal figures.
+    if let Some(ant) = surroundings.antagonist.as_ref().filter(|a| !a.is_empty()) {
+        let t = Target {
+            surface: ant,
+            dir: [0.0, 0.0, -1.0],
+            lo: options.occlusal_min_mm,
+            hi: options.occlusal_max_mm,
+            reach: 0.0,
+            select: &all,
+            horizontal: false,
+            max_move: options.max_move_mm,
+        };
+        if !report.proximal.is_empty() {
+            solve(
+                &t,
+                &mut pos,
+                &weight,
+                &heights,
+                &wall,
+                &mut limited,
+                &mut thin,
+            );
+        }
+        if let Some(o) = report.occlusal.as_mut() {
+            let after = change(
+                &t,
+                &pos,
+                &heights,
+                &finished.outer_surface,
+                Some(o.before_mm),
+            );
+            *o = after;
+            report.occlusal_class = Some(OcclusalClass::of(after.after_mm));
+        }
+    }
+    // Report and write back.
+    let moved: Vec<f64> = pos
+        .iter()
+        .zip(&start)
+        .map(|(a, b)| norm(sub(*a, *b)))
+        .collect();
+    report.max_displacement_mm = moved.iter().copied().fold(0.0, f64::max);
+    report.moved_area_mm2 = vertex_area(&finished.outer_surface, |i| moved[i] > 0.005);
+    report.thickness_limited_vertices = limited.iter().filter(|&&l| l).count();
+    report.thin_vertices = thin.iter().filter(|&&l| l).count();
+    if wall.intaglio.is_some() {
+        let thinnest = (0..n)
+            .filter(|&i| moved[i] > 1e-6)
+            .map(|i| (wall.at(pos[i]), pos[i]))
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        if let Some((t, p)) = thinnest {
+            report.min_thickness_moved_mm = Some(t);
+            report.min_thickness_location_model_mm = Some(p);
+        }
+    }
+    conflicts(&mut report, options);
+    for (i, p) in pos.iter().enumerate() {
+        let q = p.map(|v| v as f32);
+        finished.outer_surface.positions[i] = q;
+        finished.mesh.positions[i] = q;
+        finished.outer[i] = *p;
+    }
+    report
+}
+
+/// Runs one target to convergence; returns the minimum signed distance before (`None` when no
+/// selected vertex is within reach of the surface).
+///
+/// Every pass recomputes the whole field from the positions at entry (`base`), with one
+/// amplitude per violator that grows by its remaining violation: a vertex never moves more
+/// than the largest amplitude, however many passes run. A violator whose move the wall cut back
+/// is frozen (its neighbourhood must not keep moving for a vertex that cannot).
+fn solve(
+    t: &Target<'_>,
+    pos: &mut [V3],
+    weight: &[f64],
+    heights: &[f64],
+    wall: &Wall<'_>,
+    limited: &mut [bool],
+    thin: &mut [bool],
+) -> Option<f64> {
+    let mid = 0.5 * (t.lo + t.hi);
+    // Vertices that can be involved: selected, movable, and near the surface (or inside it,
+    // as deep as a penetration is believed).
+    let horizon = (t.hi + t.reach + 1.0).max(SIGN_TRUST_MM);
+    let cand: Vec<usize> = (0..pos.len())
+        .filter(|&i| weight[i] > 0.0 && (t.select)(pos[i]))
+        .filter(|&i| signed(t.surface, pos[i], horizon).is_some())
+        .collect();
+    let measure = |pos: &[V3]| -> Vec<(usize, f64, Option<V3>)> {
+        cand.iter()
+            .filter_map(|&i| signed_away(t.surface, pos[i], horizon).map(|(d, a)| (i, d, a)))
+            .collect()
+    };
+    let m0 = measure(pos);
+    let &(argmin, before, way_min) = m0.iter().min_by(|a, b| a.1.total_cmp(&b.1))?;
+    if mid - before > t.max_move {
+        // Deeper than adaptation may move: left as designed and reported (see `conflicts`).
+        return Some(before);
+    }
+    // An open contact within reach: one bump toward the surface at the nearest vertex first.
+    if before > t.hi && t.reach > 0.0 && before - mid <= t.reach.min(t.max_move) {
+        let e = mid - before;
+        let dir = way_min.filter(|a| dot(*a, t.dir) > 0.3).unwrap_or(t.dir);
+        let base = pos.to_vec();
+        apply(
+            dir,
+            &[(base[argmin], e, radius(e))],
+            &base,
+            pos,
+            weight,
+            heights,
+            wall,
+            limited,
+            thin,
+        );
+    }
+    // Then push everything closer than the band's lower end out to its middle.
+    let base = pos.to_vec();
+    let mut amp: BTreeMap<usize, f64> = BTreeMap::new();
+    let mut frozen: BTreeSet<usize> = BTreeSet::new();
+    let mut dir: Option<V3> = None;
+    let mut pending = false;
+    let cap = (1.5 * (mid - before.min(t.lo)).max(0.0) + 1e-3).min(t.max_move + 1e-3);
+    for _ in 0..MAX_ITERATIONS {
+        let m = measure(pos);
+        let viol: Vec<(usize, f64, Option<V3>)> = m.into_iter().filter(|x| x.1 < t.lo).collect();
+        if viol.is_empty() && !pending {
+            break;
+        }
+        // One direction for the target: the move-weighted mean of the first violators' ways
+        // out of the surface (the stage's axis when they cancel or point sideways).
+        let dir = *dir.get_or_insert_with(|| {
+            let mut way = [0.0; 3];
+            for &(_, d, a) in &viol {
+                if let Some(a) = a {
+                    for k in 0..3 {
+                        way[k] += (mid - d) * a[k];
+                    }
+                }
+            }
+            if t.horizontal {
+                // A neighbour is pushed against along the arch, never up into the bite.
+                way[2] = 0.0;
+            }
+            let l = norm(way);
+            if l > 1e-9 && dot(way, t.dir) / l > 0.5 {
+                [way[0] / l, way[1] / l, way[2] / l]
+            } else {
+                t.dir
+            }
+        });
+        let mut grew = false;
+        for &(i, d, _) in &viol {
+            if frozen.contains(&i) {
+                continue;
+            }
+            // What the vertex still needs, in field units (the weight scales its move; near
+            // the rim the weight is small and the vertex is left short rather than the field
+            // blown up around it). No amplitude exceeds 1.5 × the deepest violation at entry.
+            let w = weight[i].max(MIN_SOURCE_WEIGHT);
+            let need = (mid - d) / w;
+            let done = dot(sub(pos[i], base[i]), dir) / w;
+            let a = amp.entry(i).or_insert(done.max(0.0));
+            let next = (*a + need).min(cap);
+            grew |= next > *a + 1e-6;
+            *a = next;
+        }
+        if !grew && !pending {
+            break;
+        }
+        tracing::debug!(
+            min = viol.iter().map(|v| v.1).fold(f64::INFINITY, f64::min),
+            violators = viol.len(),
+            frozen = frozen.len(),
+            "adapt pass"
+        );
+        let sources = cover(&amp, &base);
+        pos.copy_from_slice(&base);
+        let clamped = apply(
+            dir, &sources, &base, pos, weight, heights, wall, limited, thin,
+        );
+        // A violator the wall held back keeps the move it got, and so does its neighbourhood
+        // (no crease around a vertex that cannot follow); the next pass re-applies.
+        pending = false;
+        for i in clamped {
+            if let Some(a) = amp.get_mut(&i)
+                && frozen.insert(i)
+            {
+                *a = dot(sub(pos[i], base[i]), dir).max(0.0) / weight[i].max(MIN_SOURCE_WEIGHT);
+                pending = true;
+            }
+        }
+    }
+    Some(before)
+}
+
+/// Kernel radius for a move `e`, mm.
+fn radius(e: f64) -> f64 {
+    R0_MM + GROWTH * e.abs()
+}
+
+/// The violators that matter: sorted by amplitude, each kept only when the kept ones do not
+/// already ask at least as much at its place. Returns (position, amplitude, radius).
+fn cover(amp: &BTreeMap<usize, f64>, pos: &[V3]) -> Vec<(V3, f64, f64)> {
+    let mut m: Vec<(usize, f64)> = amp.iter().map(|(&i, &e)| (i, e)).collect();
+    m.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
+    let mut kept: Vec<(V3, f64, f64)> = Vec::new();
+    for (i, e) in m {
+        let p = pos[i];
+        let covered = kept.iter().any(|&(q, ek, r)| {
+            ek.signum() == e.signum() && (ek * kernel(dist2(p, q) / (r * r))).abs() >= e.abs()
+        });
+        if !covered {
+            kept.push((p, e, radius(e)));
+        }
+    }
+    kept
+}
+
+/// Sets every vertex to its `base` position moved by the kernel field of `sources` (position,
+/// amplitude, radius; all of one sign) along `dir`, within the wall policy. Returns the
+/// vertices whose move the wall cut back.
+#[allow(clippy::too_many_arguments)]
+fn apply(
+    dir: V3,
+    sources: &[(V3, f64, f64)],
+    base: &[V3],
+    pos: &mut [V3],
+    weight: &[f64],
+    heights: &[f64],
+    wall: &Wall<'_>,
+    limited: &mut [bool],
+    thin: &mut [bool],
+) -> Vec<usize> {
+    let mut clamped = Vec::new();
+    let rmax = sources.iter().map(|s| s.2).fold(0.0, f64::max);
+    let (lo_box, hi_box) = sources.iter().fold(
+        ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+        |(lo, hi), (p, _, _)| {
+            (
+                [lo[0].min(p[0]), lo[1].min(p[1]), lo[2].min(p[2])],
+                [hi[0].max(p[0]), hi[1].max(p[1]), hi[2].max(p[2])],
+            )
+        },
+    );
+    for i in 0..pos.len() {
+        let p = base[i];
+        if weight[i] <= 0.0 || (0..3).any(|k| p[k] < lo_box[k] - rmax || p[k] > hi_box[k] + rmax) {
+            continue;
+        }
+        let f = sources
+            .iter()
+            .map(|&(q, e, r)| e * kernel(dist2(p, q) / (r * r)))
+            .max_by(|a, b| a.abs().total_cmp(&b.abs()))
+            .unwrap_or(0.0);
+        let s = f * weight[i];
+        if s.abs() < 1e-7 {
+            continue;
+        }
+        let moved = |s: f64| [p[0] + s * dir[0], p[1] + s * dir[1], p[2] + s * dir[2]];
+        let mut q = moved(s);
+        if wall.intaglio.is_some() {
+            let need = wall.required(heights[i]);
+            let floor = match wall.policy {
+                ConflictPolicy::KeepThickness => need,
+                ConflictPolicy::KeepContact => need.min(HARD_FLOOR_MM),
+            };
+            let start = wall.at(p);
+            let after = wall.at(q);
+            if after < floor && after < start {
+                // Cut the move back to where the wall is `floor` (bisection on the step).
+                let (mut a, mut b) = (0.0, 1.0);
+                for _ in 0..12 {
+                    let m = 0.5 * (a + b);
+                    if wall.at(moved(s * m)) >= floor {
+                        a = m;
+                    } else {
+                        b = m;
+                    }
+                }
+                q = moved(s * a);
+                clamped.push(i);
+                if wall.policy == ConflictPolicy::KeepThickness {
+                    limited[i] = true;
+                }
+            }
+            if wall.policy == ConflictPolicy::KeepContact && wall.at(q) < need {
+                thin[i] = true;
+            }
+        }
+        pos[i] = q;
+    }
+    clamped
+}
+
+/// Minimum signed distance over every selected vertex (unbounded), `None` when none is
+/// selected or the surface is empty.
+fn min_over_selected(t: &Target<'_>, pos: &[V3]) -> Option<f64> {
+    let m = pos
+        .iter()
+        .filter(|p| (t.select)(**p))
+        .filter_map(|p| signed(t.surface, *p, f64::INFINITY))
+        .fold(f64::INFINITY, f64::min);
+    m.is_finite().then_some(m)
+}
+
+/// Minimum signed distance after (over every selected vertex, unbounded: `+∞` when none is
+/// selected), penetration, band check and contact area; `before` = the minimum before, or
+/// `None` when nothing was within reach (then it equals the minimum after).
+fn change(
+    t: &Target<'_>,
+    pos: &[V3],
+    heights: &[f64],
+    surface: &crownsmith_mesh::TriMesh,
+    before: Option<f64>,
+) -> ContactChange {
+    let d: Vec<Option<f64>> = pos
+        .iter()
+        .map(|p| {
+            if (t.select)(*p) {
+                signed(t.surface, *p, f64::INFINITY)
+            } else {
+                None
+            }
+        })
+        .collect();
+    let (after, deepest) = d
+        .iter()
+        .enumerate()
+        .filter_map(|(i, v)| v.map(|v| (v, i)))
+        .fold(
+            (f64::INFINITY, usize::MAX),
+            |a, b| if b.0 < a.0 { b } else { a },
+        );
+    let before = before.unwrap_or(after);
+    ContactChange {
+        before_mm: before,
+        after_mm: after,
+        penetration_after_mm: (-after).max(0.0),
+        target_mm: [t.lo, t.hi],
+        met: (t.lo..=t.hi).contains(&after),
+        contact_area_mm2: vertex_area(surface, |i| d[i].is_some_and(|v| v <= t.hi + 0.01)),
+        closest_height_mm: heights.get(deepest).copied().unwrap_or(f64::NAN),
+    }
+}
+
+/// Area of `mesh` carried by the vertices where `keep` holds (a third of each face's area per
+/// vertex), mm².
+fn vertex_area(mesh: &crownsmith_mesh::TriMesh, keep: impl Fn(usize) -> bool) -> f64 {
+    let mut a = 0.0;
+    for f in &mesh.faces {
+        let k = f.iter().filter(|&&v| keep(v as usize)).count();
+        if k == 0 {
+            continue;
+        }
+        let p = f.map(|v| mesh.positions[v as usize].map(f64::from));
+        let area = 0.5 * norm(crate::linalg::cross(sub(p[1], p[0]), sub(p[2], p[0])));
+        a += area * k as f64 / 3.0;
+    }
+    a
+}
+
+fn conflicts(report: &mut AdaptReport, options: &AdaptOptions) {
+    let limited = report.thickness_limited_vertices;
+    if let Some(o) = report.occlusal
+        && !o.met
+    {
+        let why = if o.before_mm < o.target_mm[0] - options.max_move_mm {
+            format!(
+                " (it sank {:.2} mm into the antagonist, more than the {:.2} mm adaptation limit: the crown does not fit the bite and was left as designed)",
+                -o.before_mm, options.max_move_mm
+            )
+        } else if o.after_mm < o.target_mm[0] && o.closest_height_mm < WEIGHT_TO_MM {
+            format!(
+                " (deepest {:.2} mm above the margin, where the crown stays on the margin line)",
+                o.closest_height_mm
+            )
+        } else if o.after_mm < o.target_mm[0] && limited > 0 {
+            format!(
+                " ({limited} vertices kept at the {:.2} mm minimum wall: policy keep-thickness)",
+                report.min_thickness_required_mm
+            )
+        } else if o.after_mm > o.target_mm[1] {
+            format!(
+                " (open by {:.3} mm beyond the band, more than the {:.2} mm reach)",
+                o.after_mm - o.target_mm[1],
+                options.occlusal_reach_mm
+            )
+        } else {
+            String::new()
+        };
+        report.conflicts.push(format!(
+            "occlusal contact {:.3} mm is outside the target {:.3}…{:.3} mm{why}",
+            o.after_mm, o.target_mm[0], o.target_mm[1]
+        ));
+    }
+    for p in &report.proximal {
+        let c = p.contact;
+        if !c.met {
+            let why = if c.after_mm > c.target_mm[1] {
+                format!(" (gap {:.3} mm: open contact)", c.after_mm)
+            } else if c.before_mm < c.target_mm[0] - options.max_move_mm {
+                format!(
+                    " (it overlapped the neighbour by {:.2} mm, more than the {:.2} mm adaptation limit; left as designed)",
+                    -c.before_mm, options.max_move_mm
+                )
+            } else if c.closest_height_mm < WEIGHT_TO_MM {
+                format!(
+                    " (deepest {:.2} mm above the margin, where the crown stays on the margin line: the emergence profile overlaps the neighbour)",
+                    c.closest_height_mm
+                )
+            } else if limited > 0 {
+                " (minimum wall kept: policy keep-thickness)".to_string()
+            } else {
+                String::new()
+            };
+            report.conflicts.push(format!(
+                "{:?} proximal contact {:.3} mm is outside the target {:.3}…{:.3} mm{why}",
+                p.side, c.after_mm, c.target_mm[0], c.target_mm[1]
+            ));
+        }
+    }
+    if report.thin_vertices > 0 {
+        report.conflicts.push(format!(
+            "{} outer vertices are thinner than the {:.2} mm minimum wall after adaptation (policy keep-contact; thinnest {:.3} mm)",
+            report.thin_vertices,
+            report.min_thickness_required_mm,
+            report.min_thickness_moved_mm.unwrap_or(f64::NAN)
+        ));
+    }
+}
+
+#[cfg(test)]
+mod tests;
