@@ -8,7 +8,7 @@ use std::sync::Arc;
 use crownsmith_mesh::ReadLimits;
 use crownsmith_mesh::topology::MeshReport;
 use crownsmith_model::{Model, ModelOptions};
-use crownsmith_pipeline::finish::{SolidReport, solid_report, stl_round_trip_report};
+use crownsmith_pipeline::finish::{solid_report, stl_round_trip_report};
 use crownsmith_pipeline::{ErrorKind, FinishOptions, Options, OutputKind, Pipeline, load_case};
 
 fn root() -> PathBuf {
@@ -149,31 +149,21 @@ fn default_model_on_the_sample_case_gives_a_closed_outward_crown() {
         r.watertight && r.closed_oriented && r.signed_volume > 0.0,
         "{r:?}"
     );
-    // A solid a mill accepts, also after writing and re-reading the STL (welded).
-    // (Crossing triangles are reported, not refused, by default: the sample die itself has
-    // crossing triangles, which the intaglio inherits.)
-    let topology_ok = |s: SolidReport| {
-        SolidReport {
-            self_intersections: 0,
-            ..s
-        }
-        .is_valid()
-    };
+    // A solid a mill accepts, also after writing and re-reading the STL (welded): closed,
+    // manifold, outward, no degenerate or crossing triangles (the sample die crosses itself
+    // in 1,396 triangle pairs; the intaglio must not inherit them).
     let solid = solid_report(&crown.mesh);
-    assert!(topology_ok(solid), "{solid:?}");
+    assert!(solid.is_valid(), "{solid:?}");
     let back = stl_round_trip_report(&crown.mesh).expect("stl");
-    assert!(topology_ok(back), "after the STL round trip: {back:?}");
-    assert_eq!(back.self_intersections, solid.self_intersections);
-    if solid.self_intersections > 0 {
-        assert!(
-            crown
-                .warnings
-                .iter()
-                .any(|w| w.contains("self-intersecting")),
-            "{:?}",
-            crown.warnings
-        );
-    }
+    assert!(back.is_valid(), "after the STL round trip: {back:?}");
+    assert!(
+        !crown
+            .warnings
+            .iter()
+            .any(|w| w.contains("self-intersecting")),
+        "{:?}",
+        crown.warnings
+    );
     let qa = crown.qa.expect("qa");
     assert!(qa.margin_fit.is_some() && qa.occlusal.is_some());
     let fit = qa.margin_fit.expect("fit");
@@ -197,4 +187,49 @@ fn default_model_on_the_sample_case_gives_a_closed_outward_crown() {
         t.min_allowed_mm,
         crown.mesh.faces.len()
     );
+}
+
+/// Regression: the fixture sphere over the sample die (its lower half inside the die, so the
+/// wall is thickened over most of it, and marching cubes leaves near-zero triangles where the
+/// surface passes grid nodes) gives a closed, manifold solid without degenerate triangles at
+/// 128³ and 256³, also after an STL round trip. It used to be refused (degenerate triangles
+/// left by the remesh and made by moving each outer vertex to its closest intaglio point).
+#[test]
+fn fixture_sphere_over_the_sample_die_gives_a_valid_solid_at_128_and_256() {
+    let p = pipeline();
+    let c = load_case(
+        &root().join("tests/data/sample_case"),
+        &ReadLimits::default(),
+    )
+    .expect("sample case");
+    for res in [128usize, 256] {
+        let opts = Options {
+            dpsr_resolution: Some(res),
+            ..Options::default()
+        };
+        let crown = p
+            .generate(&c, &opts)
+            .unwrap_or_else(|e| panic!("{res}³: {e}"));
+        for (what, s) in [
+            ("solid", solid_report(&crown.mesh)),
+            (
+                "after the STL round trip",
+                stl_round_trip_report(&crown.mesh).expect("stl"),
+            ),
+        ] {
+            assert!(
+                s.watertight
+                    && s.oriented
+                    && s.non_manifold_edges == 0
+                    && s.non_manifold_vertices == 0
+                    && s.components == 1
+                    && s.volume_mm3 > 0.0
+                    && s.degenerate_faces == 0
+                    && s.duplicate_vertices == 0,
+                "{res}³ {what}: {s:?}"
+            );
+        }
+        let fit = crown.qa.expect("qa").margin_fit.expect("fit");
+        assert!(fit.max < 0.02, "{res}³: rim on the margin: {fit:?}");
+    }
 }

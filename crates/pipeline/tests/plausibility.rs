@@ -190,16 +190,9 @@ fn a_cancelled_run_stops_with_cancelled_and_a_late_cancel_at_a_stage_boundary() 
     let mut stages = Vec::new();
     for delay_ms in [0u64, 2, 5, 10, 20, 40, 80, 160] {
         let flag = Arc::new(AtomicBool::new(false));
-        // The fixture model's sphere over the sample die gives no valid solid (the finish
-        // stage refuses it with a typed error, a known gap): cancellation is tested on the
-        // outer shell.
         let opts = Options {
             dpsr_resolution: Some(128),
             cancel: Some(Arc::clone(&flag)),
-            finish: crownsmith_pipeline::FinishOptions {
-                output: crownsmith_pipeline::OutputKind::OuterShell,
-                ..Default::default()
-            },
             ..Options::default()
         };
         let setter = {

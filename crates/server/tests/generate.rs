@@ -269,9 +269,6 @@ async fn over_the_queue_bound_is_resource_exhausted_and_short_deadline_is_deadli
         let mut r = sample_request();
         r.options = Some(proto::GenerateOptions {
             dpsr_resolution: 192,
-            // This test is about admission, not finishing: the sphere fixture at 192³ does not
-            // give a valid solid over the sample die (the finish stage refuses it).
-            output_kind: proto::OutputKind::OuterShell as i32,
             ..Default::default()
         });
         r

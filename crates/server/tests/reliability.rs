@@ -124,11 +124,8 @@ async fn queue_places_come_back_when_deadlines_expire_in_the_queue() {
     let (server, client) = started(cfg).await;
     let heavy = || {
         let mut r = sample_request();
-        // The fixture sphere over the sample die gives no valid solid at 256³ (finish refuses
-        // it, a known gap): the long request asks for the outer shell.
         r.options = Some(proto::GenerateOptions {
             dpsr_resolution: 256,
-            output_kind: proto::OutputKind::OuterShell as i32,
             ..Default::default()
         });
         r

@@ -1,12 +1,12 @@
 //! Validity of a crown solid: the checks a mill or printer needs, and the same after an STL
 //! round trip (binary STL written, read back with vertex welding).
 //!
-//! Self-intersection search is a uniform grid over triangle bounding boxes with an exact
-//! f64 segment–triangle crossing test for every nearby pair that does not share an edge
+//! Self-intersection search is a uniform grid over triangle bounding boxes (a sorted flat
+//! list of cell entries) with an exact f64 segment–triangle crossing test for every nearby pair that does not share an edge
 //! (coplanar overlaps are not counted). Hand-written: the mesh crates here have no such test
 //! and it is short.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
 
 use crownsmith_mesh::topology::MeshReport;
 use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh};
@@ -150,39 +150,58 @@ pub fn stl_round_trip_report(mesh: &TriMesh) -> Result<SolidReport, String> {
 /// Vertices whose incident faces are not one edge-connected fan (counting each vertex once).
 pub fn non_manifold_vertices(mesh: &TriMesh) -> usize {
     // For vertex v, each face (v, a, b) contributes the link edge a → b; the link of a
-    // manifold vertex is one path or one cycle.
-    let mut link: HashMap<u32, Vec<(u32, u32)>> = HashMap::new();
+    // manifold vertex is one path or one cycle. Link edges in one flat buffer per vertex
+    // (counting sort), components by a small union-find per vertex.
+    let nv = mesh.positions.len();
+    let mut start = vec![0usize; nv + 1];
     for f in &mesh.faces {
-        for k in 0..3 {
-            link.entry(f[k])
-                .or_default()
-                .push((f[(k + 1) % 3], f[(k + 2) % 3]));
+        for &v in f {
+            start[v as usize + 1] += 1;
         }
     }
-    let mut bad = 0;
-    for edges in link.values() {
-        // Union-find over the link's vertices.
-        let mut ids: HashMap<u32, usize> = HashMap::new();
-        let mut parent: Vec<usize> = Vec::new();
-        fn find(p: &mut [usize], mut x: usize) -> usize {
-            while p[x] != x {
-                p[x] = p[p[x]];
-                x = p[x];
-            }
-            x
+    for i in 0..nv {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut link = vec![(0u32, 0u32); start[nv]];
+    for f in &mesh.faces {
+        for k in 0..3 {
+            let v = f[k] as usize;
+            link[fill[v]] = (f[(k + 1) % 3], f[(k + 2) % 3]);
+            fill[v] += 1;
         }
+    }
+    fn find(p: &mut [usize], mut x: usize) -> usize {
+        while p[x] != x {
+            p[x] = p[p[x]];
+            x = p[x];
+        }
+        x
+    }
+    let mut bad = 0;
+    let mut ids: Vec<u32> = Vec::new();
+    let mut parent: Vec<usize> = Vec::new();
+    for v in 0..nv {
+        let edges = &link[start[v]..start[v + 1]];
+        if edges.is_empty() {
+            continue;
+        }
+        ids.clear();
+        parent.clear();
+        let id = |w: u32, ids: &mut Vec<u32>, parent: &mut Vec<usize>| {
+            ids.iter().position(|&x| x == w).unwrap_or_else(|| {
+                ids.push(w);
+                parent.push(parent.len());
+                ids.len() - 1
+            })
+        };
         for &(a, b) in edges {
-            for v in [a, b] {
-                if let std::collections::hash_map::Entry::Vacant(e) = ids.entry(v) {
-                    e.insert(parent.len());
-                    parent.push(parent.len());
-                }
-            }
-            let (ra, rb) = (find(&mut parent, ids[&a]), find(&mut parent, ids[&b]));
+            let (ia, ib) = (id(a, &mut ids, &mut parent), id(b, &mut ids, &mut parent));
+            let (ra, rb) = (find(&mut parent, ia), find(&mut parent, ib));
             parent[ra] = rb;
         }
-        let roots: HashSet<usize> = (0..parent.len()).map(|x| find(&mut parent, x)).collect();
-        if roots.len() > 1 {
+        let r0 = find(&mut parent, 0);
+        if (1..parent.len()).any(|x| find(&mut parent, x) != r0) {
             bad += 1;
         }
     }
@@ -249,28 +268,39 @@ pub fn intersecting_pairs(mesh: &TriMesh) -> Vec<(u32, u32)> {
         / n as f64;
     let cell = (2.0 * mean_extent).max(1e-6);
     let key = |p: V3| p.map(|v| (v / cell).floor() as i64);
-    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    // (cell, triangle) for every cell a box touches, sorted by cell: one flat buffer instead
+    // of a hash map of vectors (the search runs on every crown, twice with the intaglio).
+    let mut entries: Vec<([i64; 3], u32)> = Vec::with_capacity(2 * n);
     for (i, (lo, hi)) in boxes.iter().enumerate() {
         let (a, b) = (key(*lo), key(*hi));
         for x in a[0]..=b[0] {
             for y in a[1]..=b[1] {
                 for z in a[2]..=b[2] {
-                    grid.entry([x, y, z]).or_default().push(i as u32);
+                    entries.push(([x, y, z], i as u32));
                 }
             }
         }
     }
+    entries.sort_unstable();
     let mut pairs = Vec::new();
-    for (c, list) in &grid {
-        for (ii, &i) in list.iter().enumerate() {
-            for &j in &list[ii + 1..] {
+    let mut start = 0;
+    while start < entries.len() {
+        let c = entries[start].0;
+        let mut end = start + 1;
+        while end < entries.len() && entries[end].0 == c {
+            end += 1;
+        }
+        let list = &entries[start..end];
+        start = end;
+        for (ii, &(_, i)) in list.iter().enumerate() {
+            for &(_, j) in &list[ii + 1..] {
                 let (bi, bj) = (boxes[i as usize], boxes[j as usize]);
                 if (0..3).any(|k| bi.1[k] < bj.0[k] || bj.1[k] < bi.0[k]) {
                     continue;
                 }
                 // Count the pair in one cell only: the cell of the overlap's lower corner.
                 let lo = [0, 1, 2].map(|k| bi.0[k].max(bj.0[k]));
-                if key(lo) != *c {
+                if key(lo) != c {
                     continue;
                 }
                 let (fi, fj) = (mesh.faces[i as usize], mesh.faces[j as usize]);
@@ -290,7 +320,7 @@ pub fn intersecting_pairs(mesh: &TriMesh) -> Vec<(u32, u32)> {
                         away(fj, k, fi) && seg_crosses_triangle(tj[k], tj[(k + 1) % 3], ti)
                     });
                 if crosses {
-                    pairs.push((i, j));
+                    pairs.push((i.min(j), i.max(j)));
                 }
             }
         }

@@ -155,6 +155,7 @@ pub(crate) fn build(
         *p = [q[0] + g * n[0], q[1] + g * n[1], q[2] + g * n[2]].map(|x| x as f32);
     }
     let blocked_vertices = block_out(&mut cap, frame, &normals, &on_rim);
+    untangle(&mut cap, &on_rim);
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?
@@ -229,4 +230,83 @@ fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[b
         mesh.positions[*i] = p.map(|x| x as f32);
     }
     moves.len()
+}
+
+/// Removes the folds a die scan passes on to the intaglio (scans and synthetic dies often cross
+/// themselves where a wall folds over): the vertices of crossing triangles and their one-ring
+/// are smoothed (uniform Laplacian, factor 0.5, three steps) and the search repeated, at most
+/// 12 rounds. The rim stays. Returns the crossing pairs left (0 when untangled).
+pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> usize {
+    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
+    for f in &mesh.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if !nbr[a as usize].contains(&b) {
+                nbr[a as usize].push(b);
+                nbr[b as usize].push(a);
+            }
+        }
+    }
+    let mut left = 0;
+    for _round in 0..12 {
+        let pairs = super::check::intersecting_pairs(mesh);
+        left = pairs.len();
+        if pairs.is_empty() {
+            break;
+        }
+        let mut active = vec![false; mesh.positions.len()];
+        for (a, b) in pairs {
+            for f in [a, b] {
+                for &v in &mesh.faces[f as usize] {
+                    active[v as usize] = true;
+                    for &w in &nbr[v as usize] {
+                        active[w as usize] = true;
+                    }
+                }
+            }
+        }
+        for _ in 0..3 {
+            let pos: Vec<V3> = mesh.positions.iter().map(|p| p.map(f64::from)).collect();
+            for (i, p) in mesh.positions.iter_mut().enumerate() {
+                if !active[i] || fixed[i] || nbr[i].is_empty() {
+                    continue;
+                }
+                let mut m = [0.0; 3];
+                for &w in &nbr[i] {
+                    for k in 0..3 {
+                        m[k] += pos[w as usize][k];
+                    }
+                }
+                let m = scale(m, 1.0 / nbr[i].len() as f64);
+                *p = [0, 1, 2].map(|k| (pos[i][k] + 0.5 * (m[k] - pos[i][k])) as f32);
+            }
+            // Smoothing must not make slivers: moves that shrink a face under 10 µm² go back.
+            for _ in 0..10 {
+                let mut undo = Vec::new();
+                for f in &mesh.faces {
+                    let t = f.map(|v| mesh.positions[v as usize].map(f64::from));
+                    let a = 0.5 * norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
+                    if a < 1e-5 {
+                        let t0 = f.map(|v| pos[v as usize]);
+                        let a0 = 0.5 * norm(cross(sub(t0[1], t0[0]), sub(t0[2], t0[0])));
+                        if a < a0 {
+                            undo.extend(f.iter().copied());
+                        }
+                    }
+                }
+                let mut changed = false;
+                for v in undo {
+                    let old = pos[v as usize].map(|x| x as f32);
+                    if mesh.positions[v as usize] != old {
+                        mesh.positions[v as usize] = old;
+                        changed = true;
+                    }
+                }
+                if !changed {
+                    break;
+                }
+            }
+        }
+    }
+    left
 }

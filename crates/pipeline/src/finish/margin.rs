@@ -96,6 +96,11 @@ impl MarginFrame {
         })
     }
 
+    /// Mean of the margin polyline's vertices, mm.
+    pub(crate) fn centroid(&self) -> V3 {
+        crate::linalg::mean(&self.pts)
+    }
+
     /// Total arc length, mm.
     pub(crate) fn length(&self) -> f64 {
         self.length

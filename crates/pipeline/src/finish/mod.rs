@@ -7,10 +7,14 @@
 //! 2. **Intaglio** ([`intaglio`]): the die above the margin, cut the same way, coarsened to
 //!    about the outer surface's edge length, offset along its angle-weighted normals by the gap
 //!    profile (margin gap up to the margin distance, then the cement gap + spacing), undercuts
-//!    blocked out along the insertion axis, faces turned toward the die.
-//! 3. **Stitch** ([`stitch`]): one strip joins the two rims by their parameter along the
+//!    blocked out along the insertion axis, folds inherited from the die smoothed out
+//!    (`intaglio::untangle`), faces turned toward the die.
+//! 3. **Thicken**: outer vertices nearer than the minimum wall to the intaglio move out, along
+//!    rays from one centre inside the die where the surface faces that centre, with every move
+//!    that would fold or collapse a face taken back (`thicken`).
+//! 4. **Stitch** ([`stitch`]): one strip joins the two rims by their parameter along the
 //!    margin line (the margin face, as wide as the margin gap).
-//! 4. **Check** ([`check`]): closed, edge- and vertex-manifold, outward, one component, no
+//! 5. **Check** ([`check`]): closed, edge- and vertex-manifold, outward, one component, no
 //!    degenerate triangles, no coincident vertices — otherwise a [`FinishError`], never a
 //!    silent bad solid. Crossing triangles are counted; by default they give a warning (and
 //!    the count in QA) rather than an error, see [`FinishOptions::reject_self_intersections`].
@@ -224,10 +228,13 @@ pub fn finish(
     let mut outer = outer;
     let thickened = {
         let _g = tracing::info_span!("thicken").entered();
+        let center = star_center(&inner.mesh, &frame);
         thicken(
             &mut outer.mesh,
+            &outer.rim,
             &inner.mesh,
             &frame,
+            center,
             options.min_thickness_mm,
         )
     };
@@ -284,51 +291,159 @@ pub fn finish(
     })
 }
 
-/// Height above the margin from which [`thicken`] acts, mm.
-const THICKEN_FROM_MM: f64 = 0.5;
+/// The point the outer surface and the intaglio are seen from: on the insertion axis through
+/// the margin centroid, at 40 % of the intaglio's height above the margin (inside the die cap,
+/// which a preparation is star-shaped around), mm.
+fn star_center(intaglio: &TriMesh, frame: &margin::MarginFrame) -> V3 {
+    let c = frame.centroid();
+    let top = intaglio
+        .positions
+        .iter()
+        .map(|p| crate::linalg::dot(crate::linalg::sub(p.map(f64::from), c), frame.axis))
+        .fold(0.0f64, f64::max);
+    let k = 0.4 * top;
+    [
+        c[0] + k * frame.axis[0],
+        c[1] + k * frame.axis[1],
+        c[2] + k * frame.axis[2],
+    ]
+}
 
 /// Pushes outer vertices that are nearer than the minimum wall to the intaglio (or behind it)
-/// out along the direction from their closest intaglio point; the minimum is
-/// `min(min_thickness, 0.6 · h)` at height `h` ≥ 0.5 mm above the margin. Returns the vertices
-/// moved.
+/// out until they are that far beyond it; the minimum is `min(min_thickness, 0.6 · h)` at
+/// height `h` above the margin (the rim stays on the line). A vertex moves along the ray from
+/// the star centre `center` through it where its faces face away from the centre (moving every
+/// vertex of a surface that is star-shaped around one point along its own ray keeps it free of
+/// folds), else along the direction from its closest intaglio point. Moves are then taken back,
+/// vertex by vertex, wherever a face would turn by more than 60° or shrink under 10 µm², so
+/// thickening never creates a fold or a sliver (where it has to stop, QA reports the thin wall).
+/// Returns the vertices moved.
 fn thicken(
     outer: &mut TriMesh,
+    rim: &[u32],
     intaglio: &TriMesh,
     frame: &margin::MarginFrame,
+    center: V3,
     min_thickness: f64,
 ) -> usize {
+    use crate::linalg::{cross, dot, sub};
+    use parry3d_f64::math::Vector;
+    use parry3d_f64::query::{Ray, RayCast};
     if min_thickness <= 0.0 {
         return 0;
     }
+    let Ok(shape) = parry3d_f64::shape::TriMesh::new(
+        intaglio
+            .positions
+            .iter()
+            .map(|p| Vector::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+            .collect(),
+        intaglio.faces.clone(),
+    ) else {
+        return 0;
+    };
     let idx = crownsmith_metrics::SurfaceIndex::new(intaglio, |_| true);
-    let mut moved = 0;
-    for p in outer.positions.iter_mut() {
-        let q = p.map(f64::from);
+    let mut fixed = vec![false; outer.positions.len()];
+    for &v in rim {
+        fixed[v as usize] = true;
+    }
+    let old: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
+    // Vertices whose faces all face away from the centre (seen from it, front faces).
+    let mut front = vec![true; old.len()];
+    for f in &outer.faces {
+        let t = f.map(|i| old[i as usize]);
+        let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
+        let c = scale([0, 1, 2].map(|k| t[0][k] + t[1][k] + t[2][k]), 1.0 / 3.0);
+        if dot(n, sub(c, center)) <= 0.0 {
+            for &i in f {
+                front[i as usize] = false;
+            }
+        }
+    }
+    // Farther than any intaglio point from the centre.
+    let far = 2.0
+        * intaglio
+            .positions
+            .iter()
+            .map(|p| norm(sub(p.map(f64::from), center)))
+            .fold(1.0f64, f64::max);
+    let mut new = old.clone();
+    let mut moved = vec![false; old.len()];
+    for (i, &q) in old.iter().enumerate() {
+        if fixed[i] {
+            continue;
+        }
         let h = frame.locate(q).h;
-        // Near the margin the wall is thin by design (the margin face is the margin gap wide):
-        // moving those vertices would fold the emergence profile onto the intaglio's rim.
-        if h < THICKEN_FROM_MM {
+        if h <= 0.0 {
             continue;
         }
         let need = min_thickness.min(0.6 * h);
-        let Some(c) = idx.closest(q) else { continue };
-        // The intaglio faces the die: "inside" it is the crown material, where the outer
-        // surface belongs.
-        let d = if c.inside { c.distance } else { -c.distance };
-        if d >= need || c.distance < 1e-9 {
-            continue;
-        }
-        let dir = scale(crate::linalg::sub(q, c.point), 1.0 / c.distance);
-        let dir = if c.inside { dir } else { scale(dir, -1.0) };
-        let r = [
-            c.point[0] + need * dir[0],
-            c.point[1] + need * dir[1],
-            c.point[2] + need * dir[2],
-        ];
-        *p = r.map(|v| v as f32);
-        moved += 1;
+        let target = if front[i] {
+            let v = sub(q, center);
+            let r = norm(v);
+            if r < 1e-9 {
+                continue;
+            }
+            let d = scale(v, 1.0 / r);
+            // From outside inward: the first hit is the intaglio's outermost crossing.
+            let origin = Vector::new(
+                center[0] + far * d[0],
+                center[1] + far * d[1],
+                center[2] + far * d[2],
+            );
+            let ray = Ray::new(origin, Vector::new(-d[0], -d[1], -d[2]));
+            let Some(hit) = shape.cast_local_ray_and_get_normal(&ray, far, false) else {
+                continue;
+            };
+            let ri = far - hit.time_of_impact;
+            let n = [hit.normal.x, hit.normal.y, hit.normal.z];
+            let want = ri + need / dot(n, d).abs().max(0.25);
+            if r >= want {
+                continue;
+            }
+            [0, 1, 2].map(|k| center[k] + want * d[k])
+        } else {
+            let Some(c) = idx.closest(q) else { continue };
+            // The intaglio faces the die: "inside" it is the crown material.
+            let dd = if c.inside { c.distance } else { -c.distance };
+            if dd >= need || c.distance < 1e-9 {
+                continue;
+            }
+            let dir = scale(sub(q, c.point), 1.0 / c.distance);
+            let dir = if c.inside { dir } else { scale(dir, -1.0) };
+            [0, 1, 2].map(|k| c.point[k] + need * dir[k])
+        };
+        new[i] = target;
+        moved[i] = true;
     }
-    moved
+    // Take moves back where a face would fold or collapse, until none does.
+    let normal = |t: [V3; 3]| cross(sub(t[1], t[0]), sub(t[2], t[0]));
+    for _ in 0..20 {
+        let mut undo = Vec::new();
+        for f in &outer.faces {
+            if !f.iter().any(|&i| moved[i as usize]) {
+                continue;
+            }
+            let n0 = normal(f.map(|i| old[i as usize]));
+            let n1 = normal(f.map(|i| new[i as usize]));
+            let (l0, l1) = (norm(n0), norm(n1));
+            let folds = dot(n0, n1) < 0.5 * l0 * l1;
+            if folds || 0.5 * l1 < 1e-5 {
+                undo.extend(f.iter().copied().filter(|&i| moved[i as usize]));
+            }
+        }
+        if undo.is_empty() {
+            break;
+        }
+        for i in undo {
+            new[i as usize] = old[i as usize];
+            moved[i as usize] = false;
+        }
+    }
+    for (p, q) in outer.positions.iter_mut().zip(&new) {
+        *p = q.map(|x| x as f32);
+    }
+    moved.iter().filter(|&&m| m).count()
 }
 
 #[cfg(test)]

@@ -51,30 +51,14 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
         .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
         .filter(|e| e.0 < short)
         .collect();
-    // The shortest edge of every near-degenerate face (< 10 µm²), whatever its length.
-    let tiny: HashSet<(u32, u32)> = mesh
-        .faces
-        .iter()
-        .filter(|f| {
-            let p = f.map(|v| pos[v as usize]);
-            0.5 * norm(face_normal(p)) < 1e-5
-        })
-        .map(|f| {
-            let k = (0..3)
-                .min_by(|&i, &j| {
-                    let li = norm(sub(pos[f[i] as usize], pos[f[(i + 1) % 3] as usize]));
-                    let lj = norm(sub(pos[f[j] as usize], pos[f[(j + 1) % 3] as usize]));
-                    li.total_cmp(&lj)
-                })
-                .unwrap_or(0);
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            (a.min(b), a.max(b))
-        })
-        .collect();
+    let mut tiny = tiny_edges(
+        &mesh.faces.iter().map(|f| Some(*f)).collect::<Vec<_>>(),
+        &pos,
+    );
     edges.extend(tiny.iter().map(|&(a, b)| (-1.0, a, b)));
     edges.sort_by(|x, y| x.0.total_cmp(&y.0));
     let mut dead = vec![false; pos.len()];
-    for _pass in 0..3 {
+    for _pass in 0..6 {
         let mut any = false;
         for &(_, a, b) in &edges {
             let (a, b) = (a as usize, b as usize);
@@ -133,9 +117,15 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
                     }
                 });
                 let (n0, n1) = (face_normal(old), face_normal(new));
+                // A forced collapse may leave a new sliver (a neighbour of a tiny face keeps one
+                // tiny edge): that one is forced in the next pass.
                 let cos_min = if forced { 0.0 } else { 0.5 };
-                if dot(n0, n1) <= cos_min * norm(n0) * norm(n1) || norm(n1) < 1e-4 * target * target
-                {
+                let min_n = if forced {
+                    1e-12
+                } else {
+                    1e-4 * target * target
+                };
+                if dot(n0, n1) <= cos_min * norm(n0) * norm(n1) || norm(n1) < min_n {
                     ok = false;
                     break;
                 }
@@ -167,6 +157,7 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
         if !any {
             break;
         }
+        tiny = tiny_edges(&faces, &pos);
         edges = faces
             .iter()
             .flatten()
@@ -175,6 +166,7 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             .map(|(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
             .filter(|e| e.0 < short)
             .collect();
+        edges.extend(tiny.iter().map(|&(a, b)| (-1.0, a, b)));
         edges.sort_by(|x, y| x.0.total_cmp(&y.0));
     }
     let mut out = TriMesh {
@@ -183,4 +175,27 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
     };
     out.remove_unreferenced_vertices();
     out
+}
+
+/// The shortest edge of every live face under 10 µm² (near-degenerate), as sorted pairs.
+fn tiny_edges(faces: &[Option<[u32; 3]>], pos: &[V3]) -> HashSet<(u32, u32)> {
+    faces
+        .iter()
+        .flatten()
+        .filter(|f| {
+            let p = f.map(|v| pos[v as usize]);
+            0.5 * norm(face_normal(p)) < 1e-5
+        })
+        .map(|f| {
+            let k = (0..3)
+                .min_by(|&i, &j| {
+                    let li = norm(sub(pos[f[i] as usize], pos[f[(i + 1) % 3] as usize]));
+                    let lj = norm(sub(pos[f[j] as usize], pos[f[(j + 1) % 3] as usize]));
+                    li.total_cmp(&lj)
+                })
+                .unwrap_or(0);
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            (a.min(b), a.max(b))
+        })
+        .collect()
 }

@@ -1,11 +1,14 @@
-//! Finish + QA timing on the sample case with the default model (the issue-8 benchmark):
-//! runs the whole pipeline `N` times (default 11) at the given DPSR resolution (default 128)
-//! and prints the median of the finish stage, the QA stage and their sum, with the crown's
-//! validity and QA figures. Stage times come from the pipeline's own per-stage timings, so
-//! inference does not enter the figure.
+//! Finish + QA on the sample case with the default model (the issue-8 benchmark): runs the
+//! whole pipeline `N` times (default 11) at the given DPSR resolution (default 128) and prints
+//! the median of the finish stage, the QA stage and their sum, and the sum's ratio to the
+//! 60 ms target (≤ 1 meets it; the target is for 2 cores), with the crown's validity and QA
+//! figures. Stage times come from the pipeline's own per-stage timings, so inference does not
+//! enter the figure; the load average is printed because the figure is only comparable on an
+//! otherwise idle machine.
 //!
-//! `cargo run --profile test -p crownsmith-pipeline --example finish_timing [-- N RES]`
-//! (ORT_DYLIB_PATH must point to ONNX Runtime).
+//! `cargo bench -p crownsmith-pipeline --bench finish_qa` (env: `CROWNSMITH_BENCH_N` runs,
+//! default 11; `CROWNSMITH_BENCH_RES` DPSR resolution, default 128; ORT_DYLIB_PATH must point
+//! to ONNX Runtime).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -21,9 +24,11 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let mut args = std::env::args().skip(1);
-    let n: usize = args.next().map_or(Ok(11), |a| a.parse())?;
-    let res: usize = args.next().map_or(Ok(128), |a| a.parse())?;
+    let env = |k: &str, d: usize| -> Result<usize, Box<dyn std::error::Error>> {
+        std::env::var(k).map_or(Ok(d), |v| Ok(v.parse()?))
+    };
+    let n = env("CROWNSMITH_BENCH_N", 11)?.max(1);
+    let res = env("CROWNSMITH_BENCH_RES", 128)?;
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let model = Model::load(&root.join("models/default"), &ModelOptions::default())?;
     let pipeline = Pipeline::new(Arc::new(model));
@@ -47,11 +52,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let crown = last.ok_or("no run")?;
     let threads = std::thread::available_parallelism().map_or(1, |p| p.get());
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load = load.split_whitespace().next().unwrap_or("?");
+    const TARGET_MS: f64 = 60.0;
+    let total = median(both);
     println!(
-        "sample case, {res}³, {n} runs, {threads} threads: finish {:.1} ms, QA {:.1} ms, finish + QA {:.1} ms (median; target ≤ 60 ms on 2 cores)",
+        "sample case, {res}³, {n} runs, {threads} threads, load average {load}: finish {:.1} ms, QA {:.1} ms (medians)",
         median(finish),
         median(qa),
-        median(both)
+    );
+    println!(
+        "finish + QA median {total:.1} ms; ratio to the {TARGET_MS} ms target {:.2} ({})",
+        total / TARGET_MS,
+        if total <= TARGET_MS { "met" } else { "not met" }
     );
     let s = solid_report(&crown.mesh);
     let b = stl_round_trip_report(&crown.mesh)?;
