@@ -119,12 +119,42 @@ pub(crate) fn build(
     }
     let (cap, _) = largest_by_area(&piece);
     let mut cap = remesh(&cap, edge);
-    let loops = boundary_loops_strict(&cap).map_err(FinishError::Die)?;
-    if loops.len() != 1 {
-        return Err(FinishError::Die(format!(
-            "the die above the margin has {} openings (expected 1, the margin): fill the scan's holes",
-            loops.len()
-        )));
+    let mut loops = boundary_loops_strict(&cap).map_err(FinishError::Die)?;
+    if loops.is_empty() {
+        return Err(FinishError::Die(
+            "the die above the margin has no opening at the margin".into(),
+        ));
+    }
+    // The longest opening is the margin; small holes of the scan (each under a quarter of the
+    // margin's length) are closed with a fan at their centroid.
+    let loop_len = |l: &[u32], pos: &[[f32; 3]]| -> f64 {
+        (0..l.len())
+            .map(|k| {
+                let a = pos[l[k] as usize].map(f64::from);
+                let b = pos[l[(k + 1) % l.len()] as usize].map(f64::from);
+                norm(sub(b, a))
+            })
+            .sum()
+    };
+    loops.sort_by(|a, b| loop_len(b, &cap.positions).total_cmp(&loop_len(a, &cap.positions)));
+    let rim_len = loop_len(&loops[0], &cap.positions);
+    for hole in loops.drain(1..) {
+        let l = loop_len(&hole, &cap.positions);
+        if l > 0.25 * rim_len {
+            return Err(FinishError::Die(format!(
+                "the die above the margin has a {l:.1} mm opening besides the {rim_len:.1} mm margin: fill the scan's holes"
+            )));
+        }
+        let n = hole.len() as f64;
+        let c = hole.iter().fold([0.0f64; 3], |acc, &v| {
+            let p = cap.positions[v as usize].map(f64::from);
+            [0, 1, 2].map(|k| acc[k] + p[k] / n)
+        });
+        cap.positions.push(c.map(|x| x as f32));
+        let ci = (cap.positions.len() - 1) as u32;
+        for k in 0..hole.len() {
+            cap.faces.push([hole[(k + 1) % hole.len()], hole[k], ci]);
+        }
     }
     // The die rim onto the margin line (the line is drawn on the die; this removes the cut's
     // linear-interpolation error).

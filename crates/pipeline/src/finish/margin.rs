@@ -158,7 +158,7 @@ impl MarginFrame {
     }
 
     /// Targets on the margin line for the vertices of a closed rim loop: spread by the rim's own
-    /// arc length, starting at the foot of the first vertex and running the way the feet run,
+    /// arc length (each step at least a quarter of the mean step), starting at the foot of the first vertex and running the way the feet run,
     /// so the rim covers the whole line once, in order, without two vertices on one spot.
     pub(crate) fn rim_targets(&self, rim: &[V3]) -> Vec<V3> {
         let n = rim.len();
@@ -170,9 +170,14 @@ impl MarginFrame {
         let wrapped = |d: f64| (d + 0.5 * len).rem_euclid(len) - 0.5 * len;
         let drift: f64 = (0..n).map(|k| wrapped(feet[(k + 1) % n] - feet[k])).sum();
         let sign = if drift < 0.0 { -1.0 } else { 1.0 };
+        // Each step counts at least a quarter of the mean step: a cut can leave two rim
+        // vertices a fraction of a micrometre apart, and spreading them by their own distance
+        // would keep them together (a sliver in the margin strip).
+        let step = |k: usize| norm(sub(rim[(k + 1) % n], rim[k]));
+        let floor = 0.25 * (0..n).map(step).sum::<f64>() / n as f64;
         let mut cum = vec![0.0; n + 1];
         for k in 0..n {
-            cum[k + 1] = cum[k] + norm(sub(rim[(k + 1) % n], rim[k]));
+            cum[k + 1] = cum[k] + step(k).max(floor);
         }
         let total = cum[n].max(1e-12);
         // Start where the feet say on average (least-squares offset of the spread).

@@ -55,7 +55,10 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
         &mesh.faces.iter().map(|f| Some(*f)).collect::<Vec<_>>(),
         &pos,
     );
-    edges.extend(tiny.iter().map(|&(a, b)| (-1.0, a, b)));
+    edges.extend(
+        tiny.iter()
+            .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])) - 1e3, a, b)),
+    );
     edges.sort_by(|x, y| x.0.total_cmp(&y.0));
     let mut dead = vec![false; pos.len()];
     for _pass in 0..6 {
@@ -94,46 +97,55 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             if ra.intersection(&rb).count() != 2 {
                 continue;
             }
-            let m = [
+            let mid = [
                 0.5 * (pos[a][0] + pos[b][0]),
                 0.5 * (pos[a][1] + pos[b][1]),
                 0.5 * (pos[a][2] + pos[b][2]),
             ];
             // No flip, no long edge, no near-degenerate face.
-            let mut ok = true;
-            for &f in fa.iter().chain(fb.iter()) {
-                if shared.contains(&f) {
-                    continue;
-                }
-                let Some(tri) = faces[f as usize] else {
-                    continue;
-                };
-                let old = tri.map(|v| pos[v as usize]);
-                let new = tri.map(|v| {
-                    if v as usize == a || v as usize == b {
-                        m
-                    } else {
-                        pos[v as usize]
+            let acceptable = |m: V3| {
+                for &f in fa.iter().chain(fb.iter()) {
+                    if shared.contains(&f) {
+                        continue;
                     }
-                });
-                let (n0, n1) = (face_normal(old), face_normal(new));
-                // A forced collapse may leave a new sliver (a neighbour of a tiny face keeps one
-                // tiny edge): that one is forced in the next pass.
-                let cos_min = if forced { 0.0 } else { 0.5 };
-                let min_n = if forced {
-                    1e-12
-                } else {
-                    1e-4 * target * target
-                };
-                if dot(n0, n1) <= cos_min * norm(n0) * norm(n1) || norm(n1) < min_n {
-                    ok = false;
-                    break;
+                    let Some(tri) = faces[f as usize] else {
+                        continue;
+                    };
+                    let old = tri.map(|v| pos[v as usize]);
+                    let new = tri.map(|v| {
+                        if v as usize == a || v as usize == b {
+                            m
+                        } else {
+                            pos[v as usize]
+                        }
+                    });
+                    let (n0, n1) = (face_normal(old), face_normal(new));
+                    // A forced collapse may leave a new sliver (a neighbour of a tiny face
+                    // keeps one tiny edge): that one is forced in the next pass.
+                    let cos_min = if forced { 0.0 } else { 0.5 };
+                    let min_n = if forced {
+                        1e-12
+                    } else {
+                        1e-4 * target * target
+                    };
+                    if dot(n0, n1) <= cos_min * norm(n0) * norm(n1) || norm(n1) < min_n {
+                        return false;
+                    }
+                    if !forced && (0..3).any(|k| norm(sub(new[k], new[(k + 1) % 3])) > long) {
+                        return false;
+                    }
                 }
-                if !forced && (0..3).any(|k| norm(sub(new[k], new[(k + 1) % 3])) > long) {
-                    ok = false;
-                    break;
-                }
-            }
+                true
+            };
+            // A forced collapse (an edge of a near-zero face) may also go to either end.
+            let candidates: &[V3] = if forced {
+                &[mid, pos[a], pos[b]]
+            } else {
+                &[mid]
+            };
+            let chosen = candidates.iter().copied().find(|&m| acceptable(m));
+            let ok = chosen.is_some();
+            let m = chosen.unwrap_or(mid);
             if !ok {
                 continue;
             }
@@ -166,7 +178,10 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             .map(|(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
             .filter(|e| e.0 < short)
             .collect();
-        edges.extend(tiny.iter().map(|&(a, b)| (-1.0, a, b)));
+        edges.extend(
+            tiny.iter()
+                .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])) - 1e3, a, b)),
+        );
         edges.sort_by(|x, y| x.0.total_cmp(&y.0));
     }
     let mut out = TriMesh {
@@ -177,7 +192,8 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
     out
 }
 
-/// The shortest edge of every live face under 10 µm² (near-degenerate), as sorted pairs.
+/// The edges of every live face under 10 µm² (near-degenerate), as sorted pairs, shortest
+/// first within a face.
 fn tiny_edges(faces: &[Option<[u32; 3]>], pos: &[V3]) -> HashSet<(u32, u32)> {
     faces
         .iter()
@@ -186,16 +202,11 @@ fn tiny_edges(faces: &[Option<[u32; 3]>], pos: &[V3]) -> HashSet<(u32, u32)> {
             let p = f.map(|v| pos[v as usize]);
             0.5 * norm(face_normal(p)) < 1e-5
         })
-        .map(|f| {
-            let k = (0..3)
-                .min_by(|&i, &j| {
-                    let li = norm(sub(pos[f[i] as usize], pos[f[(i + 1) % 3] as usize]));
-                    let lj = norm(sub(pos[f[j] as usize], pos[f[(j + 1) % 3] as usize]));
-                    li.total_cmp(&lj)
-                })
-                .unwrap_or(0);
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            (a.min(b), a.max(b))
+        .flat_map(|f| {
+            (0..3).map(move |k| {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                (a.min(b), a.max(b))
+            })
         })
         .collect()
 }
