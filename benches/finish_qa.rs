@@ -7,8 +7,8 @@
 //! otherwise idle machine.
 //!
 //! `cargo bench -p crownsmith-pipeline --bench finish_qa` (env: `CROWNSMITH_BENCH_N` runs,
-//! default 11; `CROWNSMITH_BENCH_RES` DPSR resolution, default 128; ORT_DYLIB_PATH must point
-//! to ONNX Runtime).
+//! default 11; `CROWNSMITH_BENCH_RES` DPSR resolution, default 128; `CROWNSMITH_BENCH_SPANS`
+//! set: one more run printing each span's time; ORT_DYLIB_PATH must point to ONNX Runtime).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -51,6 +51,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         last = Some(crown);
     }
     let crown = last.ok_or("no run")?;
+    if std::env::var_os("CROWNSMITH_BENCH_SPANS").is_some() {
+        // One more run with every span's busy time on stderr (the profile of the figure).
+        let sub = tracing_subscriber::fmt()
+            .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
+            .with_env_filter("crownsmith_pipeline=debug")
+            .with_writer(std::io::stderr)
+            .finish();
+        tracing::subscriber::with_default(sub, || pipeline.generate(&case, &opts))?;
+    }
     let threads = std::thread::available_parallelism().map_or(1, |p| p.get());
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().next().unwrap_or("?");

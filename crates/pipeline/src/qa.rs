@@ -5,7 +5,7 @@ use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
 use crownsmith_metrics::{
     DistanceStats, MeshValidity, OcclusalReport, ProximalClass, SurfaceIndex, margin_fit,
-    mesh_validity, min_signed_distance, occlusal_report, point_polyline_distance,
+    mesh_validity, min_signed_distance, occlusal_report,
 };
 use serde::{Deserialize, Serialize};
 
@@ -150,8 +150,10 @@ pub(crate) fn assess(
 ) -> (Qa, Vec<String>) {
     let mut warnings = Vec::new();
     let fit = margin_fit(&finished.rim, margin).ok();
+    let occlusal_span = tracing::info_span!("qa_occlusal").entered();
     let ant = SurfaceIndex::new(antagonist, |_| true);
     let occlusal = occlusal_report(&finished.outer, &ant).ok();
+    drop(occlusal_span);
     if occlusal.is_none() {
         warnings.push("antagonist has nothing near the crown: occlusal QA skipped".into());
     } else if !ant.is_signed() {
@@ -172,6 +174,7 @@ pub(crate) fn assess(
     // Neighbours: master triangles away from the die (> 1 mm from every die vertex), above the
     // gingiva (centroid z > 0.5 mm above the margin plane), beside the tooth along the arch
     // (|x| > 2 mm), split by the sign of x.
+    let proximal_span = tracing::info_span!("qa_proximal").entered();
     let die_index = PointIndex::new(&die.positions);
     let centroid = |f: &[u32; 3]| -> V3 {
         let p = f.map(|i| master.positions[i as usize].map(f64::from));
@@ -231,10 +234,13 @@ pub(crate) fn assess(
             class,
         });
     }
+    drop(proximal_span);
+    let thickness_span = tracing::info_span!("qa_thickness").entered();
     let thickness = finished
         .intaglio_surface
         .as_ref()
         .and_then(|inner| thickness(finished, inner, margin, options));
+    drop(thickness_span);
     if let Some(t) = &thickness
         && t.share_below_min > 0.0
     {
@@ -247,6 +253,7 @@ pub(crate) fn assess(
         ));
     }
     let intaglio_gap = finished.intaglio_surface.as_ref().and_then(|inner| {
+        let _g = tracing::info_span!("qa_gap").entered();
         let d = SurfaceIndex::new(die, |_| true);
         if !d.is_signed() {
             return None;
@@ -285,10 +292,13 @@ fn thickness(
     if !idx.is_signed() {
         return None;
     }
+    // Distances to the margin through the frame's sample index (a scan over every segment
+    // per vertex was most of the QA time).
+    let frame = crate::finish::margin::MarginFrame::new(margin, [0.0, 0.0, 1.0])?;
     let mut t: Vec<(f64, V3)> = finished
         .outer
         .iter()
-        .filter(|p| point_polyline_distance(**p, margin) >= options.thickness_margin_exclusion_mm)
+        .filter(|p| frame.distance(**p) >= options.thickness_margin_exclusion_mm)
         .map(|p| (-idx.signed_distance_unbounded(*p), *p))
         .collect();
     if t.is_empty() {

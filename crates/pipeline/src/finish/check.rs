@@ -242,6 +242,7 @@ pub fn self_intersections(mesh: &TriMesh) -> usize {
 
 /// The face pairs counted by [`self_intersections`].
 pub fn intersecting_pairs(mesh: &TriMesh) -> Vec<(u32, u32)> {
+    let _g = tracing::debug_span!("crossings", faces = mesh.faces.len()).entered();
     let n = mesh.faces.len();
     if n < 2 {
         return Vec::new();

@@ -118,7 +118,10 @@ pub(crate) fn build(
         ));
     }
     let (cap, _) = largest_by_area(&piece);
-    let mut cap = remesh(&cap, edge);
+    let mut cap = {
+        let _g = tracing::info_span!("intaglio_remesh").entered();
+        remesh(&cap, edge)
+    };
     let mut loops = boundary_loops_strict(&cap).map_err(FinishError::Die)?;
     if loops.is_empty() {
         return Err(FinishError::Die(
@@ -184,8 +187,14 @@ pub(crate) fn build(
         };
         *p = [q[0] + g * n[0], q[1] + g * n[1], q[2] + g * n[2]].map(|x| x as f32);
     }
-    let blocked_vertices = block_out(&mut cap, frame, &normals, &on_rim);
-    untangle(&mut cap, &on_rim);
+    let blocked_vertices = {
+        let _g = tracing::info_span!("block_out").entered();
+        block_out(&mut cap, frame, &normals, &on_rim)
+    };
+    {
+        let _g = tracing::info_span!("untangle").entered();
+        untangle(&mut cap, &on_rim);
+    }
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?

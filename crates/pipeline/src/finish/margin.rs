@@ -123,6 +123,30 @@ impl MarginFrame {
         ))
     }
 
+    /// Distance from `p` to the margin polyline, mm (the nearest of the five segments around
+    /// the nearest dense sample, as [`MarginFrame::locate`]).
+    pub(crate) fn distance(&self, p: V3) -> f64 {
+        let n = self.pts.len();
+        let near = self
+            .index
+            .nearest(p.map(|v| v as f32))
+            .map_or(0, |(k, _)| self.seg_of[k] as usize);
+        (0..5)
+            .map(|d| {
+                let i = (near + n + d - 2) % n;
+                let a = self.pts[i];
+                let ab = sub(self.pts[(i + 1) % n], a);
+                let l2 = dot(ab, ab);
+                let t = if l2 > 0.0 {
+                    (dot(sub(p, a), ab) / l2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                norm(sub(p, add(a, scale(ab, t))))
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The foot of `p` on the margin line and its height above it.
     pub(crate) fn locate(&self, p: V3) -> Foot {
         let n = self.pts.len();

@@ -29,7 +29,7 @@
 pub mod check;
 mod cut;
 mod intaglio;
-mod margin;
+pub(crate) mod margin;
 mod remesh;
 mod stitch;
 mod trim;
@@ -314,9 +314,10 @@ fn star_center(intaglio: &TriMesh, frame: &margin::MarginFrame) -> V3 {
 /// height `h` above the margin (the rim stays on the line). A vertex moves along the ray from
 /// the star centre `center` through it where its faces face away from the centre (moving every
 /// vertex of a surface that is star-shaped around one point along its own ray keeps it free of
-/// folds), else along the direction from its closest intaglio point. Moves are then taken back,
-/// vertex by vertex, wherever a face would turn by more than 60° or shrink under 10 µm², so
-/// thickening never creates a fold or a sliver (where it has to stop, QA reports the thin wall).
+/// folds), else along the direction from its closest intaglio point; a ring around each moved
+/// patch follows with a tapering share. Moves are then shortened (halved, at last taken back)
+/// wherever a face would turn by more than 60° or shrink under 10 µm², so thickening never
+/// creates a fold or a sliver (where it has to stop short, QA reports the thin wall).
 /// Returns the vertices moved.
 fn thicken(
     outer: &mut TriMesh,
@@ -378,47 +379,115 @@ fn thicken(
             continue;
         }
         let need = min_thickness.min(0.6 * h);
-        let target = if front[i] {
+        // Along the ray first (front vertices), then out from the closest intaglio point
+        // where that is still too near (a concave corner of the intaglio, another sheet).
+        let mut target = q;
+        if front[i] {
             let v = sub(q, center);
             let r = norm(v);
-            if r < 1e-9 {
-                continue;
+            if r > 1e-9 {
+                let d = scale(v, 1.0 / r);
+                // From outside inward: the first hit is the intaglio's outermost crossing.
+                let origin = Vector::new(
+                    center[0] + far * d[0],
+                    center[1] + far * d[1],
+                    center[2] + far * d[2],
+                );
+                let ray = Ray::new(origin, Vector::new(-d[0], -d[1], -d[2]));
+                if let Some(hit) = shape.cast_local_ray_and_get_normal(&ray, far, false) {
+                    let ri = far - hit.time_of_impact;
+                    let n = [hit.normal.x, hit.normal.y, hit.normal.z];
+                    let want = ri + need / dot(n, d).abs().max(0.25);
+                    if r < want {
+                        target = [0, 1, 2].map(|k| center[k] + want * d[k]);
+                    }
+                }
             }
-            let d = scale(v, 1.0 / r);
-            // From outside inward: the first hit is the intaglio's outermost crossing.
-            let origin = Vector::new(
-                center[0] + far * d[0],
-                center[1] + far * d[1],
-                center[2] + far * d[2],
-            );
-            let ray = Ray::new(origin, Vector::new(-d[0], -d[1], -d[2]));
-            let Some(hit) = shape.cast_local_ray_and_get_normal(&ray, far, false) else {
-                continue;
-            };
-            let ri = far - hit.time_of_impact;
-            let n = [hit.normal.x, hit.normal.y, hit.normal.z];
-            let want = ri + need / dot(n, d).abs().max(0.25);
-            if r >= want {
-                continue;
-            }
-            [0, 1, 2].map(|k| center[k] + want * d[k])
-        } else {
-            let Some(c) = idx.closest(q) else { continue };
+        }
+        if let Some(c) = idx.closest(target) {
             // The intaglio faces the die: "inside" it is the crown material.
             let dd = if c.inside { c.distance } else { -c.distance };
-            if dd >= need || c.distance < 1e-9 {
-                continue;
+            if dd < 0.95 * need && c.distance > 1e-9 {
+                let dir = scale(sub(target, c.point), 1.0 / c.distance);
+                let dir = if c.inside { dir } else { scale(dir, -1.0) };
+                target = [0, 1, 2].map(|k| c.point[k] + need * dir[k]);
             }
-            let dir = scale(sub(q, c.point), 1.0 / c.distance);
-            let dir = if c.inside { dir } else { scale(dir, -1.0) };
-            [0, 1, 2].map(|k| c.point[k] + need * dir[k])
-        };
+        }
+        if target == q {
+            continue;
+        }
         new[i] = target;
         moved[i] = true;
     }
-    // Take moves back where a face would fold or collapse, until none does.
+    // Taper the moves into the surrounding surface (a ring of about four edges moves out by
+    // a fraction of its neighbours' mean move), so a moved patch does not end in a step: a
+    // step turns its faces and would be taken back below. Moving out only thickens.
+    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); old.len()];
+    for f in &outer.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if !nbr[a as usize].contains(&b) {
+                nbr[a as usize].push(b);
+                nbr[b as usize].push(a);
+            }
+        }
+    }
+    let needs = moved.clone();
+    for _ in 0..4 {
+        let disp: Vec<V3> = new.iter().zip(&old).map(|(n, o)| sub(*n, *o)).collect();
+        for i in 0..old.len() {
+            if fixed[i] || needs[i] || nbr[i].is_empty() {
+                continue;
+            }
+            let mut m = [0.0; 3];
+            for &j in &nbr[i] {
+                for k in 0..3 {
+                    m[k] += disp[j as usize][k];
+                }
+            }
+            let m = scale(m, 0.6 / nbr[i].len() as f64);
+            if norm(m) > norm(disp[i]) + 1e-6 {
+                new[i] = [0, 1, 2].map(|k| old[i][k] + m[k]);
+                moved[i] = true;
+            }
+        }
+    }
+    // Halve the moves of the vertices of every face that would fold or collapse, until none
+    // does (a vertex halved 12 times is put back): taking a move back whole leaves a step
+    // that folds the next face, and so on over the whole patch.
     let normal = |t: [V3; 3]| cross(sub(t[1], t[0]), sub(t[2], t[0]));
-    for _ in 0..20 {
+    let mut halved = vec![0u8; old.len()];
+    for _ in 0..40 {
+        let mut bad = Vec::new();
+        for f in &outer.faces {
+            if !f.iter().any(|&i| moved[i as usize]) {
+                continue;
+            }
+            let n0 = normal(f.map(|i| old[i as usize]));
+            let n1 = normal(f.map(|i| new[i as usize]));
+            let (l0, l1) = (norm(n0), norm(n1));
+            if dot(n0, n1) < 0.5 * l0 * l1 || 0.5 * l1 < 1e-5 {
+                bad.extend(f.iter().copied().filter(|&i| moved[i as usize]));
+            }
+        }
+        if bad.is_empty() {
+            break;
+        }
+        bad.sort_unstable();
+        bad.dedup();
+        for i in bad {
+            let i = i as usize;
+            halved[i] += 1;
+            if halved[i] >= 12 {
+                new[i] = old[i];
+                moved[i] = false;
+            } else {
+                new[i] = [0, 1, 2].map(|k| old[i][k] + 0.5 * (new[i][k] - old[i][k]));
+            }
+        }
+    }
+    // Whatever still folds after that goes back whole.
+    loop {
         let mut undo = Vec::new();
         for f in &outer.faces {
             if !f.iter().any(|&i| moved[i as usize]) {
@@ -427,8 +496,7 @@ fn thicken(
             let n0 = normal(f.map(|i| old[i as usize]));
             let n1 = normal(f.map(|i| new[i as usize]));
             let (l0, l1) = (norm(n0), norm(n1));
-            let folds = dot(n0, n1) < 0.5 * l0 * l1;
-            if folds || 0.5 * l1 < 1e-5 {
+            if dot(n0, n1) < 0.5 * l0 * l1 || 0.5 * l1 < 1e-5 {
                 undo.extend(f.iter().copied().filter(|&i| moved[i as usize]));
             }
         }
@@ -443,7 +511,7 @@ fn thicken(
     for (p, q) in outer.positions.iter_mut().zip(&new) {
         *p = q.map(|x| x as f32);
     }
-    moved.iter().filter(|&&m| m).count()
+    moved.iter().zip(&needs).filter(|&(&m, &n)| m && n).count()
 }
 
 #[cfg(test)]

@@ -32,7 +32,10 @@ pub(crate) fn trim(
     let crown = largest_component(surface);
     let edge = median_edge(&crown);
     // Marching cubes leaves tiny triangles where the surface passes near grid nodes.
-    let crown = super::remesh::remesh(&crown, edge);
+    let crown = {
+        let _g = tracing::info_span!("outer_remesh").entered();
+        super::remesh::remesh(&crown, edge)
+    };
     let h: Vec<f64> = crown
         .positions
         .iter()
