@@ -456,10 +456,17 @@ fn thicken(
     // does (a vertex halved 12 times is put back): taking a move back whole leaves a step
     // that folds the next face, and so on over the whole patch.
     let normal = |t: [V3; 3]| cross(sub(t[1], t[0]), sub(t[2], t[0]));
+    // Only faces with a moved vertex can fold; the moved set only shrinks from here.
+    let touched: Vec<[u32; 3]> = outer
+        .faces
+        .iter()
+        .copied()
+        .filter(|f| f.iter().any(|&i| moved[i as usize]))
+        .collect();
     let mut halved = vec![0u8; old.len()];
     for _ in 0..40 {
         let mut bad = Vec::new();
-        for f in &outer.faces {
+        for f in &touched {
             if !f.iter().any(|&i| moved[i as usize]) {
                 continue;
             }
@@ -489,7 +496,7 @@ fn thicken(
     // Whatever still folds after that goes back whole.
     loop {
         let mut undo = Vec::new();
-        for f in &outer.faces {
+        for f in &touched {
             if !f.iter().any(|&i| moved[i as usize]) {
                 continue;
             }

@@ -87,14 +87,19 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
                 continue;
             }
             // Link condition: the one-rings of a and b share exactly the two opposite vertices.
-            let ring = |fs: &[u32], me: usize| -> HashSet<u32> {
-                fs.iter()
+            // (Sorted small vectors: a hash set per candidate edge was most of the time.)
+            let ring = |fs: &[u32], me: usize| -> Vec<u32> {
+                let mut r: Vec<u32> = fs
+                    .iter()
                     .flat_map(|&f| faces[f as usize].unwrap_or([0; 3]))
                     .filter(|&v| v as usize != me)
-                    .collect()
+                    .collect();
+                r.sort_unstable();
+                r.dedup();
+                r
             };
             let (ra, rb) = (ring(&fa, a), ring(&fb, b));
-            if ra.intersection(&rb).count() != 2 {
+            if ra.iter().filter(|v| rb.binary_search(v).is_ok()).count() != 2 {
                 continue;
             }
             let mid = [
