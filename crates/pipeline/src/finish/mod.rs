@@ -74,8 +74,10 @@ pub struct FinishOptions {
     /// height), so the margin stays on the line.
     pub min_thickness_mm: f64,
     /// Refuse a solid whose triangles cross each other ([`FinishError::InvalidSolid`]) instead
-    /// of returning it with a warning and the count in QA (default false: scanned dies often
-    /// cross themselves already, and the intaglio inherits that).
+    /// of returning it with a warning and the count in QA (default false: folds the intaglio
+    /// inherits from a die scan are smoothed out, but where the predicted outer surface runs
+    /// through the die, thickening stops short of folding it and the outer surface still
+    /// crosses the intaglio).
     pub reject_self_intersections: bool,
     /// Solid (default) or outer shell.
     pub output: OutputKind,
