@@ -118,13 +118,46 @@ pub(crate) fn build(
         ));
     }
     let (cap, _) = largest_by_area(&piece);
-    let mut cap = remesh(&cap, edge);
-    let loops = boundary_loops_strict(&cap).map_err(FinishError::Die)?;
-    if loops.len() != 1 {
-        return Err(FinishError::Die(format!(
-            "the die above the margin has {} openings (expected 1, the margin): fill the scan's holes",
-            loops.len()
-        )));
+    let mut cap = {
+        let _g = tracing::info_span!("intaglio_remesh").entered();
+        remesh(&cap, edge)
+    };
+    let mut loops = boundary_loops_strict(&cap).map_err(FinishError::Die)?;
+    if loops.is_empty() {
+        return Err(FinishError::Die(
+            "the die above the margin has no opening at the margin".into(),
+        ));
+    }
+    // The longest opening is the margin; small holes of the scan (each under a quarter of the
+    // margin's length) are closed with a fan at their centroid.
+    let loop_len = |l: &[u32], pos: &[[f32; 3]]| -> f64 {
+        (0..l.len())
+            .map(|k| {
+                let a = pos[l[k] as usize].map(f64::from);
+                let b = pos[l[(k + 1) % l.len()] as usize].map(f64::from);
+                norm(sub(b, a))
+            })
+            .sum()
+    };
+    loops.sort_by(|a, b| loop_len(b, &cap.positions).total_cmp(&loop_len(a, &cap.positions)));
+    let rim_len = loop_len(&loops[0], &cap.positions);
+    for hole in loops.drain(1..) {
+        let l = loop_len(&hole, &cap.positions);
+        if l > 0.25 * rim_len {
+            return Err(FinishError::Die(format!(
+                "the die above the margin has a {l:.1} mm opening besides the {rim_len:.1} mm margin: fill the scan's holes"
+            )));
+        }
+        let n = hole.len() as f64;
+        let c = hole.iter().fold([0.0f64; 3], |acc, &v| {
+            let p = cap.positions[v as usize].map(f64::from);
+            [0, 1, 2].map(|k| acc[k] + p[k] / n)
+        });
+        cap.positions.push(c.map(|x| x as f32));
+        let ci = (cap.positions.len() - 1) as u32;
+        for k in 0..hole.len() {
+            cap.faces.push([hole[(k + 1) % hole.len()], hole[k], ci]);
+        }
     }
     // The die rim onto the margin line (the line is drawn on the die; this removes the cut's
     // linear-interpolation error).
@@ -154,7 +187,14 @@ pub(crate) fn build(
         };
         *p = [q[0] + g * n[0], q[1] + g * n[1], q[2] + g * n[2]].map(|x| x as f32);
     }
-    let blocked_vertices = block_out(&mut cap, frame, &normals, &on_rim);
+    let blocked_vertices = {
+        let _g = tracing::info_span!("block_out").entered();
+        block_out(&mut cap, frame, &normals, &on_rim)
+    };
+    {
+        let _g = tracing::info_span!("untangle").entered();
+        untangle(&mut cap, &on_rim);
+    }
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?
@@ -229,4 +269,83 @@ fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[b
         mesh.positions[*i] = p.map(|x| x as f32);
     }
     moves.len()
+}
+
+/// Removes the folds a die scan passes on to the intaglio (scans and synthetic dies often cross
+/// themselves where a wall folds over): the vertices of crossing triangles and their one-ring
+/// are smoothed (uniform Laplacian, factor 0.5, three steps) and the search repeated, at most
+/// 12 rounds. The rim stays. Returns the crossing pairs left (0 when untangled).
+pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> usize {
+    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
+    for f in &mesh.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if !nbr[a as usize].contains(&b) {
+                nbr[a as usize].push(b);
+                nbr[b as usize].push(a);
+            }
+        }
+    }
+    let mut left = 0;
+    for _round in 0..12 {
+        let pairs = super::check::intersecting_pairs(mesh);
+        left = pairs.len();
+        if pairs.is_empty() {
+            break;
+        }
+        let mut active = vec![false; mesh.positions.len()];
+        for (a, b) in pairs {
+            for f in [a, b] {
+                for &v in &mesh.faces[f as usize] {
+                    active[v as usize] = true;
+                    for &w in &nbr[v as usize] {
+                        active[w as usize] = true;
+                    }
+                }
+            }
+        }
+        for _ in 0..3 {
+            let pos: Vec<V3> = mesh.positions.iter().map(|p| p.map(f64::from)).collect();
+            for (i, p) in mesh.positions.iter_mut().enumerate() {
+                if !active[i] || fixed[i] || nbr[i].is_empty() {
+                    continue;
+                }
+                let mut m = [0.0; 3];
+                for &w in &nbr[i] {
+                    for k in 0..3 {
+                        m[k] += pos[w as usize][k];
+                    }
+                }
+                let m = scale(m, 1.0 / nbr[i].len() as f64);
+                *p = [0, 1, 2].map(|k| (pos[i][k] + 0.5 * (m[k] - pos[i][k])) as f32);
+            }
+            // Smoothing must not make slivers: moves that shrink a face under 10 µm² go back.
+            for _ in 0..10 {
+                let mut undo = Vec::new();
+                for f in &mesh.faces {
+                    let t = f.map(|v| mesh.positions[v as usize].map(f64::from));
+                    let a = 0.5 * norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
+                    if a < 1e-5 {
+                        let t0 = f.map(|v| pos[v as usize]);
+                        let a0 = 0.5 * norm(cross(sub(t0[1], t0[0]), sub(t0[2], t0[0])));
+                        if a < a0 {
+                            undo.extend(f.iter().copied());
+                        }
+                    }
+                }
+                let mut changed = false;
+                for v in undo {
+                    let old = pos[v as usize].map(|x| x as f32);
+                    if mesh.positions[v as usize] != old {
+                        mesh.positions[v as usize] = old;
+                        changed = true;
+                    }
+                }
+                if !changed {
+                    break;
+                }
+            }
+        }
+    }
+    left
 }

@@ -51,32 +51,19 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
         .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
         .filter(|e| e.0 < short)
         .collect();
-    // The shortest edge of every near-degenerate face (< 10 µm²), whatever its length.
-    let tiny: HashSet<(u32, u32)> = mesh
-        .faces
-        .iter()
-        .filter(|f| {
-            let p = f.map(|v| pos[v as usize]);
-            0.5 * norm(face_normal(p)) < 1e-5
-        })
-        .map(|f| {
-            let k = (0..3)
-                .min_by(|&i, &j| {
-                    let li = norm(sub(pos[f[i] as usize], pos[f[(i + 1) % 3] as usize]));
-                    let lj = norm(sub(pos[f[j] as usize], pos[f[(j + 1) % 3] as usize]));
-                    li.total_cmp(&lj)
-                })
-                .unwrap_or(0);
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            (a.min(b), a.max(b))
-        })
-        .collect();
-    edges.extend(tiny.iter().map(|&(a, b)| (-1.0, a, b)));
+    let mut tiny = tiny_edges(
+        &mesh.faces.iter().map(|f| Some(*f)).collect::<Vec<_>>(),
+        &pos,
+    );
+    edges.extend(
+        tiny.iter()
+            .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])) - 1e3, a, b)),
+    );
     // Ties broken by the vertex ids: the hash maps above iterate in a random order, and the
     // result must not depend on it (the pipeline is deterministic).
     edges.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
     let mut dead = vec![false; pos.len()];
-    for _pass in 0..3 {
+    for _pass in 0..6 {
         let mut any = false;
         for &(_, a, b) in &edges {
             let (a, b) = (a as usize, b as usize);
@@ -102,50 +89,70 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
                 continue;
             }
             // Link condition: the one-rings of a and b share exactly the two opposite vertices.
-            let ring = |fs: &[u32], me: usize| -> HashSet<u32> {
-                fs.iter()
+            // (Sorted small vectors: a hash set per candidate edge was most of the time.)
+            let ring = |fs: &[u32], me: usize| -> Vec<u32> {
+                let mut r: Vec<u32> = fs
+                    .iter()
                     .flat_map(|&f| faces[f as usize].unwrap_or([0; 3]))
                     .filter(|&v| v as usize != me)
-                    .collect()
+                    .collect();
+                r.sort_unstable();
+                r.dedup();
+                r
             };
             let (ra, rb) = (ring(&fa, a), ring(&fb, b));
-            if ra.intersection(&rb).count() != 2 {
+            if ra.iter().filter(|v| rb.binary_search(v).is_ok()).count() != 2 {
                 continue;
             }
-            let m = [
+            let mid = [
                 0.5 * (pos[a][0] + pos[b][0]),
                 0.5 * (pos[a][1] + pos[b][1]),
                 0.5 * (pos[a][2] + pos[b][2]),
             ];
             // No flip, no long edge, no near-degenerate face.
-            let mut ok = true;
-            for &f in fa.iter().chain(fb.iter()) {
-                if shared.contains(&f) {
-                    continue;
-                }
-                let Some(tri) = faces[f as usize] else {
-                    continue;
-                };
-                let old = tri.map(|v| pos[v as usize]);
-                let new = tri.map(|v| {
-                    if v as usize == a || v as usize == b {
-                        m
-                    } else {
-                        pos[v as usize]
+            let acceptable = |m: V3| {
+                for &f in fa.iter().chain(fb.iter()) {
+                    if shared.contains(&f) {
+                        continue;
                     }
-                });
-                let (n0, n1) = (face_normal(old), face_normal(new));
-                let cos_min = if forced { 0.0 } else { 0.5 };
-                if dot(n0, n1) <= cos_min * norm(n0) * norm(n1) || norm(n1) < 1e-4 * target * target
-                {
-                    ok = false;
-                    break;
+                    let Some(tri) = faces[f as usize] else {
+                        continue;
+                    };
+                    let old = tri.map(|v| pos[v as usize]);
+                    let new = tri.map(|v| {
+                        if v as usize == a || v as usize == b {
+                            m
+                        } else {
+                            pos[v as usize]
+                        }
+                    });
+                    let (n0, n1) = (face_normal(old), face_normal(new));
+                    // A forced collapse may leave a new sliver (a neighbour of a tiny face
+                    // keeps one tiny edge): that one is forced in the next pass.
+                    let cos_min = if forced { 0.0 } else { 0.5 };
+                    let min_n = if forced {
+                        1e-12
+                    } else {
+                        1e-4 * target * target
+                    };
+                    if dot(n0, n1) <= cos_min * norm(n0) * norm(n1) || norm(n1) < min_n {
+                        return false;
+                    }
+                    if !forced && (0..3).any(|k| norm(sub(new[k], new[(k + 1) % 3])) > long) {
+                        return false;
+                    }
                 }
-                if !forced && (0..3).any(|k| norm(sub(new[k], new[(k + 1) % 3])) > long) {
-                    ok = false;
-                    break;
-                }
-            }
+                true
+            };
+            // A forced collapse (an edge of a near-zero face) may also go to either end.
+            let candidates: &[V3] = if forced {
+                &[mid, pos[a], pos[b]]
+            } else {
+                &[mid]
+            };
+            let chosen = candidates.iter().copied().find(|&m| acceptable(m));
+            let ok = chosen.is_some();
+            let m = chosen.unwrap_or(mid);
             if !ok {
                 continue;
             }
@@ -169,6 +176,7 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
         if !any {
             break;
         }
+        tiny = tiny_edges(&faces, &pos);
         edges = faces
             .iter()
             .flatten()
@@ -177,6 +185,10 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             .map(|(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
             .filter(|e| e.0 < short)
             .collect();
+        edges.extend(
+            tiny.iter()
+                .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])) - 1e3, a, b)),
+        );
         // Ties broken by the vertex ids: the hash maps above iterate in a random order, and the
         // result must not depend on it (the pipeline is deterministic).
         edges.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
@@ -187,4 +199,23 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
     };
     out.remove_unreferenced_vertices();
     out
+}
+
+/// The edges of every live face under 10 µm² (near-degenerate), as sorted pairs, shortest
+/// first within a face.
+fn tiny_edges(faces: &[Option<[u32; 3]>], pos: &[V3]) -> HashSet<(u32, u32)> {
+    faces
+        .iter()
+        .flatten()
+        .filter(|f| {
+            let p = f.map(|v| pos[v as usize]);
+            0.5 * norm(face_normal(p)) < 1e-5
+        })
+        .flat_map(|f| {
+            (0..3).map(move |k| {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                (a.min(b), a.max(b))
+            })
+        })
+        .collect()
 }
