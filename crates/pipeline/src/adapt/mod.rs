@@ -416,6 +416,7 @@ pub(crate) fn adapt(
         let before = min_over_selected(&t, &pos);
         solve(
             &t,
+            before.unwrap_or(f64::INFINITY),
             &mut pos,
             &weight,
             &heights,
@@ -446,6 +447,7 @@ pub(crate) fn adapt(
         let before = min_over_selected(&t, &pos);
         solve(
             &t,
+            before.unwrap_or(f64::INFINITY),
             &mut pos,
             &weight,
             &heights,
@@ -477,8 +479,10 @@ pub(crate) fn adapt(
             max_move: options.max_move_mm,
         };
         if !report.proximal.is_empty() {
+            let deepest = min_over_selected(&t, &pos).unwrap_or(f64::INFINITY);
             solve(
                 &t,
+                deepest,
                 &mut pos,
                 &weight,
                 &heights,
@@ -530,7 +534,8 @@ pub(crate) fn adapt(
 }
 
 /// Runs one target to convergence; returns the minimum signed distance before (`None` when no
-/// selected vertex is within reach of the surface).
+/// selected vertex is within reach of the surface). `deepest` is the minimum over every
+/// selected vertex, movable or not: a target deeper than the move limit is left alone.
 ///
 /// Every pass recomputes the whole field from the positions at entry (`base`), with one
 /// amplitude per violator that grows by its remaining violation: a vertex never moves more
@@ -538,6 +543,7 @@ pub(crate) fn adapt(
 /// is frozen (its neighbourhood must not keep moving for a vertex that cannot).
 fn solve(
     t: &Target<'_>,
+    deepest: f64,
     pos: &mut [V3],
     weight: &[f64],
     heights: &[f64],
@@ -560,7 +566,7 @@ fn solve(
     };
     let m0 = measure(pos);
     let &(argmin, before, way_min) = m0.iter().min_by(|a, b| a.1.total_cmp(&b.1))?;
-    if mid - before > t.max_move {
+    if mid - deepest.min(before) > t.max_move {
         // Deeper than adaptation may move: left as designed and reported (see `conflicts`).
         return Some(before);
     }
