@@ -436,7 +436,24 @@ fn adapt_stage(
         .map(|c| format!("adaptation: {c}"))
         .collect();
     if report.max_displacement_mm > 0.0 && finished.solid.is_some() {
-        let check = finish::solid_report(&finished.mesh);
+        // Only positions moved: the topology checks (closed, oriented, manifold, components)
+        // carry over; the geometry ones are redone.
+        let mut check = before
+            .solid
+            .unwrap_or_else(|| finish::solid_report(&before.mesh));
+        let mesh = &finished.mesh;
+        check.volume_mm3 = crownsmith_mesh::topology::signed_volume(mesh);
+        check.degenerate_faces = (0..mesh.faces.len())
+            .filter(|&fi| {
+                let f = mesh.faces[fi];
+                f[0] == f[1]
+                    || f[1] == f[2]
+                    || f[0] == f[2]
+                    || finish::check::triangle_area(mesh.triangle(fi))
+                        < finish::check::MIN_TRIANGLE_AREA_MM2
+            })
+            .count();
+        check.self_intersections = finish::check::self_intersections(mesh);
         // Moving vertices keeps the topology; what can break is geometry: degenerate or
         // crossing triangles, the volume's sign. Crossings the designed solid already had (and
         // was allowed to have, see FinishOptions::reject_self_intersections; scanned dies

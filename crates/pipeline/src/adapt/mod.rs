@@ -39,6 +39,8 @@ use crate::finish::Finished;
 use crate::finish::margin::MarginFrame;
 use std::collections::{BTreeMap, BTreeSet};
 
+use rayon::prelude::*;
+
 use crate::linalg::{V3, dist2, dot, norm, sub};
 use crate::qa::Side;
 
@@ -303,7 +305,7 @@ struct Target<'a> {
     hi: f64,
     reach: f64,
     /// Which outer vertices face this surface.
-    select: &'a dyn Fn(V3) -> bool,
+    select: &'a (dyn Fn(V3) -> bool + Sync),
     /// Moves stay in the occlusal plane (neighbours).
     horizontal: bool,
     /// Largest amplitude, mm.
@@ -367,9 +369,10 @@ pub(crate) fn adapt(
         .map(|p| p.map(f64::from))
         .collect();
     let start = pos.clone();
+    let span = tracing::debug_span!("adapt_setup").entered();
     let frame = MarginFrame::new(margin, axis);
     let heights: Vec<f64> = pos
-        .iter()
+        .par_iter()
         .map(|p| frame.as_ref().map_or(f64::INFINITY, |f| f.locate(*p).h))
         .collect();
     let weight: Vec<f64> = heights
@@ -380,6 +383,7 @@ pub(crate) fn adapt(
         .intaglio_surface
         .as_ref()
         .map(|m| SurfaceIndex::new(m, |_| true));
+    drop(span);
     let wall = Wall {
         intaglio: intaglio.as_ref().filter(|i| i.is_signed()),
         min: min_thickness_mm,
@@ -402,6 +406,8 @@ pub(crate) fn adapt(
     let mut limited = vec![false; n];
     let mut thin = vec![false; n];
     let all = |_: V3| true;
+    // The occlusal distances after the first occlusal pass, with the positions they belong to.
+    let mut occlusal_cache: Option<(Vec<V3>, Vec<Option<f64>>)> = None;
     if let Some(ant) = surroundings.antagonist.as_ref().filter(|a| !a.is_empty()) {
         let t = Target {
             surface: ant,
@@ -413,10 +419,13 @@ pub(crate) fn adapt(
             horizontal: false,
             max_move: options.max_move_mm,
         };
-        let before = min_over_selected(&t, &pos);
+        let _g = tracing::debug_span!("adapt_occlusal").entered();
+        let _g = tracing::debug_span!("adapt_proximal").entered();
+        let d0 = distances(&t, &pos, None);
+        let entry = pos.clone();
         solve(
             &t,
-            before.unwrap_or(f64::INFINITY),
+            &d0,
             &mut pos,
             &weight,
             &heights,
@@ -424,13 +433,15 @@ pub(crate) fn adapt(
             &mut limited,
             &mut thin,
         );
-        let c = change(&t, &pos, &heights, &finished.outer_surface, before);
+        let d1 = distances(&t, &pos, Some((&entry, &d0)));
+        let c = change(&t, &d1, &heights, &finished.outer_surface, min_of(&d0));
         report.occlusal = c.after_mm.is_finite().then_some(c);
+        occlusal_cache = Some((pos.clone(), d1));
     }
     let pos_x = |p: V3| p[0] > 0.0;
     let neg_x = |p: V3| p[0] <= 0.0;
     for (side, surf) in &surroundings.neighbours {
-        let (dir, select): (V3, &dyn Fn(V3) -> bool) = match side {
+        let (dir, select): (V3, &(dyn Fn(V3) -> bool + Sync)) = match side {
             Side::PositiveX => ([-1.0, 0.0, 0.0], &pos_x),
             Side::NegativeX => ([1.0, 0.0, 0.0], &neg_x),
         };
@@ -444,10 +455,11 @@ pub(crate) fn adapt(
             horizontal: true,
             max_move: options.max_move_mm,
         };
-        let before = min_over_selected(&t, &pos);
+        let d0 = distances(&t, &pos, None);
+        let entry = pos.clone();
         solve(
             &t,
-            before.unwrap_or(f64::INFINITY),
+            &d0,
             &mut pos,
             &weight,
             &heights,
@@ -456,7 +468,8 @@ pub(crate) fn adapt(
             &mut thin,
         );
         // A neighbour out of reach is still reported (an open contact, with its gap).
-        let contact = change(&t, &pos, &heights, &finished.outer_surface, before);
+        let d1 = distances(&t, &pos, Some((&entry, &d0)));
+        let contact = change(&t, &d1, &heights, &finished.outer_surface, min_of(&d0));
         if contact.after_mm.is_finite() {
             report.proximal.push(ProximalChange {
                 side: *side,
@@ -478,11 +491,16 @@ pub(crate) fn adapt(
             horizontal: false,
             max_move: options.max_move_mm,
         };
+        let cached = |pos: &[V3], cache: &Option<(Vec<V3>, Vec<Option<f64>>)>| match cache {
+            Some((p, d)) => distances(&t, pos, Some((p, d))),
+            None => distances(&t, pos, None),
+        };
+        let mut d = cached(&pos, &occlusal_cache);
         if !report.proximal.is_empty() {
-            let deepest = min_over_selected(&t, &pos).unwrap_or(f64::INFINITY);
+            let entry = pos.clone();
             solve(
                 &t,
-                deepest,
+                &d,
                 &mut pos,
                 &weight,
                 &heights,
@@ -490,15 +508,10 @@ pub(crate) fn adapt(
                 &mut limited,
                 &mut thin,
             );
+            d = distances(&t, &pos, Some((&entry, &d)));
         }
         if let Some(o) = report.occlusal.as_mut() {
-            let after = change(
-                &t,
-                &pos,
-                &heights,
-                &finished.outer_surface,
-                Some(o.before_mm),
-            );
+            let after = change(&t, &d, &heights, &finished.outer_surface, Some(o.before_mm));
             *o = after;
             report.occlusal_class = Some(OcclusalClass::of(after.after_mm));
         }
@@ -543,7 +556,7 @@ pub(crate) fn adapt(
 /// is frozen (its neighbourhood must not keep moving for a vertex that cannot).
 fn solve(
     t: &Target<'_>,
-    deepest: f64,
+    d0: &[Option<f64>],
     pos: &mut [V3],
     weight: &[f64],
     heights: &[f64],
@@ -555,12 +568,12 @@ fn solve(
     // Vertices that can be involved: selected, movable, and near the surface (or inside it,
     // as deep as a penetration is believed).
     let horizon = (t.hi + t.reach + 1.0).max(SIGN_TRUST_MM);
+    let deepest = min_of(d0).unwrap_or(f64::INFINITY);
     let cand: Vec<usize> = (0..pos.len())
-        .filter(|&i| weight[i] > 0.0 && (t.select)(pos[i]))
-        .filter(|&i| signed(t.surface, pos[i], horizon).is_some())
+        .filter(|&i| weight[i] > 0.0 && d0[i].is_some_and(|d| d.abs() <= horizon))
         .collect();
     let measure = |pos: &[V3]| -> Vec<(usize, f64, Option<V3>)> {
-        cand.iter()
+        cand.par_iter()
             .filter_map(|&i| signed_away(t.surface, pos[i], horizon).map(|(d, a)| (i, d, a)))
             .collect()
     };
@@ -766,37 +779,49 @@ fn apply(
     clamped
 }
 
-/// Minimum signed distance over every selected vertex (unbounded), `None` when none is
-/// selected or the surface is empty.
-fn min_over_selected(t: &Target<'_>, pos: &[V3]) -> Option<f64> {
-    let m = pos
-        .iter()
-        .filter(|p| (t.select)(**p))
-        .filter_map(|p| signed(t.surface, *p, f64::INFINITY))
-        .fold(f64::INFINITY, f64::min);
-    m.is_finite().then_some(m)
-}
-
-/// Minimum signed distance after (over every selected vertex, unbounded: `+∞` when none is
-/// selected), penetration, band check and contact area; `before` = the minimum before, or
-/// `None` when nothing was within reach (then it equals the minimum after).
-fn change(
+/// Signed distances of the selected vertices to the target's surface, unbounded (`None`:
+/// not selected). With `previous` (positions and their distances), only the vertices that
+/// moved since are measured again.
+fn distances(
     t: &Target<'_>,
     pos: &[V3],
-    heights: &[f64],
-    surface: &crownsmith_mesh::TriMesh,
-    before: Option<f64>,
-) -> ContactChange {
-    let d: Vec<Option<f64>> = pos
-        .iter()
-        .map(|p| {
-            if (t.select)(*p) {
-                signed(t.surface, *p, f64::INFINITY)
+    previous: Option<(&[V3], &[Option<f64>])>,
+) -> Vec<Option<f64>> {
+    (0..pos.len())
+        .into_par_iter()
+        .map(|i| {
+            let p = pos[i];
+            if let Some((q, d)) = previous
+                && q[i] == p
+                && d[i].is_some() == (t.select)(p)
+            {
+                return d[i];
+            }
+            if (t.select)(p) {
+                signed(t.surface, p, f64::INFINITY)
             } else {
                 None
             }
         })
-        .collect();
+        .collect()
+}
+
+/// The minimum of `d`, `None` when empty.
+fn min_of(d: &[Option<f64>]) -> Option<f64> {
+    let m = d.iter().flatten().copied().fold(f64::INFINITY, f64::min);
+    m.is_finite().then_some(m)
+}
+
+/// The contact after, from the distances `d` at the final positions (see [`distances`]):
+/// penetration, band check and contact area; `before` = the minimum before (`None` when
+/// nothing was selected: then it equals the minimum after).
+fn change(
+    t: &Target<'_>,
+    d: &[Option<f64>],
+    heights: &[f64],
+    surface: &crownsmith_mesh::TriMesh,
+    before: Option<f64>,
+) -> ContactChange {
     let (after, deepest) = d
         .iter()
         .enumerate()

@@ -100,6 +100,11 @@ impl SolidReport {
     }
 }
 
+/// Area of a triangle, mm².
+pub fn triangle_area(t: [V3; 3]) -> f64 {
+    crate::finish::cut::tri_area(t)
+}
+
 /// Checks `mesh` (mm).
 pub fn solid_report(mesh: &TriMesh) -> SolidReport {
     let r = MeshReport::of(mesh);
