@@ -554,6 +554,7 @@ pub(crate) fn adapt(
 /// amplitude per violator that grows by its remaining violation: a vertex never moves more
 /// than the largest amplitude, however many passes run. A violator whose move the wall cut back
 /// is frozen (its neighbourhood must not keep moving for a vertex that cannot).
+#[allow(clippy::too_many_arguments)]
 fn solve(
     t: &Target<'_>,
     d0: &[Option<f64>],
