@@ -1,14 +1,23 @@
 //! GenerateCrown through the gRPC server over 127.0.0.1 (real sockets, real ONNX Runtime):
-//! p50/p99 latency for one client, then throughput with 8 concurrent clients, with the mean
-//! per-stage times reported by the server, the process CPU time per request, and peak RSS.
+//! p50/p99 latency for one client with the mean per-stage times reported by the server and the
+//! process CPU time per request, then a load generator: for each level of N concurrent clients
+//! (each on its own connection, requests sequential per client, a bounded number in all) the
+//! requests, OK answers, RESOURCE_EXHAUSTED refusals (the queue bound), other errors by gRPC
+//! code, p50/p90/p99 latency of the OK answers, throughput, CPU used and peak RSS (VmHWM of this
+//! process, server and clients together, after the level) — one markdown table row per level.
 //!
 //! Run: `cargo bench -p crownsmith-server --bench grpc_latency` (env: `CROWNSMITH_BENCH_MODEL`
 //! = model dir, default `models/default`; `CROWNSMITH_BENCH_N` = single-client requests, default
-//! 40; `CROWNSMITH_BENCH_RES` = DPSR resolution, default 128; `CROWNSMITH_BENCH_CLIENTS`
-//! default 8). "Capacity" = cores / (CPU seconds per request in the single-client phase): the
-//! request rate the machine's cores allow; the 8-client throughput is reported against it.
+//! 40; `CROWNSMITH_BENCH_RES` = DPSR resolution, default 128; `CROWNSMITH_BENCH_CLIENTS` = the
+//! client counts of the load levels, default `1,4,8,16`; `CROWNSMITH_BENCH_REQUESTS` = requests
+//! per level, default 32; `CROWNSMITH_BENCH_MAX_QUEUE` = the server's `max_queue`, default 64).
+//! "Capacity" = cores / (CPU seconds per request in the single-client phase): the request rate
+//! the machine's cores allow; each level's throughput is reported against it.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use crownsmith_server::proto::{self, crownsmith_client::CrownsmithClient};
@@ -120,6 +129,145 @@ async fn call(
     ))
 }
 
+/// A comma-separated list of counts (`1,4,8,16`), or `default` when unset or unreadable.
+fn env_list(k: &str, default: &[usize]) -> Vec<usize> {
+    std::env::var(k)
+        .ok()
+        .map(|v| {
+            v.split(',')
+                .filter_map(|x| x.trim().parse().ok())
+                .filter(|&x: &usize| x > 0)
+                .collect::<Vec<_>>()
+        })
+        .filter(|v| !v.is_empty())
+        .unwrap_or_else(|| default.to_vec())
+}
+
+/// One load level: its figures, printed as one markdown table row.
+struct Level {
+    clients: usize,
+    requests: usize,
+    /// Latencies of the requests answered OK, ms, sorted.
+    ok: Vec<f64>,
+    /// Refusals by the queue bound (expected once the queue is full).
+    exhausted: usize,
+    /// The other failures, by gRPC code.
+    other: BTreeMap<String, usize>,
+    wall_s: f64,
+    capacity: f64,
+    cores_used: f64,
+    cores: usize,
+    runnable: f64,
+    peak_rss_mib: f64,
+}
+
+impl Level {
+    fn markdown(&self) -> String {
+        let other = if self.other.is_empty() {
+            "0".to_string()
+        } else {
+            self.other
+                .iter()
+                .map(|(c, n)| format!("{c}: {n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let throughput = self.ok.len() as f64 / self.wall_s.max(1e-9);
+        format!(
+            "| {} | {} | {} | {} | {other} | {:.0} | {:.0} | {:.0} | {throughput:.2} | {:.0}% | {:.2} of {} | {:.2} | {:.0} |",
+            self.clients,
+            self.requests,
+            self.ok.len(),
+            self.exhausted,
+            pct(&self.ok, 50.0),
+            pct(&self.ok, 90.0),
+            pct(&self.ok, 99.0),
+            100.0 * throughput / self.capacity,
+            self.cores_used,
+            self.cores,
+            self.runnable,
+            self.peak_rss_mib,
+        )
+    }
+}
+
+/// `clients` concurrent clients, each on its own connection, sending `requests` GenerateCrown
+/// calls in all (split as evenly as possible), each client sequentially.
+async fn level(
+    url: &str,
+    req: &proto::GenerateCrownRequest,
+    clients: usize,
+    requests: usize,
+    capacity: f64,
+    cores: usize,
+) -> Level {
+    let cpu0 = cpu_seconds();
+    let sampling = Arc::new(AtomicBool::new(true));
+    let sampler = {
+        let on = Arc::clone(&sampling);
+        std::thread::spawn(move || {
+            let (mut sum, mut k) = (0usize, 0usize);
+            while on.load(Ordering::Relaxed) {
+                sum += runnable_threads().saturating_sub(1); // minus the sampler itself
+                k += 1;
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            sum as f64 / k.max(1) as f64
+        })
+    };
+    let mut conns = Vec::with_capacity(clients);
+    for _ in 0..clients {
+        conns.push(
+            crownsmith_server::connect(url.to_string(), 64 << 20)
+                .await
+                .expect("client"),
+        );
+    }
+    let t0 = Instant::now();
+    let mut handles = Vec::new();
+    for (i, mut c) in conns.into_iter().enumerate() {
+        let mine = requests / clients + usize::from(i < requests % clients);
+        let r = req.clone();
+        handles.push(tokio::spawn(async move {
+            let mut out = Vec::with_capacity(mine);
+            for _ in 0..mine {
+                out.push(call(&mut c, r.clone()).await.map(|(ms, _)| ms));
+            }
+            out
+        }));
+    }
+    let mut ok = Vec::new();
+    let mut exhausted = 0;
+    let mut other = BTreeMap::new();
+    for h in handles {
+        for r in h.await.expect("join") {
+            match r {
+                Ok(ms) => ok.push(ms),
+                Err(s) if s.code() == tonic::Code::ResourceExhausted => exhausted += 1,
+                Err(s) => *other.entry(format!("{:?}", s.code())).or_insert(0) += 1,
+            }
+        }
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let cores_used = (cpu_seconds() - cpu0) / wall_s.max(1e-9);
+    sampling.store(false, Ordering::Relaxed);
+    let runnable = sampler.join().unwrap_or(0.0);
+    ok.sort_by(f64::total_cmp);
+    Level {
+        clients,
+        requests,
+        ok,
+        exhausted,
+        other,
+        wall_s,
+        capacity,
+        cores_used,
+        cores,
+        runnable,
+        peak_rss_mib: peak_rss_mib(),
+    }
+}
+
 fn main() {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -134,7 +282,7 @@ async fn bench() {
         .unwrap_or_else(|_| root().join("models/default"));
     let n = env_usize("CROWNSMITH_BENCH_N", 40);
     let res = env_usize("CROWNSMITH_BENCH_RES", 128) as u32;
-    let clients = env_usize("CROWNSMITH_BENCH_CLIENTS", 8);
+    let max_queue = env_usize("CROWNSMITH_BENCH_MAX_QUEUE", 64);
     let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
     let cfg = ServerConfig {
         listen: "127.0.0.1:0".parse().expect("addr"),
@@ -143,7 +291,7 @@ async fn bench() {
         sessions: 2,
         intra_threads: 1,
         max_concurrent: 2,
-        max_queue: 64,
+        max_queue,
         ..ServerConfig::default()
     };
     let (_tx, rx) = tokio::sync::oneshot::channel::<()>();
@@ -188,58 +336,25 @@ async fn bench() {
     let (p50, p99) = (pct(&lat, 50.0), pct(&lat, 99.0));
     let capacity = cores as f64 / cpu_per_req.max(1e-9);
 
-    // Eight clients, concurrent.
-    let per_client = (n / 2).max(4);
-    let cpu1 = cpu_seconds();
-    let sampling = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
-    let sampler = {
-        let on = std::sync::Arc::clone(&sampling);
-        std::thread::spawn(move || {
-            let (mut sum, mut k) = (0usize, 0usize);
-            while on.load(std::sync::atomic::Ordering::Relaxed) {
-                sum += runnable_threads().saturating_sub(1); // minus the sampler itself
-                k += 1;
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            sum as f64 / k.max(1) as f64
-        })
-    };
-    let t0 = Instant::now();
-    let mut handles = Vec::new();
-    for _ in 0..clients {
-        let mut c = crownsmith_server::connect(url.clone(), 64 << 20)
-            .await
-            .expect("client");
-        let r = req.clone();
-        handles.push(tokio::spawn(async move {
-            let mut v = Vec::new();
-            let mut errors = 0usize;
-            for _ in 0..per_client {
-                match call(&mut c, r.clone()).await {
-                    Ok((ms, _)) => v.push(ms),
-                    Err(_) => errors += 1,
-                }
-            }
-            (v, errors)
-        }));
+    // The load levels: N concurrent clients, each on its own connection.
+    let levels = env_list("CROWNSMITH_BENCH_CLIENTS", &[1, 4, 8, 16]);
+    let per_level = env_usize("CROWNSMITH_BENCH_REQUESTS", 32);
+    let mut rows = Vec::with_capacity(levels.len());
+    for &clients in &levels {
+        rows.push(level(&url, &req, clients, per_level, capacity, cores).await);
     }
-    let mut all = Vec::new();
-    let mut errors = 0;
-    for h in handles {
-        let (v, e) = h.await.expect("join");
-        all.extend(v);
-        errors += e;
-    }
-    let wall = t0.elapsed().as_secs_f64();
-    let cores_used = (cpu_seconds() - cpu1) / wall;
-    sampling.store(false, std::sync::atomic::Ordering::Relaxed);
-    let runnable = sampler.join().unwrap_or(0.0);
-    let throughput = all.len() as f64 / wall;
-    all.sort_by(f64::total_cmp);
 
     println!(
         "# GenerateCrown over gRPC (127.0.0.1), model {}, DPSR {res}³, {cores} cores",
         model.display()
+    );
+    println!();
+    println!(
+        "Server: 2 sessions × 1 intra-op thread, max_concurrent 2, max_queue {max_queue}. \
+         Machine load average at the end: {}.",
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
     );
     println!();
     println!("| measure | value |");
@@ -256,31 +371,15 @@ async fn bench() {
     );
     println!("| CPU time per request | {:.0} ms |", cpu_per_req * 1e3);
     println!("| capacity = cores / CPU per request | {capacity:.2} req/s |");
+    println!();
     println!(
-        "| {clients} clients: requests | {} ({errors} errors) |",
-        all.len()
+        "| clients | requests | ok | RESOURCE_EXHAUSTED | other errors | p50 ms | p90 ms | p99 ms | \
+         throughput req/s | % of capacity | CPU cores used | runnable threads | peak RSS MiB |"
     );
-    println!(
-        "| {clients} clients: throughput | {throughput:.2} req/s ({:.0}% of capacity) |",
-        100.0 * throughput / capacity
-    );
-    println!("| {clients} clients: CPU used by the process | {cores_used:.2} of {cores} cores |");
-    println!("| {clients} clients: mean runnable threads of the process | {runnable:.2} |");
-    println!(
-        "| machine load average at the end | {} |",
-        std::fs::read_to_string("/proc/loadavg")
-            .unwrap_or_default()
-            .trim()
-    );
-    println!(
-        "| {clients} clients: p50 / p99 latency | {:.0} / {:.0} ms |",
-        pct(&all, 50.0),
-        pct(&all, 99.0)
-    );
-    println!(
-        "| peak RSS (server + clients) | {:.0} MiB |",
-        peak_rss_mib()
-    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        println!("{}", r.markdown());
+    }
     println!();
     println!("| stage (1 client, server-side mean) | ms |");
     println!("|---|---|");
