@@ -93,9 +93,11 @@ def test_model_info(server, stubs):
     with client.channel(server["addr"]) as ch:
         info = pb2_grpc.CrownsmithStub(ch).GetModelInfo(pb2.GetModelInfoRequest(), timeout=10)
     assert len(info.model.sha256) == 64
-    assert info.contract == "crown-completion-v1"
+    assert info.contract in {"crown-completion-v1", "crown-completion-v2"}
     shapes = {t.name: list(t.shape) for t in info.inputs}
     assert shapes["context"] == [-1, 2048, 6] and shapes["margin"] == [-1, 128, 3]
+    if info.contract == "crown-completion-v2":
+        assert shapes["fdi"] == [-1], shapes
 
 
 def _stl_is_closed(data: bytes) -> bool:
