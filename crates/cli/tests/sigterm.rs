@@ -130,7 +130,10 @@ fn sigterm_drains_in_flight_requests_then_exits_zero_and_the_port_closes() {
             })
         })
         .collect();
-    std::thread::sleep(Duration::from_millis(400));
+    // Long enough for both requests (a few MB each) to reach the server even on a loaded
+    // machine — a stream that has not arrived when the listener stops is reset, as it should
+    // be — and well under the seconds each 256³ request then runs.
+    std::thread::sleep(Duration::from_millis(1500));
     assert!(
         server.try_wait().expect("wait").is_none(),
         "server exited before SIGTERM"

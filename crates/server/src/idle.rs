@@ -6,10 +6,18 @@
 //! byte went either way for the configured time; the transport then drops the connection. With
 //! HTTP/2 keepalive pings set shorter than the idle time, a healthy connection waiting on a long
 //! request stays busy with pings and is never cut.
+//!
+//! It also closes connections gracefully ("lingering close"): when the transport drops a
+//! connection (after its last response, or at the end of a drain), the socket is shut down for
+//! writing and read until the client closes it (at most [`LINGER`]) instead of being closed with
+//! unread bytes — which makes the kernel answer with a reset that can destroy a response the
+//! client has not read yet (seen with multi-megabyte crowns during a SIGTERM drain).
+//! [`wait_lingering`] lets the server wait for those closes before the process exits.
 
 use std::future::Future;
 use std::io;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
@@ -18,9 +26,16 @@ use tokio::net::TcpStream;
 use tokio::time::{Instant, Sleep};
 use tonic::transport::server::Connected;
 
-/// A TCP stream that errors once idle for `limit` (see the module docs).
+/// Longest wait for a client to close a connection the server has finished with.
+pub const LINGER: Duration = Duration::from_secs(2);
+
+/// Connections being closed gracefully right now (all servers of the process).
+static LINGERING: AtomicUsize = AtomicUsize::new(0);
+
+/// A TCP stream that errors once idle for `limit` and closes gracefully (see the module docs).
 pub struct IdleTimeout {
-    inner: TcpStream,
+    /// `Some` until dropped (then handed to the lingering close).
+    inner: Option<TcpStream>,
     limit: Duration,
     timer: Pin<Box<Sleep>>,
 }
@@ -29,10 +44,16 @@ impl IdleTimeout {
     /// Wraps `inner`; the clock starts now.
     pub fn new(inner: TcpStream, limit: Duration) -> IdleTimeout {
         IdleTimeout {
-            inner,
+            inner: Some(inner),
             limit,
             timer: Box::pin(tokio::time::sleep(limit)),
         }
+    }
+
+    fn io(&mut self) -> &mut TcpStream {
+        self.inner
+            .as_mut()
+            .expect("the stream is present until the wrapper is dropped")
     }
 
     fn touch(&mut self) {
@@ -44,7 +65,10 @@ impl IdleTimeout {
 impl Connected for IdleTimeout {
     type ConnectInfo = <TcpStream as Connected>::ConnectInfo;
     fn connect_info(&self) -> Self::ConnectInfo {
-        self.inner.connect_info()
+        self.inner
+            .as_ref()
+            .expect("the stream is present until the wrapper is dropped")
+            .connect_info()
     }
 }
 
@@ -55,7 +79,7 @@ impl AsyncRead for IdleTimeout {
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
         let before = buf.filled().len();
-        match Pin::new(&mut self.inner).poll_read(cx, buf) {
+        match Pin::new(self.io()).poll_read(cx, buf) {
             Poll::Ready(r) => {
                 if buf.filled().len() > before {
                     self.touch();
@@ -79,31 +103,72 @@ impl AsyncWrite for IdleTimeout {
         cx: &mut Context<'_>,
         buf: &[u8],
     ) -> Poll<io::Result<usize>> {
-        let r = Pin::new(&mut self.inner).poll_write(cx, buf);
+        let r = Pin::new(self.io()).poll_write(cx, buf);
         if matches!(r, Poll::Ready(Ok(n)) if n > 0) {
             self.touch();
         }
         r
     }
     fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
-        Pin::new(&mut self.inner).poll_flush(cx)
+        Pin::new(self.io()).poll_flush(cx)
     }
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
-        Pin::new(&mut self.inner).poll_shutdown(cx)
+        Pin::new(self.io()).poll_shutdown(cx)
     }
     fn poll_write_vectored(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
         bufs: &[io::IoSlice<'_>],
     ) -> Poll<io::Result<usize>> {
-        let r = Pin::new(&mut self.inner).poll_write_vectored(cx, bufs);
+        let r = Pin::new(self.io()).poll_write_vectored(cx, bufs);
         if matches!(r, Poll::Ready(Ok(n)) if n > 0) {
             self.touch();
         }
         r
     }
     fn is_write_vectored(&self) -> bool {
-        self.inner.is_write_vectored()
+        self.inner.as_ref().is_some_and(|s| s.is_write_vectored())
+    }
+}
+
+impl Drop for IdleTimeout {
+    fn drop(&mut self) {
+        let Some(stream) = self.inner.take() else {
+            return;
+        };
+        // Outside a runtime (process teardown) the socket just closes.
+        let Ok(handle) = tokio::runtime::Handle::try_current() else {
+            return;
+        };
+        LINGERING.fetch_add(1, Ordering::AcqRel);
+        handle.spawn(async move {
+            linger(stream).await;
+            LINGERING.fetch_sub(1, Ordering::AcqRel);
+        });
+    }
+}
+
+/// Shuts the write side (the client reads everything sent, then end of stream) and reads until
+/// the client closes, at most [`LINGER`].
+async fn linger(mut s: TcpStream) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let _ = s.shutdown().await;
+    let mut buf = [0u8; 4096];
+    let _ = tokio::time::timeout(LINGER, async {
+        while let Ok(n) = s.read(&mut buf).await {
+            if n == 0 {
+                break;
+            }
+        }
+    })
+    .await;
+}
+
+/// Waits until no connection of this process is still closing, at most `max`.
+pub async fn wait_lingering(max: Duration) {
+    let end = Instant::now() + max;
+    while LINGERING.load(Ordering::Acquire) > 0 && Instant::now() < end {
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 

@@ -428,14 +428,17 @@ fn serve(
         };
         let server = router.serve_with_incoming_shutdown(incoming, stop);
         tokio::pin!(server);
-        tokio::select! {
+        let r = tokio::select! {
             r = &mut server => r.map_err(ServerError::from),
             _ = async { wait_drain(drain_rx).await; tokio::time::sleep(drain).await } => {
                 let n = state.watchdog.cancel_all();
                 tracing::warn!(seconds = drain.as_secs_f64(), cancelled = n, "drain timeout: exiting with requests in flight (cancelled)");
                 Ok(())
             }
-        }
+        };
+        // Let the clients read the last responses before the process exits (idle.rs).
+        idle::wait_lingering(idle::LINGER).await;
+        r
     }))
 }
 
