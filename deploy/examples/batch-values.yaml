@@ -5,7 +5,7 @@ server:
   enabled: false
 model:
   source: pvc
-  revision: "default-1.1.0"
+  revision: "default-2.0.0"
   pvc:
     claimName: crownsmith-models
     subPath: default

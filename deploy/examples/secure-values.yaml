@@ -10,9 +10,9 @@ auth:
   secretName: crownsmith-token
 model:
   source: initImage
-  revision: "default-1.1.0"
+  revision: "default-2.0.0"
   initImage:
-    image: registry.example.com/crownsmith-model:1.1.0
+    image: registry.example.com/crownsmith-model:2.0.0
     path: /model
 service:
   headless: false

@@ -32,7 +32,7 @@ spec:
         app.kubernetes.io/instance: crownsmith
         app.kubernetes.io/component: batch
       annotations:
-        crownsmith/model-revision: "default-1.1.0"
+        crownsmith/model-revision: "default-2.0.0"
     spec:
       # Never: a failed pod is replaced by a new one for the same index (backoffLimitPerIndex).
       restartPolicy: Never

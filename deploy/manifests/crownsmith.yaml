@@ -59,7 +59,7 @@ spec:
       annotations:
         # A config or model change rolls the pods.
         checksum/config: bd6a01c85415660096b6173f713dbb01e444a5b5ab1ad303e5a5ec006a2f1bdb
-        crownsmith/model-revision: "default-1.1.0"
+        crownsmith/model-revision: "default-2.0.0"
         prometheus.io/path: /metrics
         prometheus.io/port: "9090"
         prometheus.io/scrape: "true"

@@ -46,6 +46,15 @@ DEFAULT_OPSET = 17
 PARITY_TOL = 1e-4
 
 
+
+def _repo_relative(path: Path) -> str:
+    """``path`` relative to the working directory when inside it (no machine paths in manifests)."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
 def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict[str, Any]]:
     """Load a training checkpoint (see ``train.py``) → ``(model in eval mode, checkpoint dict)``."""
     ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
@@ -309,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
 
         train_dir = args.train_data or (Path(training["data_dir"]) if training.get("data_dir") else None)
         report = evaluate_dir(model, args.eval_data, train_data=train_dir, templates=args.templates, spec=spec)
-        metrics = {**report["model"], "data": str(args.eval_data), "template_source": report["template_source"],
+        metrics = {**report["model"], "data": _repo_relative(args.eval_data), "template_source": report["template_source"],
                    "gt_reference": report["gt_reference"]}
         baseline = {**report["baseline"], "method": "template: " + report["template_source"] +
                     ", similarity ICP of the cervical ring to the margin"}

@@ -43,12 +43,12 @@ model:
   source: image
   # A label for the model in use; changing it rolls the pods (pod annotation), e.g. after
   # replacing the files on the PVC.
-  revision: "default-1.1.0"
+  revision: "default-2.0.0"
   pvc:
     claimName: crownsmith-models
     subPath: default       # directory on the claim with manifest.json + model.onnx
   initImage:
-    image: registry.example.com/crownsmith-model:1.1.0
+    image: registry.example.com/crownsmith-model:2.0.0
     path: /model           # directory in that image with manifest.json + model.onnx
 
 # Optional TLS and bearer-token authentication (Secrets created outside the chart).

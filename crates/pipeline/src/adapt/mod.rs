@@ -408,6 +408,7 @@ pub(crate) fn adapt(
     let all = |_: V3| true;
     // The occlusal distances after the first occlusal pass, with the positions they belong to.
     let mut occlusal_cache: Option<(Vec<V3>, Vec<Option<f64>>)> = None;
+    let mut unfit = false;
     if let Some(ant) = surroundings.antagonist.as_ref().filter(|a| !a.is_empty()) {
         let t = Target {
             surface: ant,
@@ -423,6 +424,9 @@ pub(crate) fn adapt(
         let _g = tracing::debug_span!("adapt_proximal").entered();
         let d0 = distances(&t, &pos, None);
         let entry = pos.clone();
+        // A crown that sinks deeper than the move limit into the antagonist does not fit the
+        // bite: nothing is adapted (moving the neighbours' sides could push it deeper still).
+        unfit = min_of(&d0).is_some_and(|m| 0.5 * (t.lo + t.hi) - m > t.max_move);
         solve(
             &t,
             &d0,
@@ -457,16 +461,18 @@ pub(crate) fn adapt(
         };
         let d0 = distances(&t, &pos, None);
         let entry = pos.clone();
-        solve(
-            &t,
-            &d0,
-            &mut pos,
-            &weight,
-            &heights,
-            &wall,
-            &mut limited,
-            &mut thin,
-        );
+        if !unfit {
+            solve(
+                &t,
+                &d0,
+                &mut pos,
+                &weight,
+                &heights,
+                &wall,
+                &mut limited,
+                &mut thin,
+            );
+        }
         // A neighbour out of reach is still reported (an open contact, with its gap).
         let d1 = distances(&t, &pos, Some((&entry, &d0)));
         let contact = change(&t, &d1, &heights, &finished.outer_surface, min_of(&d0));
@@ -496,7 +502,7 @@ pub(crate) fn adapt(
             None => distances(&t, pos, None),
         };
         let mut d = cached(&pos, &occlusal_cache);
-        if !report.proximal.is_empty() {
+        if !report.proximal.is_empty() && !unfit {
             let entry = pos.clone();
             solve(
                 &t,
@@ -893,10 +899,16 @@ fn conflicts(report: &mut AdaptReport, options: &AdaptOptions) {
             o.after_mm, o.target_mm[0], o.target_mm[1]
         ));
     }
+    let unfit = report.occlusal.is_some_and(|o| {
+        o.before_mm < 0.5 * (o.target_mm[0] + o.target_mm[1]) - options.max_move_mm
+    });
     for p in &report.proximal {
         let c = p.contact;
         if !c.met {
-            let why = if c.after_mm > c.target_mm[1] {
+            let why = if unfit {
+                " (not adapted: the crown does not fit the bite, see the occlusal contact)"
+                    .to_string()
+            } else if c.after_mm > c.target_mm[1] {
                 format!(" (gap {:.3} mm: open contact)", c.after_mm)
             } else if c.before_mm < c.target_mm[0] - options.max_move_mm {
                 format!(
