@@ -17,30 +17,36 @@
 //!    that grows with the move, `R_j = 1.5 mm + 3 · e_j`: the cusp around a violator is
 //!    *lowered* as a whole (its shape kept) rather than cut flat, and anatomy farther than
 //!    `R_j` from every violator does not move;
-//! 3. vertices move along the stage's direction (−z away from the antagonist, along ∓x away
-//!    from a neighbour), weighted by a smoothstep of their height above the margin (0 below
-//!    0.5 mm, 1 above 1.5 mm) so the rim stays on the margin line;
-//! 4. repeated (distances re-measured) until nothing is closer than `lo`, at most
-//!    [`MAX_ITERATIONS`] times.
+//! 3. vertices move along one direction per target — the move-weighted mean of the first
+//!    violators' ways out of the surface (kept horizontal for neighbours; −z or ∓x when they
+//!    cancel) — weighted by a smoothstep of their height above the margin (0 below 0.5 mm, 1
+//!    above 1.5 mm) so the rim stays on the margin line;
+//! 4. distances are re-measured and each violator's amplitude grows by what it still lacks (at
+//!    most [`MAX_ITERATIONS`] passes, at most 1.5 × the deepest violation and the move limit);
+//!    every pass recomputes the field from the positions at entry, so nothing accumulates.
 //!
 //! An *open* contact (nearest vertex farther than `hi`) within the reach option is closed the
 //! same way, by a single kernel bump toward the surface at the nearest vertex, and then
-//! re-checked for penetration. Farther gaps are reported, not bridged.
+//! re-checked for penetration. Farther gaps are reported, not bridged. An overlap deeper than
+//! [`AdaptOptions::max_move_mm`] anywhere (the rim band included) is not bent into place: that
+//! target is left as designed and reported; a crown that sinks that deep into the antagonist is
+//! not adapted at all (it does not fit the bite).
 //!
 //! The wall under a moved vertex (outer → intaglio) is re-measured; where it would fall below
 //! the material's minimum, the [`ConflictPolicy`] decides: keep the thickness (the move is cut
-//! back, the remaining penetration is reported) or keep the contact (the thin spot is
-//! reported). A wall is never made thinner than [`HARD_FLOOR_MM`], so the solid stays valid.
+//! back and the violator frozen at what it got, the remaining penetration is reported) or keep
+//! the contact (the thin spot is reported). A wall is never made thinner than
+//! [`HARD_FLOOR_MM`]. The pipeline re-checks the moved solid and keeps the crown as designed
+//! (with a warning) should adaptation have added crossing triangles on the outer surface.
+
+use std::collections::{BTreeMap, BTreeSet};
 
 use crownsmith_metrics::{OcclusalClass, ProximalClass, SurfaceIndex};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::finish::Finished;
 use crate::finish::margin::MarginFrame;
-use std::collections::{BTreeMap, BTreeSet};
-
-use rayon::prelude::*;
-
 use crate::linalg::{V3, dist2, dot, norm, sub};
 use crate::qa::Side;
 
