@@ -292,3 +292,67 @@ fn polygon_triangle_count_is_checked_before_triangulating() {
     let e = read_bytes(&obj(13), None, "x", &lim).unwrap_err();
     assert!(matches!(e, MeshError::TooLarge { count: 11, .. }), "{e:?}");
 }
+
+/// `read_path` (the CLI's `generate --master/--die`, `reconstruct --points`) reads regular files
+/// only: `/dev/zero` (size 0, endless content) and a FIFO with no writer would otherwise grow
+/// memory without bound or block forever; a folder is refused too. Each answer names the path.
+#[cfg(unix)]
+#[test]
+fn devices_fifos_and_folders_are_refused_without_reading_or_blocking() {
+    use crownsmith_mesh::io::read_path;
+    let limits = ReadLimits::default();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let fifo = dir.path().join("die.stl");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .expect("mkfifo");
+    assert!(made.success());
+    let zero = std::path::Path::new("/dev/zero");
+    for path in [zero, fifo.as_path(), dir.path()] {
+        let t = std::time::Instant::now();
+        let e = read_path(path, &limits).unwrap_err().to_string();
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(5),
+            "{}: took {:?}",
+            path.display(),
+            t.elapsed()
+        );
+        assert!(e.contains(&path.display().to_string()), "{e}");
+        assert!(e.contains("not a regular file"), "{e}");
+    }
+}
+
+/// A file larger than `max_bytes` is refused with the limit named, before it is parsed.
+#[test]
+fn a_file_over_the_byte_limit_is_refused_with_the_limit() {
+    use crownsmith_mesh::io::{read_path, write_mesh};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("die.stl");
+    write_mesh(&path, &tetra()).expect("write");
+    let limits = ReadLimits {
+        max_bytes: 100,
+        ..ReadLimits::default()
+    };
+    let e = read_path(&path, &limits).unwrap_err();
+    assert!(matches!(e, MeshError::TooLarge { limit: 100, .. }), "{e}");
+    assert!(read_path(&path, &ReadLimits::default()).is_ok());
+}
+
+/// A PLY parser error names the line but never quotes it: the text is file content (possibly
+/// another patient's data, or terminal escape codes) and would reach logs and batch reports.
+#[test]
+fn ply_errors_name_the_line_without_quoting_it() {
+    let header = b"ply\nformat ascii 1.0\nSECRET-PATIENT \x1b[31m red\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n";
+    let payload = b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 SECRET-PATIENT\x1b[31m 0\n0 1 0\n";
+    for bytes in [&header[..], &payload[..]] {
+        let e = read_bytes(bytes, None, "field die", &ReadLimits::default())
+            .map(|d| d.into_mesh())
+            .unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, MeshError::Parse { .. }), "{msg}");
+        assert!(!msg.contains("SECRET"), "{msg}");
+        assert!(!msg.contains('\x1b'), "{msg}");
+        assert!(msg.contains("field die"), "{msg}");
+    }
+}

@@ -146,8 +146,9 @@ fn normalize_or_zero(n: [f32; 3]) -> [f32; 3] {
     }
 }
 
-/// Read a file whole (after checking its size) and parse it; the format comes from the content
-/// when it is recognisable, else from the extension.
+/// Read a regular file whole (at most `limits.max_bytes`; devices, FIFOs, sockets and folders
+/// are refused without blocking) and parse it; the format comes from the content when it is
+/// recognisable, else from the extension.
 ///
 /// # Errors
 /// Any [`MeshError`]; the message names `path`.
@@ -157,18 +158,67 @@ pub fn read_path(path: &Path, limits: &ReadLimits) -> Result<MeshData, MeshError
         source_name: name.clone(),
         error,
     };
-    let len = std::fs::metadata(path).map_err(io_err)?.len();
-    if len > limits.max_bytes {
-        return Err(MeshError::TooLarge {
-            source_name: name,
+    let bytes = read_regular_file(path, limits.max_bytes).map_err(|e| match e {
+        ReadFileError::Io(error) => io_err(error),
+        ReadFileError::NotRegular => MeshError::Io {
+            source_name: name.clone(),
+            error: std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "not a regular file (a device, FIFO, socket or folder); name a mesh file",
+            ),
+        },
+        ReadFileError::TooLarge(count) => MeshError::TooLarge {
+            source_name: name.clone(),
             what: "file size in bytes",
-            count: len,
+            count,
             limit: limits.max_bytes,
-        });
-    }
-    let bytes = std::fs::read(path).map_err(io_err)?;
+        },
+    })?;
     let hint = MeshFormat::from_extension(path);
     read_bytes(&bytes, hint, &name, limits)
+}
+
+/// Why [`read_regular_file`] refused or failed.
+#[derive(Debug)]
+enum ReadFileError {
+    /// Opening, stat or reading failed.
+    Io(std::io::Error),
+    /// A device, FIFO, socket or folder.
+    NotRegular,
+    /// More bytes than the cap (the size found, or cap + 1 when it grew while being read).
+    TooLarge(u64),
+}
+
+/// The bytes of the regular file at `path`, at most `cap` of them. Opened without blocking (a
+/// FIFO cannot stall the open), checked to be a regular file on the opened handle (so
+/// `/dev/zero`, whose size reads as 0, is refused instead of read forever), and read through a
+/// `cap + 1` limit (a file that grows after the check cannot exceed it).
+fn read_regular_file(path: &Path, cap: u64) -> Result<Vec<u8>, ReadFileError> {
+    use std::io::Read;
+    let mut open = std::fs::OpenOptions::new();
+    open.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        // Only FIFOs and devices notice O_NONBLOCK; regular files read normally.
+        open.custom_flags(libc::O_NONBLOCK);
+    }
+    let file = open.open(path).map_err(ReadFileError::Io)?;
+    let meta = file.metadata().map_err(ReadFileError::Io)?;
+    if !meta.is_file() {
+        return Err(ReadFileError::NotRegular);
+    }
+    if meta.len() > cap {
+        return Err(ReadFileError::TooLarge(meta.len()));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(cap + 1)
+        .read_to_end(&mut bytes)
+        .map_err(ReadFileError::Io)?;
+    if bytes.len() as u64 > cap {
+        return Err(ReadFileError::TooLarge(bytes.len() as u64));
+    }
+    Ok(bytes)
 }
 
 /// Parse bytes; `hint` is used when sniffing the content is inconclusive. `source_name` names

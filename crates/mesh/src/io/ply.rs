@@ -107,6 +107,16 @@ fn header_end(bytes: &[u8]) -> Option<usize> {
     Some(end)
 }
 
+/// `what`, prefixed by the line number when the parser's message `msg` starts with `Line N:`.
+/// The parser quotes the offending line; that text is file content (it may be another
+/// patient's data, or escape codes aimed at a terminal) and never goes into a message.
+fn without_content(msg: &str, what: &str) -> String {
+    msg.strip_prefix("Line ")
+        .and_then(|rest| rest.split_once(':'))
+        .and_then(|(n, _)| n.trim().parse::<usize>().ok())
+        .map_or_else(|| what.to_string(), |n| format!("line {n}: {what}"))
+}
+
 pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<MeshData, MeshError> {
     let parse_err = |detail: String| MeshError::Parse {
         source_name: name.to_string(),
@@ -118,7 +128,12 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
     let mut reader = Reader::new(BufReader::new(Cursor::new(bytes)));
     let header = Parser::<Skip>::new()
         .read_header(&mut reader)
-        .map_err(|e| parse_err(format!("bad header: {e}")))?;
+        .map_err(|e| {
+            parse_err(without_content(
+                &e.to_string(),
+                "bad header (a line that is not a PLY header line)",
+            ))
+        })?;
 
     // Check declared counts before reading anything: limits, then what the bytes can hold.
     let remaining = (bytes.len() - payload_start.min(bytes.len())) as u64;
@@ -226,7 +241,10 @@ pub(super) fn read(bytes: &[u8], name: &str, limits: &ReadLimits) -> Result<Mesh
                 detail: e.to_string(),
             }
         } else {
-            parse_err(format!("bad payload: {e}"))
+            parse_err(without_content(
+                &e.to_string(),
+                "bad payload (a value that does not match the header)",
+            ))
         }
     };
     for (_, el) in &header.elements {
