@@ -3,14 +3,17 @@
 //! process CPU time per request, then a load generator: for each level of N concurrent clients
 //! (each on its own connection, requests sequential per client, a bounded number in all) the
 //! requests, OK answers, RESOURCE_EXHAUSTED refusals (the queue bound), other errors by gRPC
-//! code, p50/p90/p99 latency of the OK answers, throughput, CPU used and peak RSS (VmHWM of this
-//! process, server and clients together, after the level) — one markdown table row per level.
+//! code, p50/p90/p99 latency of the OK answers, throughput, CPU used and resident memory (VmRSS
+//! of this process, server and clients together) at the start, highest and at the end of the
+//! level — one markdown table row per level — and RSS over time: sampled every 250 ms during each
+//! level and during an idle pause after the last, printed as one line of (seconds, MiB) per level.
 //!
 //! Run: `cargo bench -p crownsmith-server --bench grpc_latency` (env: `CROWNSMITH_BENCH_MODEL`
 //! = model dir, default `models/default`; `CROWNSMITH_BENCH_N` = single-client requests, default
 //! 40; `CROWNSMITH_BENCH_RES` = DPSR resolution, default 128; `CROWNSMITH_BENCH_CLIENTS` = the
 //! client counts of the load levels, default `1,4,8,16`; `CROWNSMITH_BENCH_REQUESTS` = requests
-//! per level, default 32; `CROWNSMITH_BENCH_MAX_QUEUE` = the server's `max_queue`, default 64).
+//! per level, default 32; `CROWNSMITH_BENCH_MAX_QUEUE` = the server's `max_queue`, default 64;
+//! `CROWNSMITH_BENCH_IDLE_S` = the idle pause after the levels, default 5).
 //! "Capacity" = cores / (CPU seconds per request in the single-client phase): the request rate
 //! the machine's cores allow; each level's throughput is reported against it.
 
@@ -65,11 +68,12 @@ fn runnable_threads() -> usize {
         .count()
 }
 
-fn peak_rss_mib() -> f64 {
+/// A memory figure of this process from /proc/self/status (`VmRSS:`, `VmHWM:`), MiB.
+fn status_mib(key: &str) -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
-            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+            s.lines().find(|l| l.starts_with(key)).and_then(|l| {
                 l.split_whitespace()
                     .nth(1)
                     .and_then(|v| v.parse::<f64>().ok())
@@ -158,7 +162,8 @@ struct Level {
     cores_used: f64,
     cores: usize,
     runnable: f64,
-    peak_rss_mib: f64,
+    /// VmRSS samples during the level: (seconds since its start, MiB).
+    rss: Vec<(f64, f64)>,
 }
 
 impl Level {
@@ -173,8 +178,11 @@ impl Level {
                 .join(", ")
         };
         let throughput = self.ok.len() as f64 / self.wall_s.max(1e-9);
+        let first = self.rss.first().map_or(f64::NAN, |r| r.1);
+        let last = self.rss.last().map_or(f64::NAN, |r| r.1);
+        let high = self.rss.iter().map(|r| r.1).fold(f64::NAN, f64::max);
         format!(
-            "| {} | {} | {} | {} | {other} | {:.0} | {:.0} | {:.0} | {throughput:.2} | {:.0}% | {:.2} of {} | {:.2} | {:.0} |",
+            "| {} | {} | {} | {} | {other} | {:.0} | {:.0} | {:.0} | {throughput:.2} | {:.0}% | {:.2} of {} | {:.2} | {first:.0} / {high:.0} / {last:.0} |",
             self.clients,
             self.requests,
             self.ok.len(),
@@ -186,9 +194,54 @@ impl Level {
             self.cores_used,
             self.cores,
             self.runnable,
-            self.peak_rss_mib,
         )
     }
+}
+
+/// Runs `f` while a thread samples the runnable threads every 10 ms and VmRSS every 250 ms;
+/// returns `f`'s value, the mean runnable count and the RSS series (seconds, MiB).
+async fn sampled<T>(f: impl std::future::Future<Output = T>) -> (T, f64, Vec<(f64, f64)>) {
+    let on = Arc::new(AtomicBool::new(true));
+    let sampler = {
+        let on = Arc::clone(&on);
+        std::thread::spawn(move || {
+            let t0 = Instant::now();
+            let (mut sum, mut k) = (0usize, 0usize);
+            let mut rss = vec![(0.0, status_mib("VmRSS:"))];
+            while on.load(Ordering::Relaxed) {
+                sum += runnable_threads().saturating_sub(1); // minus the sampler itself
+                k += 1;
+                std::thread::sleep(Duration::from_millis(10));
+                let t = t0.elapsed().as_secs_f64();
+                if t - rss.last().map_or(0.0, |r: &(f64, f64)| r.0) >= 0.25 {
+                    rss.push((t, status_mib("VmRSS:")));
+                }
+            }
+            rss.push((t0.elapsed().as_secs_f64(), status_mib("VmRSS:")));
+            (sum as f64 / k.max(1) as f64, rss)
+        })
+    };
+    let out = f.await;
+    on.store(false, Ordering::Relaxed);
+    let (runnable, rss) = sampler.join().unwrap_or((0.0, Vec::new()));
+    (out, runnable, rss)
+}
+
+/// At most `n` points of `series`, evenly spaced (first and last kept), as `t s: MiB` pairs.
+fn series_line(series: &[(f64, f64)], n: usize) -> String {
+    if series.is_empty() {
+        return String::new();
+    }
+    let step = (series.len() as f64 / n.max(2) as f64).max(1.0);
+    let mut idx: Vec<usize> = (0..n)
+        .map(|i| ((i as f64 * step) as usize).min(series.len() - 1))
+        .collect();
+    idx.push(series.len() - 1);
+    idx.dedup();
+    idx.iter()
+        .map(|&i| format!("{:.1} s: {:.0}", series[i].0, series[i].1))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// `clients` concurrent clients, each on its own connection, sending `requests` GenerateCrown
@@ -202,19 +255,6 @@ async fn level(
     cores: usize,
 ) -> Level {
     let cpu0 = cpu_seconds();
-    let sampling = Arc::new(AtomicBool::new(true));
-    let sampler = {
-        let on = Arc::clone(&sampling);
-        std::thread::spawn(move || {
-            let (mut sum, mut k) = (0usize, 0usize);
-            while on.load(Ordering::Relaxed) {
-                sum += runnable_threads().saturating_sub(1); // minus the sampler itself
-                k += 1;
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            sum as f64 / k.max(1) as f64
-        })
-    };
     let mut conns = Vec::with_capacity(clients);
     for _ in 0..clients {
         conns.push(
@@ -224,6 +264,32 @@ async fn level(
         );
     }
     let t0 = Instant::now();
+    let ((ok, exhausted, other), runnable, rss) = sampled(run_clients(conns, req, requests)).await;
+    let wall_s = t0.elapsed().as_secs_f64();
+    let cores_used = (cpu_seconds() - cpu0) / wall_s.max(1e-9);
+    Level {
+        clients,
+        requests,
+        ok,
+        exhausted,
+        other,
+        wall_s,
+        capacity,
+        cores_used,
+        cores,
+        runnable,
+        rss,
+    }
+}
+
+/// Every connection sends its share of `requests`, sequentially; the OK latencies (ms, sorted),
+/// the RESOURCE_EXHAUSTED count and the other errors by code.
+async fn run_clients(
+    conns: Vec<CrownsmithClient<Channel>>,
+    req: &proto::GenerateCrownRequest,
+    requests: usize,
+) -> (Vec<f64>, usize, BTreeMap<String, usize>) {
+    let clients = conns.len();
     let mut handles = Vec::new();
     for (i, mut c) in conns.into_iter().enumerate() {
         let mine = requests / clients + usize::from(i < requests % clients);
@@ -248,24 +314,8 @@ async fn level(
             }
         }
     }
-    let wall_s = t0.elapsed().as_secs_f64();
-    let cores_used = (cpu_seconds() - cpu0) / wall_s.max(1e-9);
-    sampling.store(false, Ordering::Relaxed);
-    let runnable = sampler.join().unwrap_or(0.0);
     ok.sort_by(f64::total_cmp);
-    Level {
-        clients,
-        requests,
-        ok,
-        exhausted,
-        other,
-        wall_s,
-        capacity,
-        cores_used,
-        cores,
-        runnable,
-        peak_rss_mib: peak_rss_mib(),
-    }
+    (ok, exhausted, other)
 }
 
 fn main() {
@@ -343,6 +393,9 @@ async fn bench() {
     for &clients in &levels {
         rows.push(level(&url, &req, clients, per_level, capacity, cores).await);
     }
+    // Idle after the load: does the memory come back down?
+    let idle_s = env_usize("CROWNSMITH_BENCH_IDLE_S", 5) as u64;
+    let ((), _, idle_rss) = sampled(tokio::time::sleep(Duration::from_secs(idle_s))).await;
 
     println!(
         "# GenerateCrown over gRPC (127.0.0.1), model {}, DPSR {res}³, {cores} cores",
@@ -374,12 +427,22 @@ async fn bench() {
     println!();
     println!(
         "| clients | requests | ok | RESOURCE_EXHAUSTED | other errors | p50 ms | p90 ms | p99 ms | \
-         throughput req/s | % of capacity | CPU cores used | runnable threads | peak RSS MiB |"
+         throughput req/s | % of capacity | CPU cores used | runnable threads | RSS MiB start / high / end |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         println!("{}", r.markdown());
     }
+    println!();
+    println!(
+        "RSS over time (VmRSS of the bench process, server and clients together; seconds since the level's start: MiB; peak VmHWM {:.0} MiB):",
+        status_mib("VmHWM:")
+    );
+    println!();
+    for r in &rows {
+        println!("- {} clients: {}", r.clients, series_line(&r.rss, 12));
+    }
+    println!("- idle {idle_s} s after: {}", series_line(&idle_rss, 6));
     println!();
     println!("| stage (1 client, server-side mean) | ms |");
     println!("|---|---|");

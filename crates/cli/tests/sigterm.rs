@@ -2,7 +2,9 @@
 //! on a free port of 127.0.0.1, GenerateCrown requests in flight over a real gRPC connection when
 //! the process gets SIGTERM. Every in-flight request must still be answered OK, the process must
 //! exit with status 0 within the drain timeout (after draining, not by the timeout), and the port
-//! must refuse connections afterwards.
+//! must refuse connections afterwards. With a drain timeout shorter than the work in flight, the
+//! process must still exit soon after the timeout (the work is cancelled and abandoned), every
+//! client must get an answer, and the port must close.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -55,9 +57,10 @@ fn slow_request(id: &str) -> proto::GenerateCrownRequest {
     }
 }
 
-/// Starts `crownsmith serve` with the fixture model, 2 slots and a [`DRAIN_S`] drain; waits until
-/// it is SERVING. Returns the child, its address and the channel of its later stderr lines.
-fn start_server() -> (Child, String, mpsc::Receiver<String>) {
+/// Starts `crownsmith serve` with the fixture model, 2 slots and a drain of `drain_s` seconds;
+/// waits until it is SERVING. Returns the child, its address and the channel of its later stderr
+/// lines.
+fn start_server(drain_s: f64) -> (Child, String, mpsc::Receiver<String>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_crownsmith"))
         .current_dir(root())
         .args([
@@ -73,7 +76,7 @@ fn start_server() -> (Child, String, mpsc::Receiver<String>) {
             "--max-concurrent",
             "2",
             "--drain-timeout-s",
-            &DRAIN_S.to_string(),
+            &drain_s.to_string(),
             "--model",
         ])
         .arg(root().join("crates/model/tests/data"))
@@ -108,7 +111,7 @@ fn start_server() -> (Child, String, mpsc::Receiver<String>) {
 
 #[test]
 fn sigterm_drains_in_flight_requests_then_exits_zero_and_the_port_closes() {
-    let (mut server, addr, log) = start_server();
+    let (mut server, addr, log) = start_server(DRAIN_S as f64);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -186,11 +189,94 @@ fn sigterm_drains_in_flight_requests_then_exits_zero_and_the_port_closes() {
         lines.join("\n")
     );
 
-    // Nothing listens any more.
+    assert_port_closed(&addr);
+}
+
+fn assert_port_closed(addr: &str) {
     let err = std::net::TcpStream::connect_timeout(
         &addr.parse().expect("socket address"),
         Duration::from_secs(2),
     )
     .expect_err("the port still accepts connections after exit");
     assert_eq!(err.kind(), std::io::ErrorKind::ConnectionRefused, "{err}");
+}
+
+/// Drain timeout shorter than the work in flight: six 256³ requests on two slots (two running,
+/// four queued), SIGTERM, a 0.5 s drain. The server must cancel what runs, answer every client
+/// (OK for a request that happened to finish, an error otherwise — never a hang) and exit within
+/// the drain timeout + the 2 s it gives cancelled work + a margin, and the port must close.
+#[test]
+fn sigterm_exits_after_the_drain_timeout_while_work_is_still_running() {
+    const DRAIN: f64 = 0.5;
+    let (mut server, addr, log) = start_server(DRAIN);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let client = rt
+        .block_on(crownsmith_server::connect(
+            format!("http://{addr}"),
+            64 << 20,
+        ))
+        .expect("connect");
+    let calls: Vec<_> = (0..6)
+        .map(|i| {
+            let mut c = client.clone();
+            rt.spawn(async move {
+                c.generate_crown(slow_request(&format!("timeout-{i}")))
+                    .await
+                    .map(|_| ())
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        server.try_wait().expect("wait").is_none(),
+        "server exited before SIGTERM"
+    );
+    let killed = Instant::now();
+    let st = Command::new("kill")
+        .args(["-TERM", &server.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(st.success());
+
+    let bound = Duration::from_secs_f64(DRAIN + 2.0 + 5.0);
+    let exit = loop {
+        if let Some(s) = server.try_wait().expect("wait") {
+            break s;
+        }
+        if killed.elapsed() > bound {
+            let _ = server.kill();
+            panic!("still running {bound:?} after SIGTERM with a {DRAIN} s drain");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let exited_after = killed.elapsed();
+    let lines: Vec<String> = log.try_iter().collect();
+    assert!(
+        lines.iter().any(|l| l.contains("drain timeout")),
+        "expected the drain timeout (the work in flight outlasts {DRAIN} s), exit {exit:?} after {exited_after:?}:\n{}",
+        lines.join("\n")
+    );
+    // Every client has its answer (the connection closed with the process at worst).
+    let answered = rt.block_on(async {
+        tokio::time::timeout(Duration::from_secs(10), async {
+            let mut n = 0;
+            for h in calls {
+                // OK (finished in time) or an error status: either is an answer.
+                let _answer = h.await.expect("join");
+                n += 1;
+            }
+            n
+        })
+        .await
+    });
+    assert_eq!(
+        answered.ok(),
+        Some(6),
+        "a client was left waiting after the exit"
+    );
+    assert_port_closed(&addr);
 }

@@ -28,6 +28,11 @@ pub struct ServerConfig {
     pub max_queue: usize,
     /// Largest gRPC message accepted or sent, bytes (default 64 MiB).
     pub max_message_bytes: usize,
+    /// GenerateCrown request messages held in memory at once, bytes in all (default 256 MiB;
+    /// at least `max_message_bytes`): a message's size is reserved from its 5-byte prefix before
+    /// it is read, a request that does not fit waits unread (flow control) until others are
+    /// answered; see the `budget` module.
+    pub max_buffered_bytes: u64,
     /// Server-side time limit of a request without a client deadline, seconds (default 60).
     pub request_timeout_s: f64,
     /// How long in-flight requests may run after SIGTERM/SIGINT before the server exits, seconds
@@ -56,7 +61,8 @@ pub struct ServerConfig {
     /// pings go out every third of it, so a connection waiting for a long request stays open.
     pub idle_timeout_s: f64,
     /// A request still running this long after its deadline is reported as stuck; while every
-    /// slot is stuck, health is NOT_SERVING, seconds (default 30).
+    /// slot is stuck, health is NOT_SERVING, seconds (default 30). The watchdog looks every
+    /// second, or every half grace when that is shorter.
     pub watchdog_grace_s: f64,
     /// Defaults of the adaptation stage for requests that leave its fields unset (`[adapt]`).
     pub adapt: AdaptConfig,
@@ -132,6 +138,7 @@ impl Default for ServerConfig {
             max_concurrent: 2,
             max_queue: 16,
             max_message_bytes: 64 << 20,
+            max_buffered_bytes: 256 << 20,
             request_timeout_s: 60.0,
             drain_timeout_s: 30.0,
             max_mesh_vertices: 5_000_000,
@@ -223,6 +230,15 @@ impl ServerConfig {
             return Err(ConfigError::Invalid {
                 key: "max_message_bytes",
                 reason: format!("{} is under 1 MiB", self.max_message_bytes),
+            });
+        }
+        if self.max_buffered_bytes < self.max_message_bytes as u64 {
+            return Err(ConfigError::Invalid {
+                key: "max_buffered_bytes",
+                reason: format!(
+                    "{} is less than max_message_bytes ({}): one largest message must fit; raise it",
+                    self.max_buffered_bytes, self.max_message_bytes
+                ),
             });
         }
         if self.tls_cert.is_some() != self.tls_key.is_some() {

@@ -5,7 +5,8 @@
 //! reflection, optional TLS and bearer-token authentication, idle-connection timeouts, a
 //! watchdog over running work, Prometheus metrics on an HTTP
 //! port, a concurrency limit with a bounded queue (RESOURCE_EXHAUSTED beyond it), explicit
-//! message-size limits (64 MiB by default, both directions), deadlines (the client's
+//! message-size limits (64 MiB by default, both directions), a byte budget on the request
+//! messages held in memory at once, reserved before they are read ([`budget`]), deadlines (the client's
 //! `grpc-timeout`, else `request_timeout_s` → DEADLINE_EXCEEDED), and a graceful drain on
 //! SIGTERM/SIGINT. Handlers only convert messages and map errors to status codes.
 //!
@@ -20,6 +21,7 @@
 
 pub mod admission;
 pub mod auth;
+pub mod budget;
 pub mod config;
 mod convert;
 pub mod idle;
@@ -248,12 +250,15 @@ fn load_model_in_background(
     });
 }
 
-/// The watchdog loop (see [`watchdog`]): every second, cancel overdue work, report stuck work,
-/// and hold health at NOT_SERVING while every slot is stuck.
+/// The watchdog loop (see [`watchdog`]): every second (or every half grace when the grace is
+/// shorter), cancel overdue work, report stuck work, and hold health at NOT_SERVING while every
+/// slot is stuck.
 fn spawn_watchdog(state: Arc<AppState>, health: tonic_health::server::HealthReporter) {
     tokio::spawn(async move {
         let grace = Duration::from_secs_f64(state.config.watchdog_grace_s);
-        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        let mut tick = tokio::time::interval(
+            (grace / 2).clamp(Duration::from_millis(5), Duration::from_secs(1)),
+        );
         let mut wedged = false;
         loop {
             tick.tick().await;
@@ -407,6 +412,7 @@ fn serve(
     }
     let mut router = builder
         .layer(oversize::OversizeLayer)
+        .layer(budget::BudgetLayer::new(config.max_buffered_bytes))
         .layer(auth::AuthLayer::new(token, config.auth_exempt_health))
         .add_service(health_service)
         .add_service(svc);

@@ -3,7 +3,7 @@
 //! Each generation that took a slot is registered here with its deadline and its cancel flag
 //! ([`crownsmith_pipeline::Options::cancel`]) and removed when its blocking task ends (an RAII
 //! guard, so a panic or an early return cannot leak an entry). The watchdog sweep, run every
-//! second by the server:
+//! second by the server (every half `watchdog_grace_s` when that is shorter):
 //! - sets the cancel flag of every request past its deadline (the pipeline stops at its next
 //!   check and the slot comes back);
 //! - reports once, as an error log naming the request, each request still running

@@ -378,3 +378,135 @@ async fn silent_connections_are_closed_after_the_idle_timeout() {
         .expect("a live client is served");
     server.shutdown().await.expect("drain");
 }
+
+/// The watchdog end to end: with one slot and a grace of 20 ms, a 256³ request whose deadline
+/// passes inside a long stage (the pipeline only stops at its next stage boundary) keeps its
+/// slot past deadline + grace — the slot is stuck, every slot is stuck, and health must read
+/// NOT_SERVING; once the stage ends the cancelled run frees the slot, health is SERVING again
+/// and the next request is answered OK. Deadlines are tried from short to long until one lands
+/// inside a long stage (most do: the stages at 256³ last tens to hundreds of ms).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_is_not_serving_while_every_slot_is_stuck_and_serving_after() {
+    let (server, client) = started(ServerConfig {
+        max_concurrent: 1,
+        watchdog_grace_s: 0.02,
+        ..config()
+    })
+    .await;
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{}", server.grpc_addr))
+        .expect("endpoint")
+        .connect()
+        .await
+        .expect("health channel");
+    let mut seen_not_serving = false;
+    for deadline_ms in [300u64, 600, 150, 900, 450, 1200] {
+        let mut c = client.clone();
+        let call = tokio::spawn(async move {
+            let mut r = sample_request();
+            r.options.as_mut().expect("options").dpsr_resolution = 256;
+            r.request_id = format!("stuck-{deadline_ms}");
+            let mut req = tonic::Request::new(r);
+            req.set_timeout(Duration::from_millis(deadline_ms));
+            c.generate_crown(req).await
+        });
+        // Poll health until the request's run has ended (SERVING and the call answered).
+        let t0 = Instant::now();
+        loop {
+            let h = health_of(ch.clone(), None).await.expect("health");
+            if h == ServingStatus::NotServing as i32 {
+                seen_not_serving = true;
+            }
+            if call.is_finished() && h == ServingStatus::Serving as i32 {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "health did not come back to SERVING within 60 s"
+            );
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let st = call
+            .await
+            .expect("join")
+            .expect_err("the deadline passes mid-run");
+        assert_eq!(st.code(), tonic::Code::DeadlineExceeded, "{st:?}");
+        if seen_not_serving {
+            break;
+        }
+    }
+    assert!(
+        seen_not_serving,
+        "health never read NOT_SERVING while the only slot ran past deadline + grace"
+    );
+    // The slot came back: a request with room to finish is answered.
+    let mut c = client.clone();
+    let mut req = tonic::Request::new(sample_request());
+    req.set_timeout(Duration::from_secs(60));
+    let resp = c
+        .generate_crown(req)
+        .await
+        .expect("a request after the stuck one");
+    assert!(resp.into_inner().crown.is_some());
+    server.shutdown().await.expect("drain");
+}
+
+/// `seed` is documented as unused because no stage draws random numbers: two requests that
+/// differ only in their seed (and a repeat) give the same crown bytes and the same QA report.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_crown_does_not_depend_on_the_seed_and_repeats_exactly() {
+    let (server, client) = started(config()).await;
+    let mut answers = Vec::new();
+    for seed in [0u64, 12_345, 0] {
+        let mut r = sample_request();
+        r.options.as_mut().expect("options").seed = seed;
+        let resp = client
+            .clone()
+            .generate_crown(r)
+            .await
+            .expect("generate")
+            .into_inner();
+        let crown = resp.crown.expect("crown");
+        answers.push((format!("{crown:?}"), format!("{:?}", resp.qa)));
+    }
+    assert!(answers[0].0.len() > 1000, "a crown was returned");
+    for (i, a) in answers.iter().enumerate().skip(1) {
+        assert!(
+            a.0 == answers[0].0,
+            "crown of request {i} differs from the first"
+        );
+        assert_eq!(
+            a.1, answers[0].1,
+            "QA of request {i} differs from the first"
+        );
+    }
+    server.shutdown().await.expect("drain");
+}
+
+/// The message budget over the real transport: a budget of one largest message, three clients
+/// at once — the requests wait for each other's bytes but all are answered OK (the reservation
+/// is read from the real gRPC prefix and given back with each response).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_budget_of_one_message_serialises_requests_without_losing_any() {
+    let (server, client) = started(ServerConfig {
+        max_message_bytes: 16 << 20,
+        max_buffered_bytes: 16 << 20,
+        max_concurrent: 2,
+        ..config()
+    })
+    .await;
+    let calls: Vec<_> = (0..3)
+        .map(|i| {
+            let mut c = client.clone();
+            tokio::spawn(async move {
+                let mut r = sample_request();
+                r.request_id = format!("budget-{i}");
+                c.generate_crown(r).await
+            })
+        })
+        .collect();
+    for h in calls {
+        let resp = h.await.expect("join").expect("answered within the budget");
+        assert!(resp.into_inner().crown.is_some());
+    }
+    server.shutdown().await.expect("drain");
+}

@@ -53,6 +53,10 @@ pub struct ServeArgs {
     /// Largest gRPC message, MiB [default: 64].
     #[arg(long, env = "CROWNSMITH_MAX_MESSAGE_MIB")]
     pub max_message_mib: Option<usize>,
+    /// GenerateCrown messages held in memory at once, MiB in all; a request that does not fit
+    /// waits unread [default: 256; at least --max-message-mib].
+    #[arg(long, env = "CROWNSMITH_MAX_BUFFERED_MIB")]
+    pub max_buffered_mib: Option<u64>,
     /// Time limit of a request without a client deadline, seconds [default: 60].
     #[arg(long, env = "CROWNSMITH_REQUEST_TIMEOUT_S")]
     pub request_timeout_s: Option<f64>,
@@ -130,6 +134,9 @@ impl ServeArgs {
         }
         if let Some(v) = self.max_message_mib {
             c.max_message_bytes = v << 20;
+        }
+        if let Some(v) = self.max_buffered_mib {
+            c.max_buffered_bytes = v << 20;
         }
         for (slot, v) in [
             (&mut c.request_timeout_s, self.request_timeout_s),
