@@ -2,6 +2,8 @@
 //! (see `targets::case_json`).
 #![no_main]
 
+// Each target uses one of the shared bodies.
+#[allow(dead_code)]
 #[path = "../targets.rs"]
 mod targets;
 

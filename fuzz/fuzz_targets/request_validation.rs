@@ -2,6 +2,8 @@
 //! `targets::request_validation`).
 #![no_main]
 
+// Each target uses one of the shared bodies.
+#[allow(dead_code)]
 #[path = "../targets.rs"]
 mod targets;
 

@@ -251,3 +251,47 @@ fn batch_exits_non_zero_when_a_case_failed_and_confines_case_files() {
         .expect("bad row");
     assert!(bad.contains("inside the case folder"), "{bad}");
 }
+
+/// `batch --case-timeout-s`: a case past its time limit is reported failed (deadline exceeded,
+/// naming the stage it stopped before), the report is written and the exit status is non-zero;
+/// a limit that is not a positive number is refused naming the flag.
+#[test]
+fn batch_stops_a_case_at_its_time_limit_and_reports_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cases = dir.path().join("cases");
+    copy_case(&cases.join("slow"));
+    let out = dir.path().join("out");
+    let run = |limit: &str| {
+        bin()
+            .args([
+                "batch",
+                "--quiet",
+                "--jobs",
+                "1",
+                "--res",
+                "64",
+                "--case-timeout-s",
+                limit,
+                "--model",
+                &fixture_model(),
+            ])
+            .arg("--cases")
+            .arg(&cases)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("run")
+    };
+    let o = run("0.000001");
+    assert!(!o.status.success(), "a case over its limit fails the batch");
+    let csv = std::fs::read_to_string(out.join("report.csv")).expect("csv written");
+    let row = csv
+        .lines()
+        .find(|r| r.starts_with("slow,failed,"))
+        .unwrap_or_else(|| panic!("slow row failed: {csv}"));
+    assert!(row.contains("deadline"), "{row}");
+    let o = run("0");
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--case-timeout-s"), "{err}");
+}

@@ -57,12 +57,25 @@ pub struct Args {
     /// at positions INDEX, INDEX+COUNT, INDEX+2·COUNT, … (for splitting a batch over machines).
     #[arg(long, value_name = "INDEX/COUNT", value_parser = parse_shard)]
     pub shard: Option<Shard>,
+    /// Time limit of one case, seconds: a case still running then stops at its next stage and
+    /// is reported failed (deadline exceeded), the batch goes on.
+    #[arg(long, value_name = "S", default_value_t = 600.0, value_parser = parse_timeout)]
+    pub case_timeout_s: f64,
     #[command(flatten)]
     pub surface: SurfaceArgs,
     #[command(flatten)]
     pub finish: FinishArgs,
     #[command(flatten)]
     pub model: ModelArgs,
+}
+
+fn parse_timeout(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 86_400.0 => Ok(v),
+        _ => Err(format!(
+            "{s:?} is not a number of seconds in (0, 86400]; e.g. --case-timeout-s 600"
+        )),
+    }
 }
 
 /// One shard of a case list: positions `index, index + count, …` of the sorted list.
@@ -188,6 +201,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                                 finish: args.finish.options().0,
                                 qa: args.finish.options().1,
                                 adapt: args.finish.options().2,
+                                deadline: Some(
+                                    std::time::Instant::now()
+                                        + std::time::Duration::from_secs_f64(args.case_timeout_s),
+                                ),
                                 ..Options::default()
                             },
                         )
