@@ -254,6 +254,25 @@ impl SurfaceIndex {
         self.closest(p).filter(|c| c.distance <= max_distance)
     }
 
+    /// Whether a ray from `origin` along `dir` (unit) first meets the surface from behind within
+    /// `max_distance` mm — it *leaves* the oriented surface there, so `origin` is inside it as
+    /// seen along `dir`. `Some(false)`: the first hit is a front face (the ray enters: `origin`
+    /// is outside); `None`: no hit, or the index is a point cloud. Used to confirm an inside
+    /// answer of the pseudo-normal test, which an open scan can fool far from its surface.
+    pub fn ray_leaves(&self, origin: [f64; 3], dir: [f64; 3], max_distance: f64) -> Option<bool> {
+        use parry3d_f64::query::{Ray, RayCast};
+        let m = self.mesh.as_ref()?;
+        if !(origin.iter().chain(&dir).all(|v| v.is_finite()) && max_distance > 0.0) {
+            return None;
+        }
+        let hit = m.cast_local_ray_and_get_normal(
+            &Ray::new(dvec(origin), dvec(dir)),
+            max_distance,
+            false,
+        )?;
+        Some(m.is_backface(hit.feature))
+    }
+
     /// Signed distance from `p` to the surface, mm: `+` outside (in front of the surface),
     /// `−` inside within [`crate::tol::SIGN_TRUST_MM`] (scans are open surfaces, so deeper
     /// points count as outside). Unsigned (≥ 0) for a point cloud. `+∞` for an empty index.
@@ -292,6 +311,62 @@ mod tests {
         assert_eq!(closest_point_on_triangle([2.0, -0.5, 0.0], a, b, c), b);
         let e = closest_point_on_triangle([1.0, 1.0, 0.0], a, b, c);
         assert!((e[0] - 0.5).abs() < 1e-12 && (e[1] - 0.5).abs() < 1e-12);
+    }
+
+    /// The ray test on a closed, outward box: from inside every axis ray leaves it (back face
+    /// first), from outside a ray toward it enters (front face), a ray away from it misses.
+    #[test]
+    fn rays_leave_a_closed_surface_from_inside_and_enter_it_from_outside() {
+        let positions: Vec<[f32; 3]> = (0..8)
+            .map(|k| {
+                [
+                    if k & 1 == 0 { -1.0 } else { 1.0 },
+                    if k & 2 == 0 { -1.0 } else { 1.0 },
+                    if k & 4 == 0 { -1.0 } else { 1.0 },
+                ]
+            })
+            .collect();
+        // Outward faces of the cube on vertices (x, y, z bits).
+        let quads = [
+            [0, 2, 3, 1], // z = -1
+            [4, 5, 7, 6], // z = +1
+            [0, 1, 5, 4], // y = -1
+            [2, 6, 7, 3], // y = +1
+            [0, 4, 6, 2], // x = -1
+            [1, 3, 7, 5], // x = +1
+        ];
+        let faces: Vec<[u32; 3]> = quads
+            .iter()
+            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+            .collect();
+        let mesh = TriMesh { positions, faces };
+        assert!(
+            crownsmith_mesh::topology::signed_volume(&mesh) > 0.0,
+            "outward cube"
+        );
+        let idx = SurfaceIndex::new(&mesh, |_| true);
+        for d in [
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, -1.0],
+        ] {
+            assert_eq!(
+                idx.ray_leaves([0.1, 0.2, 0.3], d, 10.0),
+                Some(true),
+                "{d:?}"
+            );
+        }
+        assert_eq!(
+            idx.ray_leaves([0.0, 0.0, 3.0], [0.0, 0.0, -1.0], 10.0),
+            Some(false)
+        );
+        assert_eq!(idx.ray_leaves([0.0, 0.0, 3.0], [0.0, 0.0, 1.0], 10.0), None);
+        assert_eq!(
+            idx.ray_leaves([0.0, 0.0, 3.0], [0.0, 0.0, -1.0], 1.0),
+            None,
+            "too short"
+        );
     }
 
     #[test]

@@ -413,7 +413,8 @@ fn finish_stage(
 }
 
 /// Adapts the finished crown; the solid is re-checked and, should the deformed one fail a
-/// check, the unadapted solid is kept with a warning (never an invalid solid).
+/// check, adaptation runs again with the cautious reaches ([`adapt::AdaptOptions::cautious`]);
+/// should that fail too, the unadapted solid is kept with a warning (never an invalid solid).
 fn adapt_stage(
     finished: &mut finish::Finished,
     local: &Local,
@@ -422,15 +423,67 @@ fn adapt_stage(
     options: &Options,
 ) -> (AdaptReport, Vec<String>) {
     let before = finished.clone();
-    let mut report = adapt::adapt(
+    let first = adapt_checked(
+        finished,
+        &before,
+        local,
+        axis,
+        around,
+        options,
+        &options.adapt,
+    );
+    let (why, mut report) = match first {
+        Ok(r) => return r,
+        Err(e) => *e,
+    };
+    let cautious = options.adapt.cautious();
+    if cautious != options.adapt {
+        *finished = before.clone();
+        if let Ok((report, mut warnings)) =
+            adapt_checked(finished, &before, local, axis, around, options, &cautious)
+        {
+            warnings.push(format!(
+                "adaptation: the full reach gave an invalid solid ({why}); adapted again with the cautious reaches (occlusal {:.2} mm, proximal {:.2} mm, no height fit)",
+                cautious.occlusal_reach_mm, cautious.proximal_reach_mm
+            ));
+            return (report, warnings);
+        }
+    }
+    *finished = before;
+    let warnings = vec![format!(
+        "adaptation undone: the deformed crown was not a valid solid ({why}); the crown is returned as designed, check its contacts"
+    )];
+    report.conflicts.push(format!("undone: {why}"));
+    report.max_displacement_mm = 0.0;
+    report.moved_area_mm2 = 0.0;
+    (report, warnings)
+}
+
+/// Why an adapted solid was refused, with the adaptation's report.
+type Invalid = (String, AdaptReport);
+
+/// One adaptation of `finished` with `adapt_options` and the re-check of the moved solid:
+/// the report and warnings, or why the moved solid is invalid with the report (`finished` is
+/// then the moved, invalid one: the caller restores it).
+#[allow(clippy::too_many_arguments)]
+fn adapt_checked(
+    finished: &mut finish::Finished,
+    before: &finish::Finished,
+    local: &Local,
+    axis: [f64; 3],
+    around: &adapt::Surroundings,
+    options: &Options,
+    adapt_options: &adapt::AdaptOptions,
+) -> Result<(AdaptReport, Vec<String>), Box<Invalid>> {
+    let report = adapt::adapt(
         finished,
         &local.margin,
         axis,
         around,
         options.finish.min_thickness_mm,
-        &options.adapt,
+        adapt_options,
     );
-    let mut warnings: Vec<String> = report
+    let warnings: Vec<String> = report
         .conflicts
         .iter()
         .map(|c| format!("adaptation: {c}"))
@@ -477,17 +530,10 @@ fn adapt_stage(
         if crossings_ok && rest_ok {
             finished.solid = Some(check);
         } else {
-            let why = check.problem().unwrap_or_default();
-            *finished = before;
-            warnings.push(format!(
-                "adaptation undone: the deformed crown was not a valid solid ({why}); the crown is returned as designed, check its contacts"
-            ));
-            report.conflicts.push(format!("undone: {why}"));
-            report.max_displacement_mm = 0.0;
-            report.moved_area_mm2 = 0.0;
+            return Err(Box::new((check.problem().unwrap_or_default(), report)));
         }
     }
-    (report, warnings)
+    Ok((report, warnings))
 }
 
 /// The crown in the case frame.

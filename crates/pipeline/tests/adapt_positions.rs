@@ -149,15 +149,16 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
             );
         }
         eprintln!(
-            "{name}: occlusal {:?} → {:?}, proximal {:?}, max move {:.3} mm{}",
+            "{name}: occlusal {:?} → QA {:?}, proximal {:?}, max move {:.3} mm{}; {:?}",
             a.occlusal.map(|o| (o.before_mm, o.after_mm)),
-            qa.occlusal.map(|o| o.class),
+            qa.occlusal.map(|o| (o.class, o.min_signed_distance_mm)),
             qa.proximal
                 .iter()
                 .map(|p| (p.side, p.min_signed_distance_mm, p.class))
                 .collect::<Vec<_>>(),
             a.max_displacement_mm,
-            if undone { " (undone)" } else { "" }
+            if undone { " (undone)" } else { "" },
+            a.conflicts
         );
     }
     eprintln!(

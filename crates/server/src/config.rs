@@ -87,6 +87,9 @@ pub struct AdaptConfig {
     pub policy: ConflictPolicy,
     /// Largest move of the anatomy, mm (default 1.0); deeper overlaps are reported.
     pub max_move_mm: f64,
+    /// Scale the height of a crown deeper in the antagonist than `max_move_mm` to fit the bite
+    /// (default true).
+    pub fit_height: bool,
 }
 
 impl Default for AdaptConfig {
@@ -100,6 +103,7 @@ impl Default for AdaptConfig {
             proximal_target_mm: [d.proximal_min_mm, d.proximal_max_mm],
             policy: ConflictPolicy::default(),
             max_move_mm: d.max_move_mm,
+            fit_height: d.fit_height,
         }
     }
 }
@@ -115,6 +119,7 @@ impl AdaptConfig {
             proximal_max_mm: self.proximal_target_mm[1],
             policy: self.policy,
             max_move_mm: self.max_move_mm,
+            fit_height: self.fit_height,
             ..AdaptOptions::default()
         }
     }

@@ -478,6 +478,7 @@ fn adaptation_of(a: &AdaptReport, frame: &Frame) -> proto::AdaptationReport {
         }),
         thickness_limited_vertices: a.thickness_limited_vertices as u32,
         thin_vertices: a.thin_vertices as u32,
+        height_scale: a.height_scale,
         policy: match a.policy {
             ConflictPolicy::KeepThickness => proto::ConflictPolicy::KeepThickness,
             ConflictPolicy::KeepContact => proto::ConflictPolicy::KeepContact,

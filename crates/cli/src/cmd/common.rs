@@ -118,6 +118,10 @@ pub struct FinishArgs {
     /// Do not adapt the crown to the antagonist and the neighbours.
     #[arg(long)]
     pub no_adapt: bool,
+    /// Do not scale the height of a crown that sinks deeper into the antagonist than
+    /// --adapt-max-move to fit the bite (it is then left as designed and reported).
+    #[arg(long)]
+    pub no_height_fit: bool,
     /// Occlusal contact target band, signed clearance crown → antagonist, mm (negative = inside).
     #[arg(long, default_value = "0,0.02", value_name = "LO,HI", value_parser = parse_band)]
     pub occlusal_target: [f64; 2],
@@ -199,6 +203,7 @@ impl FinishArgs {
                 proximal_max_mm: self.proximal_target[1],
                 policy: self.conflict_policy,
                 max_move_mm: self.adapt_max_move,
+                fit_height: !self.no_height_fit,
                 ..AdaptOptions::default()
             },
         )

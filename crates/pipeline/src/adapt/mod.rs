@@ -25,12 +25,20 @@
 //!    most [`MAX_ITERATIONS`] passes, at most 1.5 × the deepest violation and the move limit);
 //!    every pass recomputes the field from the positions at entry, so nothing accumulates.
 //!
-//! An *open* contact (nearest vertex farther than `hi`) within the reach option is closed the
-//! same way, by a single kernel bump toward the surface at the nearest vertex, and then
+//! An *open* contact (nearest vertex farther than `hi`) within the reach option is closed: an
+//! open occlusal surface by scaling the outer anatomy's height about the margin until its
+//! closest cusp meets the antagonist ([`height`]; every cusp keeps its shape), an open proximal
+//! contact by a single kernel bump toward the neighbour at the nearest vertex; both are then
 //! re-checked for penetration. Farther gaps are reported, not bridged. An overlap deeper than
 //! [`AdaptOptions::max_move_mm`] anywhere (the rim band included) is not bent into place: that
-//! target is left as designed and reported; a crown that sinks that deep into the antagonist is
-//! not adapted at all (it does not fit the bite).
+//! target is left as designed and reported. A crown that sinks that deep into the antagonist
+//! has its height scaled down to fit the bite first (at most to 0.6×, only when the wall keeps
+//! its minimum), then is adapted; when that is not possible it is not adapted at all.
+//!
+//! Inside answers of the pseudo-normal test are confirmed by a ray along the target's way out
+//! ([`SurfaceIndex::ray_leaves`]): open scans put crown vertices a few mm below an
+//! antagonist's slope "inside" it, which a 0.05 mm move flips back to outside; unconfirmed,
+//! they made good crowns look 2.5–3.5 mm deep in the bite.
 //!
 //! The wall under a moved vertex (outer → intaglio) is re-measured; where it would fall below
 //! the material's minimum, the [`ConflictPolicy`] decides: keep the thickness (the move is cut
@@ -59,6 +67,9 @@ pub const HARD_FLOOR_MM: f64 = 0.1;
 /// Inside a scan deeper than this counts as outside, mm: the stage looks deeper than QA's
 /// 1.5 mm (metrics-v1 §4) because generated crowns can sink up to ~3 mm into the antagonist.
 const SIGN_TRUST_MM: f64 = 3.5;
+
+/// Length of the ray that confirms an inside answer, mm (past the deepest trusted depth).
+const RAY_MM: f64 = 2.0 * SIGN_TRUST_MM;
 
 /// Kernel radius `R = R0 + GROWTH · e`, mm.
 const R0_MM: f64 = 1.5;
@@ -138,16 +149,20 @@ pub struct AdaptOptions {
     pub proximal_min_mm: f64,
     /// Upper end of the proximal band, mm.
     pub proximal_max_mm: f64,
-    /// An open occlusal contact at most this far beyond the band is raised into contact, mm
-    /// (default 0.3; 0 = never raise).
+    /// An open occlusal contact at most this far beyond the band is raised into contact (the
+    /// crown's height scaled up, see `height`; a bump where `fit_height` is off), mm (default
+    /// 1.0; 0 = never raise).
     pub occlusal_reach_mm: f64,
-    /// An open proximal contact at most this far beyond the band is closed, mm (default 0.5).
+    /// An open proximal contact at most this far beyond the band is closed, mm (default 1.5).
     pub proximal_reach_mm: f64,
     /// Largest move of the anatomy, mm (default 1.0): a crown that sinks deeper into the
     /// antagonist or a neighbour does not fit the bite and is reported, not bent into place.
     pub max_move_mm: f64,
     /// Thickness vs contact.
     pub policy: ConflictPolicy,
+    /// A crown deeper in the antagonist than `max_move_mm` has its outer anatomy scaled in
+    /// height about the margin to fit the bite, then is adapted (default true; see `height`).
+    pub fit_height: bool,
 }
 
 impl Default for AdaptOptions {
@@ -158,15 +173,27 @@ impl Default for AdaptOptions {
             occlusal_max_mm: 0.02,
             proximal_min_mm: -0.02,
             proximal_max_mm: 0.0,
-            occlusal_reach_mm: 0.3,
-            proximal_reach_mm: 0.5,
+            occlusal_reach_mm: 1.0,
+            proximal_reach_mm: 1.5,
             max_move_mm: 1.0,
             policy: ConflictPolicy::KeepThickness,
+            fit_height: true,
         }
     }
 }
 
 impl AdaptOptions {
+    /// The cautious variant the pipeline falls back to when these options gave an invalid
+    /// solid: reaches of at most 0.3 mm (occlusal) and 0.5 mm (proximal), no height fit.
+    pub fn cautious(&self) -> AdaptOptions {
+        AdaptOptions {
+            occlusal_reach_mm: self.occlusal_reach_mm.min(0.3),
+            proximal_reach_mm: self.proximal_reach_mm.min(0.5),
+            fit_height: false,
+            ..*self
+        }
+    }
+
     /// Checks ranges; the error names the field.
     ///
     /// # Errors
@@ -275,8 +302,11 @@ pub struct AdaptReport {
     pub thin_vertices: usize,
     /// The policy applied.
     pub policy: ConflictPolicy,
-    /// Targets that were not met, in words.
+    /// Targets that were not met, and the height fit when one was made, in words.
     pub conflicts: Vec<String>,
+    /// The height scale of the outer anatomy about the margin when the crown was fitted to the
+    /// bite (`None`: not needed or not possible).
+    pub height_scale: Option<f64>,
 }
 
 /// Thickness guard: the intaglio index and the minimum wall.
@@ -337,15 +367,22 @@ fn kernel(s2: f64) -> f64 {
     (1.0 - u * u) * (1.0 - u * u)
 }
 
-fn signed(surface: &SurfaceIndex, p: V3, max: f64) -> Option<f64> {
-    signed_away(surface, p, max).map(|(d, _)| d)
+fn signed(surface: &SurfaceIndex, p: V3, max: f64, out: V3) -> Option<f64> {
+    signed_away(surface, p, max, out).map(|(d, _)| d)
 }
 
 /// Signed distance and the unit direction that leads away from the surface (out of it for a
 /// point inside, further from it for a point outside; `None` at the surface itself).
-fn signed_away(surface: &SurfaceIndex, p: V3, max: f64) -> Option<(f64, Option<V3>)> {
+///
+/// An inside answer of the pseudo-normal test is confirmed by a ray along `out` (the target's
+/// way out, e.g. −z away from the antagonist): the point is inside only if that ray leaves the
+/// surface ([`SurfaceIndex::ray_leaves`]). Open scans fool the pseudo-normal test a few mm from
+/// their surface (a crown vertex under an antagonist's cusp slope read as 2.5–3.5 mm "inside",
+/// flipping to outside with a 0.05 mm move); such points count as outside.
+fn signed_away(surface: &SurfaceIndex, p: V3, max: f64, out: V3) -> Option<(f64, Option<V3>)> {
     let c = surface.closest_within(p, max)?;
-    let inside = c.inside && c.distance <= SIGN_TRUST_MM;
+    let inside =
+        c.inside && c.distance <= SIGN_TRUST_MM && surface.ray_leaves(p, out, RAY_MM) == Some(true);
     let v = if inside {
         sub(c.point, p)
     } else {
@@ -408,6 +445,7 @@ pub(crate) fn adapt(
         thin_vertices: 0,
         policy: options.policy,
         conflicts: Vec::new(),
+        height_scale: None,
     };
     let mut limited = vec![false; n];
     let mut thin = vec![false; n];
@@ -427,12 +465,46 @@ pub(crate) fn adapt(
             max_move: options.max_move_mm,
         };
         let _g = tracing::debug_span!("adapt_occlusal").entered();
-        let _g = tracing::debug_span!("adapt_proximal").entered();
-        let d0 = distances(&t, &pos, None);
-        let entry = pos.clone();
+        let mut d0 = distances(&t, &pos, None);
+        let before = min_of(&d0);
+        let mid = 0.5 * (t.lo + t.hi);
         // A crown that sinks deeper than the move limit into the antagonist does not fit the
-        // bite: nothing is adapted (moving the neighbours' sides could push it deeper still).
-        unfit = min_of(&d0).is_some_and(|m| 0.5 * (t.lo + t.hi) - m > t.max_move);
+        // bite as it is: its height is scaled to fit (see `height`) when that keeps the wall;
+        // otherwise nothing is adapted (moving the neighbours' sides could push it deeper).
+        unfit = before.is_some_and(|m| mid - m > t.max_move);
+        if unfit && options.fit_height {
+            let _h = tracing::debug_span!("adapt_height_fit").entered();
+            match height::fit(ant, &mut pos, &heights, &wall, mid, 0.5 * t.max_move) {
+                Ok(f) => {
+                    report.height_scale = Some(f.scale);
+                    report.conflicts.push(format!(
+                        "occlusal: the crown sank {:.2} mm into the antagonist, more than the {:.2} mm adaptation limit; its anatomy was lowered by scaling its height above the margin ×{:.3} (deepest {:.2} mm after), then adapted",
+                        -f.before_mm, t.max_move, f.scale, -f.after_mm
+                    ));
+                    d0 = distances(&t, &pos, None);
+                    unfit = false;
+                }
+                Err(height::NoFit::TooDeep(after)) => report.conflicts.push(format!(
+                    "occlusal: even scaled to ×{:.2} of its height the crown would sink {:.2} mm into the antagonist",
+                    height::MIN_SCALE, -after
+                )),
+                Err(height::NoFit::Wall(s)) => report.conflicts.push(format!(
+                    "occlusal: fitting the bite needs the crown's height scaled ×{s:.3}, which would thin the wall under the {:.2} mm minimum",
+                    wall.min
+                )),
+            }
+        }
+        // An open occlusal surface within reach is raised the same way: its height scaled up
+        // until the closest cusp meets the antagonist (no bump on one cusp).
+        if options.fit_height
+            && !unfit
+            && before.is_some_and(|m| m > t.hi)
+            && let Some(s) = height::raise(ant, &mut pos, &heights, mid, t.reach)
+        {
+            report.height_scale = Some(s);
+            d0 = distances(&t, &pos, None);
+        }
+        let entry = pos.clone();
         solve(
             &t,
             &d0,
@@ -444,13 +516,15 @@ pub(crate) fn adapt(
             &mut thin,
         );
         let d1 = distances(&t, &pos, Some((&entry, &d0)));
-        let c = change(&t, &d1, &heights, &finished.outer_surface, min_of(&d0));
+        // `before` is the contact as predicted, ahead of any height fit.
+        let c = change(&t, &d1, &heights, &finished.outer_surface, before);
         report.occlusal = c.after_mm.is_finite().then_some(c);
         occlusal_cache = Some((pos.clone(), d1));
     }
     let pos_x = |p: V3| p[0] > 0.0;
     let neg_x = |p: V3| p[0] <= 0.0;
     for (side, surf) in &surroundings.neighbours {
+        let _g = tracing::debug_span!("adapt_proximal").entered();
         let (dir, select): (V3, &(dyn Fn(V3) -> bool + Sync)) = match side {
             Side::PositiveX => ([-1.0, 0.0, 0.0], &pos_x),
             Side::NegativeX => ([1.0, 0.0, 0.0], &neg_x),
@@ -539,8 +613,9 @@ pub(crate) fn adapt(
     report.thickness_limited_vertices = limited.iter().filter(|&&l| l).count();
     report.thin_vertices = thin.iter().filter(|&&l| l).count();
     if wall.intaglio.is_some() {
+        // Over the vertices that really moved, above the rim band (the rim itself has no wall).
         let thinnest = (0..n)
-            .filter(|&i| moved[i] > 1e-6)
+            .filter(|&i| moved[i] > 0.005 && heights[i] >= WEIGHT_FROM_MM)
             .map(|i| (wall.at(pos[i]), pos[i]))
             .min_by(|a, b| a.0.total_cmp(&b.0));
         if let Some((t, p)) = thinnest {
@@ -587,7 +662,7 @@ fn solve(
         .collect();
     let measure = |pos: &[V3]| -> Vec<(usize, f64, Option<V3>)> {
         cand.par_iter()
-            .filter_map(|&i| signed_away(t.surface, pos[i], horizon).map(|(d, a)| (i, d, a)))
+            .filter_map(|&i| signed_away(t.surface, pos[i], horizon, t.dir).map(|(d, a)| (i, d, a)))
             .collect()
     };
     let m0 = measure(pos);
@@ -597,7 +672,7 @@ fn solve(
         return Some(before);
     }
     // An open contact within reach: one bump toward the surface at the nearest vertex first.
-    if before > t.hi && t.reach > 0.0 && before - mid <= t.reach.min(t.max_move) {
+    if before > t.hi && t.reach > 0.0 && before - mid <= t.reach {
         let e = mid - before;
         let dir = way_min.filter(|a| dot(*a, t.dir) > 0.3).unwrap_or(t.dir);
         let base = pos.to_vec();
@@ -811,7 +886,7 @@ fn distances(
                 return d[i];
             }
             if (t.select)(p) {
-                signed(t.surface, p, f64::INFINITY)
+                signed(t.surface, p, f64::INFINITY, t.dir)
             } else {
                 None
             }
@@ -876,7 +951,9 @@ fn conflicts(report: &mut AdaptReport, options: &AdaptOptions) {
     if let Some(o) = report.occlusal
         && !o.met
     {
-        let why = if o.before_mm < o.target_mm[0] - options.max_move_mm {
+        let why = if o.before_mm < o.target_mm[0] - options.max_move_mm
+            && report.height_scale.is_none()
+        {
             format!(
                 " (it sank {:.2} mm into the antagonist, more than the {:.2} mm adaptation limit: the crown does not fit the bite and was left as designed)",
                 -o.before_mm, options.max_move_mm
@@ -905,9 +982,10 @@ fn conflicts(report: &mut AdaptReport, options: &AdaptOptions) {
             o.after_mm, o.target_mm[0], o.target_mm[1]
         ));
     }
-    let unfit = report.occlusal.is_some_and(|o| {
-        o.before_mm < 0.5 * (o.target_mm[0] + o.target_mm[1]) - options.max_move_mm
-    });
+    let unfit = report.height_scale.is_none()
+        && report.occlusal.is_some_and(|o| {
+            o.before_mm < 0.5 * (o.target_mm[0] + o.target_mm[1]) - options.max_move_mm
+        });
     for p in &report.proximal {
         let c = p.contact;
         if !c.met {
@@ -949,3 +1027,5 @@ fn conflicts(report: &mut AdaptReport, options: &AdaptOptions) {
 
 #[cfg(test)]
 mod tests;
+
+mod height;

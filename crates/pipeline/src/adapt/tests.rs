@@ -183,14 +183,24 @@ fn an_open_contact_within_reach_is_closed_and_a_far_one_is_reported() {
     let r = run(&mut f, &s, 0.5, &AdaptOptions::default());
     let o = r.occlusal.expect("occlusal");
     assert!((o.before_mm - 0.2).abs() < 0.01 && o.met, "{o:?}");
+    // Raised by scaling its height (the default), the rim kept.
+    assert!(r.height_scale.is_some_and(|s| s > 1.0), "{r:?}");
     let mut f = solid();
     let s = Surroundings {
-        antagonist: Some(index(&plane_facing_down(TIP[2] + 0.6))),
+        antagonist: Some(index(&plane_facing_down(TIP[2] + 0.2))),
+        neighbours: Vec::new(),
+    };
+    let r = run(&mut f, &s, 0.5, &AdaptOptions::default().cautious());
+    let o = r.occlusal.expect("occlusal");
+    assert!(o.met && r.height_scale.is_none(), "a bump instead: {o:?}");
+    let mut f = solid();
+    let s = Surroundings {
+        antagonist: Some(index(&plane_facing_down(TIP[2] + 1.3))),
         neighbours: Vec::new(),
     };
     let r = run(&mut f, &s, 0.5, &AdaptOptions::default());
     let o = r.occlusal.expect("occlusal");
-    assert!(!o.met && (o.after_mm - 0.6).abs() < 0.01, "{o:?}");
+    assert!(!o.met && (o.after_mm - 1.3).abs() < 0.01, "{o:?}");
     assert!(r.conflicts.iter().any(|c| c.contains("reach")), "{r:?}");
     assert_eq!(r.max_displacement_mm, 0.0);
 }
@@ -281,12 +291,50 @@ fn an_overlap_deeper_than_the_limit_is_left_as_designed_and_reported() {
         antagonist: Some(index(&plane_facing_down(TIP[2] - 1.4))),
         neighbours: Vec::new(),
     };
-    let r = run(&mut f, &s, 0.5, &AdaptOptions::default());
+    let no_fit = AdaptOptions {
+        fit_height: false,
+        ..AdaptOptions::default()
+    };
+    let r = run(&mut f, &s, 0.5, &no_fit);
     assert_eq!(r.max_displacement_mm, 0.0);
     assert_eq!(start, f.outer);
+    assert!(r.height_scale.is_none());
     assert!(
         r.conflicts.iter().any(|c| c.contains("adaptation limit")),
         "{:?}",
         r.conflicts
+    );
+}
+
+/// The same crown 1.4 mm too deep, with the height fit on (the default): its anatomy is scaled
+/// in height about the margin, then adapted — it ends in the occlusal band, the scale is
+/// reported, and the rim (lowest vertices) does not move.
+#[test]
+fn a_crown_too_tall_for_the_bite_is_scaled_in_height_then_ends_in_the_band() {
+    let mut f = solid();
+    let start = f.outer.clone();
+    let s = Surroundings {
+        antagonist: Some(index(&plane_facing_down(TIP[2] - 1.4))),
+        neighbours: Vec::new(),
+    };
+    let r = run(&mut f, &s, 0.5, &AdaptOptions::default());
+    let scale = r.height_scale.expect("height fitted");
+    assert!((0.6..1.0).contains(&scale), "{scale}");
+    let o = r.occlusal.expect("occlusal contact");
+    assert!(o.met, "{o:?} {:?}", r.conflicts);
+    assert!(
+        o.before_mm < -1.3,
+        "the report keeps the contact as predicted: {o:?}"
+    );
+    let z_min = start.iter().map(|p| p[2]).fold(f64::INFINITY, f64::min);
+    for (a, b) in start.iter().zip(&f.outer) {
+        if a[2] <= z_min + 1e-6 {
+            assert_eq!(a, b, "a rim vertex moved");
+        }
+    }
+    assert!(
+        r.max_displacement_mm < 1.4 + 0.5,
+        "{}",
+        r.max_displacement_mm
     );
 }

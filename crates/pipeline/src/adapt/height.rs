@@ -1,0 +1,156 @@
+//! Height fit: a crown that sinks deeper into the antagonist than local adaptation may move
+//! ([`fit`]), or stays open above it ([`raise`]).
+//!
+//! Local adaptation lowers cusps by at most `max_move_mm`; a predicted crown that is simply
+//! too tall for the bite (1.5–3.5 mm into the antagonist on some real cases) would need its
+//! whole occlusal table cut flat. Instead its outer anatomy is scaled in height about the
+//! margin: every outer vertex moves down (model −z, away from the antagonist) by `(1 − s) · h`,
+//! `h` its height above the margin (0 on the rim, which stays on the margin line), so cusps,
+//! ridges and fissures keep their shape at `s` times their height. The scale is the largest
+//! `s ≥ MIN_SCALE` after which the deepest penetration is within half the move limit (local
+//! adaptation then finishes the contacts); it is refused — the crown left as designed and
+//! reported as before — when even `MIN_SCALE` is not enough, or when it would bring the wall
+//! under the material's minimum anywhere it was not already thinner.
+
+use crownsmith_metrics::SurfaceIndex;
+use rayon::prelude::*;
+
+use super::{SIGN_TRUST_MM, Wall, signed};
+use crate::linalg::V3;
+
+/// The way out of the antagonist: model −z.
+const DOWN: V3 = [0.0, 0.0, -1.0];
+
+/// The smallest height scale applied (below it the crown is too tall to be this crown).
+pub const MIN_SCALE: f64 = 0.6;
+
+/// Bisection steps on the scale (2⁻¹⁰ of the 0.4 range ≈ 0.0004).
+const STEPS: usize = 10;
+
+/// What the fit did.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct HeightFit {
+    /// The height scale applied.
+    pub scale: f64,
+    /// Deepest signed distance to the antagonist before and after, mm.
+    pub before_mm: f64,
+    pub after_mm: f64,
+}
+
+/// Why no fit was applied.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum NoFit {
+    /// Even [`MIN_SCALE`] leaves the crown deeper than the move limit (deepest after, mm).
+    TooDeep(f64),
+    /// The scale the bite needs would thin the wall under the minimum (that scale).
+    Wall(f64),
+}
+
+/// `base` with its heights scaled by `s` (see the module docs).
+fn scaled(base: &[V3], heights: &[f64], s: f64) -> Vec<V3> {
+    base.iter()
+        .zip(heights)
+        .map(|(p, h)| {
+            let h = if h.is_finite() { h.max(0.0) } else { 0.0 };
+            [p[0], p[1], p[2] - (1.0 - s) * h]
+        })
+        .collect()
+}
+
+/// Scales the outer anatomy in `pos` (model-frame mm) to fit under `antagonist` so that the
+/// deepest penetration is at most `max_depth` below the band's middle `mid`; see the module
+/// docs. `pos` is unchanged on `Err`.
+pub(super) fn fit(
+    antagonist: &SurfaceIndex,
+    pos: &mut [V3],
+    heights: &[f64],
+    wall: &Wall<'_>,
+    mid: f64,
+    max_depth: f64,
+) -> Result<HeightFit, NoFit> {
+    let base = pos.to_vec();
+    // Only vertices that are in the antagonist, or near it, can be the deepest after the crown
+    // moves down (moving down never brings a vertex into it).
+    let cand: Vec<usize> = (0..base.len())
+        .filter(|&i| signed(antagonist, base[i], SIGN_TRUST_MM, DOWN).is_some_and(|d| d < 0.0))
+        .collect();
+    let deepest = |p: &[V3]| {
+        cand.par_iter()
+            .filter_map(|&i| signed(antagonist, p[i], SIGN_TRUST_MM, DOWN))
+            .reduce(|| f64::INFINITY, f64::min)
+    };
+    let before = deepest(&base);
+    let fits = |s: f64| mid - deepest(&scaled(&base, heights, s)) <= max_depth;
+    if !fits(MIN_SCALE) {
+        return Err(NoFit::TooDeep(deepest(&scaled(&base, heights, MIN_SCALE))));
+    }
+    let (mut lo, mut hi) = (MIN_SCALE, 1.0);
+    for _ in 0..STEPS {
+        let m = 0.5 * (lo + hi);
+        if fits(m) { lo = m } else { hi = m }
+    }
+    let s = lo;
+    let moved = scaled(&base, heights, s);
+    if wall.intaglio.is_some() {
+        let thinned = (0..base.len()).into_par_iter().any(|i| {
+            let need = wall.required(heights[i]);
+            let now = wall.at(moved[i]);
+            now < need && now < wall.at(base[i]) - 1e-4
+        });
+        if thinned {
+            return Err(NoFit::Wall(s));
+        }
+    }
+    let after = deepest(&moved);
+    pos.copy_from_slice(&moved);
+    Ok(HeightFit {
+        scale: s,
+        before_mm: before,
+        after_mm: after,
+    })
+}
+
+/// The other way: a crown whose occlusal surface stays open, farther than the band from the
+/// antagonist, is scaled *up* in height about the margin until its closest vertex reaches the
+/// band's middle `mid` — every cusp keeps its shape and the first contact forms where the
+/// anatomy comes closest — provided the top moves at most `reach_mm`. `None` (and `pos`
+/// unchanged) when the gap is more than the reach can close; the scale otherwise.
+pub(super) fn raise(
+    antagonist: &SurfaceIndex,
+    pos: &mut [V3],
+    heights: &[f64],
+    mid: f64,
+    reach_mm: f64,
+) -> Option<f64> {
+    let top = heights
+        .iter()
+        .copied()
+        .filter(|h| h.is_finite())
+        .fold(0.0, f64::max);
+    if top <= 0.0 || reach_mm <= 0.0 {
+        return None;
+    }
+    let base = pos.to_vec();
+    let horizon = reach_mm + SIGN_TRUST_MM;
+    let closest = |p: &[V3]| {
+        p.par_iter()
+            .filter_map(|&q| signed(antagonist, q, horizon, DOWN))
+            .reduce(|| f64::INFINITY, f64::min)
+    };
+    let s_max = 1.0 + reach_mm / top;
+    if closest(&scaled(&base, heights, s_max)) > mid {
+        return None;
+    }
+    // closest(s) falls as s grows: the largest s with closest(s) ≥ mid.
+    let (mut lo, mut hi) = (1.0, s_max);
+    for _ in 0..STEPS + 4 {
+        let m = 0.5 * (lo + hi);
+        if closest(&scaled(&base, heights, m)) >= mid {
+            lo = m
+        } else {
+            hi = m
+        }
+    }
+    pos.copy_from_slice(&scaled(&base, heights, lo));
+    Some(lo)
+}
