@@ -399,7 +399,7 @@ async fn bench() {
 
     println!(
         "# GenerateCrown over gRPC (127.0.0.1), model {}, DPSR {res}³, {cores} cores",
-        model.display()
+        model.strip_prefix(root()).unwrap_or(&model).display()
     );
     println!();
     println!(
