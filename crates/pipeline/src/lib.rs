@@ -423,6 +423,8 @@ fn adapt_stage(
     options: &Options,
 ) -> (AdaptReport, Vec<String>) {
     let before = finished.clone();
+    // Crossing pairs of the designed solid that involve its outer surface (computed once).
+    let before_pairs = std::cell::OnceCell::new();
     let first = adapt_checked(
         finished,
         &before,
@@ -431,6 +433,7 @@ fn adapt_stage(
         around,
         options,
         &options.adapt,
+        &before_pairs,
     );
     let (why, mut report) = match first {
         Ok(r) => return r,
@@ -439,9 +442,16 @@ fn adapt_stage(
     let cautious = options.adapt.cautious();
     if cautious != options.adapt {
         *finished = before.clone();
-        if let Ok((report, mut warnings)) =
-            adapt_checked(finished, &before, local, axis, around, options, &cautious)
-        {
+        if let Ok((report, mut warnings)) = adapt_checked(
+            finished,
+            &before,
+            local,
+            axis,
+            around,
+            options,
+            &cautious,
+            &before_pairs,
+        ) {
             warnings.push(format!(
                 "adaptation: the full reach gave an invalid solid ({why}); adapted again with the cautious reaches (occlusal {:.2} mm, proximal {:.2} mm, no height fit)",
                 cautious.occlusal_reach_mm, cautious.proximal_reach_mm
@@ -474,6 +484,7 @@ fn adapt_checked(
     around: &adapt::Surroundings,
     options: &Options,
     adapt_options: &adapt::AdaptOptions,
+    before_outer_pairs: &std::cell::OnceCell<usize>,
 ) -> Result<(AdaptReport, Vec<String>), Box<Invalid>> {
     let report = adapt::adapt(
         finished,
@@ -506,22 +517,24 @@ fn adapt_checked(
                         < finish::check::MIN_TRIANGLE_AREA_MM2
             })
             .count();
-        check.self_intersections = finish::check::self_intersections(mesh);
+        let pairs = finish::check::intersecting_pairs(mesh);
+        check.self_intersections = pairs.len();
         // Moving vertices keeps the topology; what can break is geometry: degenerate or
         // crossing triangles, the volume's sign. Crossings the designed solid already had (and
         // was allowed to have, see FinishOptions::reject_self_intersections; scanned dies
         // bring thousands into the intaglio) may stay; adaptation must not add any that
         // involve the outer surface, the only part it moves (its faces come first).
         let n_outer = finished.outer_surface.faces.len() as u32;
-        let outer_pairs = |m: &TriMesh| {
-            finish::check::intersecting_pairs(m)
-                .iter()
+        let outer = |p: &[(u32, u32)]| {
+            p.iter()
                 .filter(|(i, j)| *i < n_outer || *j < n_outer)
                 .count()
         };
         let crossings_ok = check.self_intersections == 0
             || (!options.finish.reject_self_intersections
-                && outer_pairs(&finished.mesh) <= outer_pairs(&before.mesh));
+                && outer(&pairs)
+                    <= *before_outer_pairs
+                        .get_or_init(|| outer(&finish::check::intersecting_pairs(&before.mesh))));
         let rest_ok = finish::SolidReport {
             self_intersections: 0,
             ..check

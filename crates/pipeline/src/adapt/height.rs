@@ -115,9 +115,11 @@ pub(super) fn fit(
 /// band's middle `mid` — every cusp keeps its shape and the first contact forms where the
 /// anatomy comes closest — provided the top moves at most `reach_mm`. `None` (and `pos`
 /// unchanged) when the gap is more than the reach can close; the scale otherwise.
+/// `d0` holds the signed distances at `pos` (`None` for far vertices).
 pub(super) fn raise(
     antagonist: &SurfaceIndex,
     pos: &mut [V3],
+    d0: &[Option<f64>],
     heights: &[f64],
     mid: f64,
     reach_mm: f64,
@@ -132,9 +134,18 @@ pub(super) fn raise(
     }
     let base = pos.to_vec();
     let horizon = reach_mm + SIGN_TRUST_MM;
+    // A vertex rises by at most `reach_mm`, so only those within the closest distance + the
+    // reach (+ a margin for sloped antagonists) can become the closest.
+    let nearest = d0.iter().flatten().copied().fold(f64::INFINITY, f64::min);
+    if !nearest.is_finite() {
+        return None;
+    }
+    let cand: Vec<usize> = (0..base.len())
+        .filter(|&i| d0[i].is_some_and(|d| d <= nearest + reach_mm + 0.5))
+        .collect();
     let closest = |p: &[V3]| {
-        p.par_iter()
-            .filter_map(|&q| signed(antagonist, q, horizon, DOWN))
+        cand.par_iter()
+            .filter_map(|&i| signed(antagonist, p[i], horizon, DOWN))
             .reduce(|| f64::INFINITY, f64::min)
     };
     let s_max = 1.0 + reach_mm / top;
