@@ -107,6 +107,11 @@ pub fn triangle_area(t: [V3; 3]) -> f64 {
 
 /// Checks `mesh` (mm).
 pub fn solid_report(mesh: &TriMesh) -> SolidReport {
+    solid_report_and_pairs(mesh).0
+}
+
+/// [`solid_report`] and the crossing face pairs it counted (see [`intersecting_pairs`]).
+pub fn solid_report_and_pairs(mesh: &TriMesh) -> (SolidReport, Vec<(u32, u32)>) {
     let r = MeshReport::of(mesh);
     let degenerate = mesh
         .faces
@@ -125,17 +130,21 @@ pub fn solid_report(mesh: &TriMesh) -> SolidReport {
         .iter()
         .filter(|p| !seen.insert(p.map(|v| if v == 0.0 { 0 } else { v.to_bits() })))
         .count();
-    SolidReport {
-        watertight: r.watertight,
-        oriented: r.closed_oriented,
-        non_manifold_edges: r.non_manifold_edges,
-        non_manifold_vertices: non_manifold_vertices(mesh),
-        components: r.components,
-        volume_mm3: r.signed_volume,
-        degenerate_faces: degenerate,
-        duplicate_vertices,
-        self_intersections: self_intersections(mesh),
-    }
+    let pairs = intersecting_pairs(mesh);
+    (
+        SolidReport {
+            watertight: r.watertight,
+            oriented: r.closed_oriented,
+            non_manifold_edges: r.non_manifold_edges,
+            non_manifold_vertices: non_manifold_vertices(mesh),
+            components: r.components,
+            volume_mm3: r.signed_volume,
+            degenerate_faces: degenerate,
+            duplicate_vertices,
+            self_intersections: pairs.len(),
+        },
+        pairs,
+    )
 }
 
 /// [`solid_report`] of `mesh` written as binary STL and read back with vertex welding.

@@ -258,9 +258,9 @@ pub fn finish(
     mesh.faces
         .extend(inner.mesh.faces.iter().map(|f| f.map(|i| i + base)));
     mesh.faces.extend(strip);
-    let report = {
+    let (report, pairs) = {
         let _g = tracing::info_span!("check").entered();
-        solid_report(&mesh)
+        check::solid_report_and_pairs(&mesh)
     };
     let crossing_only = SolidReport {
         self_intersections: 0,
@@ -271,8 +271,12 @@ pub fn finish(
         warnings.push(format!(
             "the crown solid has {} self-intersecting triangle pairs (outer surface {}, intaglio {}; the die input itself has {}): closed and manifold, but check before milling",
             report.self_intersections,
-            check::self_intersections(&outer.mesh),
-            check::self_intersections(&inner.mesh),
+            within(&pairs, 0..outer.mesh.faces.len() as u32),
+            within(
+                &pairs,
+                outer.mesh.faces.len() as u32
+                    ..(outer.mesh.faces.len() + inner.mesh.faces.len()) as u32
+            ),
             check::self_intersections(die)
         ));
     } else if let Some(problem) = report.problem() {
@@ -296,6 +300,15 @@ pub fn finish(
 /// The point the outer surface and the intaglio are seen from: on the insertion axis through
 /// the margin centroid, at 40 % of the intaglio's height above the margin (inside the die cap,
 /// which a preparation is star-shaped around), mm.
+/// Crossing pairs with both faces in `faces` (the outer surface's or the intaglio's range of the
+/// solid's faces).
+fn within(pairs: &[(u32, u32)], faces: std::ops::Range<u32>) -> usize {
+    pairs
+        .iter()
+        .filter(|(i, j)| faces.contains(i) && faces.contains(j))
+        .count()
+}
+
 fn star_center(intaglio: &TriMesh, frame: &margin::MarginFrame) -> V3 {
     let c = frame.centroid();
     let top = intaglio
