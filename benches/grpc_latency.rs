@@ -13,7 +13,9 @@
 //! 40; `CROWNSMITH_BENCH_RES` = DPSR resolution, default 128; `CROWNSMITH_BENCH_CLIENTS` = the
 //! client counts of the load levels, default `1,4,8,16`; `CROWNSMITH_BENCH_REQUESTS` = requests
 //! per level, default 32; `CROWNSMITH_BENCH_MAX_QUEUE` = the server's `max_queue`, default 64;
-//! `CROWNSMITH_BENCH_IDLE_S` = the idle pause after the levels, default 5).
+//! `CROWNSMITH_BENCH_IDLE_S` = the idle pause after the levels, default 5;
+//! `CROWNSMITH_BENCH_STRICT=1` = exit with status 1 when any level had an error other than
+//! RESOURCE_EXHAUSTED, as the short run of `scripts/test.sh` does).
 //! "Capacity" = cores / (CPU seconds per request in the single-client phase): the request rate
 //! the machine's cores allow; each level's throughput is reported against it.
 
@@ -468,4 +470,9 @@ async fn bench() {
         println!("| {name} | {v:.1}{target} |");
     }
     let _ = server.shutdown().await;
+    let failed: usize = rows.iter().map(|r| r.other.values().sum::<usize>()).sum();
+    if failed > 0 && std::env::var("CROWNSMITH_BENCH_STRICT").is_ok_and(|v| v == "1") {
+        eprintln!("{failed} requests failed with an error other than RESOURCE_EXHAUSTED");
+        std::process::exit(1);
+    }
 }

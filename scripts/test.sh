@@ -22,6 +22,10 @@ if [ ! -f generated/heldout-real/index.json ] && [ -d ../shared/data/teeth-ssm ]
 fi
 echo "== cargo test"
 cargo test --workspace
+echo "== load generator, short run (1 and 4 clients over gRPC; fails on any error but RESOURCE_EXHAUSTED)"
+CROWNSMITH_BENCH_STRICT=1 CROWNSMITH_BENCH_N=2 CROWNSMITH_BENCH_CLIENTS=1,4 CROWNSMITH_BENCH_REQUESTS=4 \
+    CROWNSMITH_BENCH_RES=64 CROWNSMITH_BENCH_IDLE_S=1 \
+    cargo bench --profile test -p crownsmith-server --bench grpc_latency > /dev/null
 echo "== pytest: Python gRPC client against the real server (tests/python_client/)"
 CROWNSMITH_BIN="$PWD/target/debug/crownsmith" .venv/bin/python -m pytest -q tests/python_client
 echo "== pytest: training and export package (export/)"
