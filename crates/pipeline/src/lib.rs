@@ -466,6 +466,7 @@ fn adapt_stage(
     report.conflicts.push(format!("undone: {why}"));
     report.max_displacement_mm = 0.0;
     report.moved_area_mm2 = 0.0;
+    report.height_scale = None;
     (report, warnings)
 }
 
