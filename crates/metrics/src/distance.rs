@@ -273,6 +273,31 @@ impl SurfaceIndex {
         Some(m.is_backface(hit.feature))
     }
 
+    /// The first hit of the ray from `origin` along `dir` (unit) within `max_distance` mm: the
+    /// distance along the ray, mm, and the hit face's outward unit normal. `None` without a
+    /// hit, for a non-finite ray, or for a point cloud.
+    pub fn cast_ray(
+        &self,
+        origin: [f64; 3],
+        dir: [f64; 3],
+        max_distance: f64,
+    ) -> Option<(f64, [f64; 3])> {
+        use parry3d_f64::query::{Ray, RayCast};
+        let m = self.mesh.as_ref()?;
+        if !(origin.iter().chain(&dir).all(|v| v.is_finite()) && max_distance > 0.0) {
+            return None;
+        }
+        let hit = m.cast_local_ray_and_get_normal(
+            &Ray::new(dvec(origin), dvec(dir)),
+            max_distance,
+            false,
+        )?;
+        Some((
+            hit.time_of_impact,
+            [hit.normal.x, hit.normal.y, hit.normal.z],
+        ))
+    }
+
     /// Signed distance from `p` to the surface, mm: `+` outside (in front of the surface),
     /// `−` inside within [`crate::tol::SIGN_TRUST_MM`] (scans are open surfaces, so deeper
     /// points count as outside). Unsigned (≥ 0) for a point cloud. `+∞` for an empty index.
@@ -282,6 +307,18 @@ impl SurfaceIndex {
             Some(c) if c.inside && c.distance <= crate::tol::SIGN_TRUST_MM => -c.distance,
             Some(c) => c.distance,
         }
+    }
+
+    /// [`SurfaceIndex::signed_distance`] where the surface is at most `max_distance` mm from
+    /// `p`, `None` beyond (cheaper for far queries). With `max_distance` ≥
+    /// [`crate::tol::SIGN_TRUST_MM`] the value, where given, equals `signed_distance(p)`.
+    pub fn signed_distance_within(&self, p: [f64; 3], max_distance: f64) -> Option<f64> {
+        let c = self.closest_within(p, max_distance)?;
+        Some(if c.inside && c.distance <= crate::tol::SIGN_TRUST_MM {
+            -c.distance
+        } else {
+            c.distance
+        })
     }
 
     /// Signed distance without the depth limit of [`SurfaceIndex::signed_distance`], mm: for

@@ -289,10 +289,7 @@ pub fn occlusal_report(
             what: "antagonist surface",
         });
     }
-    let sd: Vec<f64> = crown_points
-        .iter()
-        .map(|p| antagonist.signed_distance(*p))
-        .collect();
+    let sd = signed_distances(crown_points, antagonist);
     let min = sd.iter().copied().fold(f64::INFINITY, f64::min);
     let contact = sd.iter().filter(|&&d| d <= tol::CONTACT_MM).count();
     Ok(OcclusalReport {
@@ -360,25 +357,48 @@ pub fn penetration(
             what: "other surface",
         });
     }
-    let sd: Vec<f64> = points
-        .iter()
-        .map(|p| {
-            if bounded {
-                surface.signed_distance(*p)
-            } else {
-                surface.signed_distance_unbounded(*p)
-            }
-        })
-        .collect();
+    let sd: Vec<f64> = if bounded {
+        // Exact where the summary looks: the minimum, below 0 and up to the contact tolerance.
+        signed_distances(points, surface)
+    } else {
+        use rayon::prelude::*;
+        points
+            .par_iter()
+            .map(|p| surface.signed_distance_unbounded(*p))
+            .collect()
+    };
     penetration_summary(&sd, surface.is_signed())
 }
 
 /// Minimum signed distance of `points` to `surface`, mm (`+∞` when `points` is empty).
 pub fn min_signed_distance(points: &[[f64; 3]], surface: &SurfaceIndex) -> f64 {
-    points
-        .iter()
-        .map(|p| surface.signed_distance(*p))
+    signed_distances(points, surface)
+        .into_iter()
         .fold(f64::INFINITY, f64::min)
+}
+
+/// [`SurfaceIndex::signed_distance`] of every point where it is at most
+/// [`tol::SIGN_TRUST_MM`], `+∞` elsewhere — unless no point is that near, then every
+/// point's exact value (so the minimum is always exact, and every value at or below
+/// [`tol::CONTACT_MM`] is exact). The bounded search stops early far from the surface;
+/// points run in parallel.
+fn signed_distances(points: &[[f64; 3]], surface: &SurfaceIndex) -> Vec<f64> {
+    use rayon::prelude::*;
+    let near: Vec<f64> = points
+        .par_iter()
+        .map(|p| {
+            surface
+                .signed_distance_within(*p, tol::SIGN_TRUST_MM)
+                .unwrap_or(f64::INFINITY)
+        })
+        .collect();
+    if near.iter().any(|d| d.is_finite()) || surface.is_empty() {
+        return near;
+    }
+    points
+        .par_iter()
+        .map(|p| surface.signed_distance(*p))
+        .collect()
 }
 
 #[cfg(test)]

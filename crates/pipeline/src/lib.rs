@@ -423,8 +423,6 @@ fn adapt_stage(
     options: &Options,
 ) -> (AdaptReport, Vec<String>) {
     let before = finished.clone();
-    // Crossing pairs of the designed solid that involve its outer surface (computed once).
-    let before_pairs = std::cell::OnceCell::new();
     let first = adapt_checked(
         finished,
         &before,
@@ -433,7 +431,6 @@ fn adapt_stage(
         around,
         options,
         &options.adapt,
-        &before_pairs,
     );
     let (why, mut report) = match first {
         Ok(r) => return r,
@@ -442,16 +439,9 @@ fn adapt_stage(
     let cautious = options.adapt.cautious();
     if cautious != options.adapt {
         *finished = before.clone();
-        if let Ok((report, mut warnings)) = adapt_checked(
-            finished,
-            &before,
-            local,
-            axis,
-            around,
-            options,
-            &cautious,
-            &before_pairs,
-        ) {
+        if let Ok((report, mut warnings)) =
+            adapt_checked(finished, &before, local, axis, around, options, &cautious)
+        {
             warnings.push(format!(
                 "adaptation: the full reach gave an invalid solid ({why}); adapted again with the cautious reaches (occlusal {:.2} mm, proximal {:.2} mm, no height fit)",
                 cautious.occlusal_reach_mm, cautious.proximal_reach_mm
@@ -485,7 +475,6 @@ fn adapt_checked(
     around: &adapt::Surroundings,
     options: &Options,
     adapt_options: &adapt::AdaptOptions,
-    before_outer_pairs: &std::cell::OnceCell<usize>,
 ) -> Result<(AdaptReport, Vec<String>), Box<Invalid>> {
     let report = adapt::adapt(
         finished,
@@ -518,7 +507,28 @@ fn adapt_checked(
                         < finish::check::MIN_TRIANGLE_AREA_MM2
             })
             .count();
-        let pairs = finish::check::intersecting_pairs(mesh);
+        // Only faces with a moved vertex can have gained or lost a crossing: the designed
+        // solid's pairs between unmoved faces stand, the rest is searched again.
+        let moved_vertex: Vec<bool> = mesh
+            .positions
+            .iter()
+            .zip(&before.mesh.positions)
+            .map(|(a, b)| a != b)
+            .collect();
+        let moved: Vec<bool> = mesh
+            .faces
+            .iter()
+            .map(|f| f.iter().any(|&v| moved_vertex[v as usize]))
+            .collect();
+        let mut pairs: Vec<(u32, u32)> = before
+            .crossing_pairs
+            .iter()
+            .copied()
+            .filter(|&(i, j)| !moved[i as usize] && !moved[j as usize])
+            .collect();
+        pairs.extend(finish::check::intersecting_pairs_among(mesh, Some(&moved)));
+        pairs.sort_unstable();
+        pairs.dedup();
         check.self_intersections = pairs.len();
         // Moving vertices keeps the topology; what can break is geometry: degenerate or
         // crossing triangles, the volume's sign. Crossings the designed solid already had (and
@@ -533,9 +543,7 @@ fn adapt_checked(
         };
         let crossings_ok = check.self_intersections == 0
             || (!options.finish.reject_self_intersections
-                && outer(&pairs)
-                    <= *before_outer_pairs
-                        .get_or_init(|| outer(&finish::check::intersecting_pairs(&before.mesh))));
+                && outer(&pairs) <= outer(&before.crossing_pairs));
         let rest_ok = finish::SolidReport {
             self_intersections: 0,
             ..check
@@ -543,6 +551,7 @@ fn adapt_checked(
         .is_valid();
         if crossings_ok && rest_ok {
             finished.solid = Some(check);
+            finished.crossing_pairs = pairs;
         } else {
             return Err(Box::new((check.problem().unwrap_or_default(), report)));
         }

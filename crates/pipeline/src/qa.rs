@@ -7,6 +7,7 @@ use crownsmith_metrics::{
     DistanceStats, MeshValidity, OcclusalReport, ProximalClass, SurfaceIndex, margin_fit,
     mesh_validity, min_signed_distance, occlusal_report,
 };
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adapt::Surroundings;
@@ -284,7 +285,7 @@ pub(crate) fn assess(
         }
         let v: Vec<f64> = inner
             .positions
-            .iter()
+            .par_iter()
             .map(|p| d.signed_distance_unbounded(p.map(f64::from)))
             .collect();
         DistanceStats::of(&v)
@@ -321,7 +322,7 @@ fn thickness(
     let frame = crate::finish::margin::MarginFrame::new(margin, [0.0, 0.0, 1.0])?;
     let mut t: Vec<(f64, V3)> = finished
         .outer
-        .iter()
+        .par_iter()
         .filter(|p| frame.distance(**p) >= options.thickness_margin_exclusion_mm)
         .map(|p| (-idx.signed_distance_unbounded(*p), *p))
         .collect();

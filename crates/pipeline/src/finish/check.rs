@@ -12,6 +12,8 @@ use crownsmith_mesh::topology::MeshReport;
 use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh};
 use serde::{Deserialize, Serialize};
 
+use rayon::prelude::*;
+
 use crate::linalg::{V3, cross, dot, sub};
 
 /// Smallest triangle area a solid may have, mm² (1 µm²).
@@ -254,9 +256,17 @@ pub fn self_intersections(mesh: &TriMesh) -> usize {
     intersecting_pairs(mesh).len()
 }
 
-/// The face pairs counted by [`self_intersections`].
+/// The face pairs counted by [`self_intersections`], `(lower, higher)` face index, sorted.
 pub fn intersecting_pairs(mesh: &TriMesh) -> Vec<(u32, u32)> {
+    intersecting_pairs_among(mesh, None)
+}
+
+/// [`intersecting_pairs`] restricted to pairs with at least one face marked in `subset`
+/// (indexed by face; `None` = every pair). For a re-check after some vertices moved: pairs
+/// between unmoved faces cannot have changed.
+pub fn intersecting_pairs_among(mesh: &TriMesh, subset: Option<&[bool]>) -> Vec<(u32, u32)> {
     let _g = tracing::debug_span!("crossings", faces = mesh.faces.len()).entered();
+    let marked = |i: u32| subset.is_none_or(|s| s.get(i as usize).copied().unwrap_or(false));
     let n = mesh.faces.len();
     if n < 2 {
         return Vec::new();
@@ -296,19 +306,28 @@ pub fn intersecting_pairs(mesh: &TriMesh) -> Vec<(u32, u32)> {
             }
         }
     }
-    entries.sort_unstable();
-    let mut pairs = Vec::new();
+    entries.par_sort_unstable();
+    // Runs of one cell, tested in parallel in chunks of runs (most runs yield nothing).
+    let mut runs: Vec<(usize, usize)> = Vec::new();
     let mut start = 0;
     while start < entries.len() {
-        let c = entries[start].0;
         let mut end = start + 1;
-        while end < entries.len() && entries[end].0 == c {
+        while end < entries.len() && entries[end].0 == entries[start].0 {
             end += 1;
         }
-        let list = &entries[start..end];
+        if end - start > 1 {
+            runs.push((start, end));
+        }
         start = end;
+    }
+    let test_run = |&(s, e): &(usize, usize), pairs: &mut Vec<(u32, u32)>| {
+        let list = &entries[s..e];
+        let c = list[0].0;
         for (ii, &(_, i)) in list.iter().enumerate() {
             for &(_, j) in &list[ii + 1..] {
+                if !(marked(i) || marked(j)) {
+                    continue;
+                }
                 let (bi, bj) = (boxes[i as usize], boxes[j as usize]);
                 if (0..3).any(|k| bi.1[k] < bj.0[k] || bj.1[k] < bi.0[k]) {
                     continue;
@@ -339,7 +358,17 @@ pub fn intersecting_pairs(mesh: &TriMesh) -> Vec<(u32, u32)> {
                 }
             }
         }
-    }
+    };
+    let mut pairs: Vec<(u32, u32)> = runs
+        .par_chunks(512)
+        .flat_map_iter(|chunk| {
+            let mut out = Vec::new();
+            for r in chunk {
+                test_run(r, &mut out);
+            }
+            out
+        })
+        .collect();
     pairs.sort_unstable();
     pairs
 }

@@ -38,6 +38,8 @@ pub(crate) struct Intaglio {
     pub rim: Vec<u32>,
     /// Vertices moved by the undercut block-out.
     pub blocked_vertices: usize,
+    /// Crossing triangle pairs the offset die cap had before untangling (folds of the scan).
+    pub inherited_crossings: usize,
 }
 
 /// Angle-weighted vertex normals of `mesh` (outward = the faces' counter-clockwise side).
@@ -191,10 +193,10 @@ pub(crate) fn build(
         let _g = tracing::info_span!("block_out").entered();
         block_out(&mut cap, frame, &normals, &on_rim)
     };
-    {
+    let (inherited_crossings, _) = {
         let _g = tracing::info_span!("untangle").entered();
-        untangle(&mut cap, &on_rim);
-    }
+        untangle(&mut cap, &on_rim)
+    };
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?
@@ -205,6 +207,7 @@ pub(crate) fn build(
         mesh: cap,
         rim,
         blocked_vertices,
+        inherited_crossings,
     })
 }
 
@@ -274,8 +277,9 @@ fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[b
 /// Removes the folds a die scan passes on to the intaglio (scans and synthetic dies often cross
 /// themselves where a wall folds over): the vertices of crossing triangles and their one-ring
 /// are smoothed (uniform Laplacian, factor 0.5, three steps) and the search repeated, at most
-/// 12 rounds. The rim stays. Returns the crossing pairs left (0 when untangled).
-pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> usize {
+/// 12 rounds. The rim stays. Returns the crossing pairs found first and those left (0 when
+/// untangled).
+pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
     for f in &mesh.faces {
         for k in 0..3 {
@@ -286,10 +290,11 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> usize {
             }
         }
     }
-    let mut left = 0;
+    let (mut first, mut left) = (None, 0);
     for _round in 0..12 {
         let pairs = super::check::intersecting_pairs(mesh);
         left = pairs.len();
+        first.get_or_insert(left);
         if pairs.is_empty() {
             break;
         }
@@ -347,5 +352,5 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> usize {
             }
         }
     }
-    left
+    (first.unwrap_or(0), left)
 }

@@ -163,6 +163,9 @@ pub struct Finished {
     pub intaglio_surface: Option<TriMesh>,
     /// Validity of [`Finished::mesh`] (`None` for an outer shell).
     pub solid: Option<SolidReport>,
+    /// The crossing face pairs of [`Finished::mesh`] counted in [`Finished::solid`] (indices
+    /// into its faces, `(lower, higher)`, sorted; empty for an outer shell).
+    pub crossing_pairs: Vec<(u32, u32)>,
     /// Findings for the user.
     pub warnings: Vec<String>,
 }
@@ -207,6 +210,7 @@ pub fn finish(
             outer_surface: outer.mesh,
             intaglio_surface: None,
             solid: None,
+            crossing_pairs: Vec::new(),
             warnings,
         });
     }
@@ -269,7 +273,7 @@ pub fn finish(
     .is_valid();
     if report.self_intersections > 0 && crossing_only && !options.reject_self_intersections {
         warnings.push(format!(
-            "the crown solid has {} self-intersecting triangle pairs (outer surface {}, intaglio {}; the die input itself has {}): closed and manifold, but check before milling",
+            "the crown solid has {} self-intersecting triangle pairs (outer surface {}, intaglio {}; the die scan above the margin had {} before the intaglio was untangled): closed and manifold, but check before milling",
             report.self_intersections,
             within(&pairs, 0..outer.mesh.faces.len() as u32),
             within(
@@ -277,7 +281,7 @@ pub fn finish(
                 outer.mesh.faces.len() as u32
                     ..(outer.mesh.faces.len() + inner.mesh.faces.len()) as u32
             ),
-            check::self_intersections(die)
+            inner.inherited_crossings
         ));
     } else if let Some(problem) = report.problem() {
         let (o, i) = (solid_report(&outer.mesh), solid_report(&inner.mesh));
@@ -293,6 +297,7 @@ pub fn finish(
         outer_surface: outer.mesh,
         intaglio_surface: Some(inner.mesh),
         solid: Some(report),
+        crossing_pairs: pairs,
         warnings,
     })
 }
@@ -343,22 +348,14 @@ fn thicken(
     min_thickness: f64,
 ) -> usize {
     use crate::linalg::{cross, dot, sub};
-    use parry3d_f64::math::Vector;
-    use parry3d_f64::query::{Ray, RayCast};
+    use rayon::prelude::*;
     if min_thickness <= 0.0 {
         return 0;
     }
-    let Ok(shape) = parry3d_f64::shape::TriMesh::new(
-        intaglio
-            .positions
-            .iter()
-            .map(|p| Vector::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
-            .collect(),
-        intaglio.faces.clone(),
-    ) else {
-        return 0;
-    };
     let idx = crownsmith_metrics::SurfaceIndex::new(intaglio, |_| true);
+    if !idx.is_signed() {
+        return 0;
+    }
     let mut fixed = vec![false; outer.positions.len()];
     for &v in rim {
         fixed[v as usize] = true;
@@ -383,56 +380,57 @@ fn thicken(
             .iter()
             .map(|p| norm(sub(p.map(f64::from), center)))
             .fold(1.0f64, f64::max);
-    let mut new = old.clone();
-    let mut moved = vec![false; old.len()];
-    for (i, &q) in old.iter().enumerate() {
-        if fixed[i] {
-            continue;
-        }
-        let h = frame.locate(q).h;
-        if h <= 0.0 {
-            continue;
-        }
-        let need = min_thickness.min(0.6 * h);
-        // Along the ray first (front vertices), then out from the closest intaglio point
-        // where that is still too near (a concave corner of the intaglio, another sheet).
-        let mut target = q;
-        if front[i] {
-            let v = sub(q, center);
-            let r = norm(v);
-            if r > 1e-9 {
-                let d = scale(v, 1.0 / r);
-                // From outside inward: the first hit is the intaglio's outermost crossing.
-                let origin = Vector::new(
-                    center[0] + far * d[0],
-                    center[1] + far * d[1],
-                    center[2] + far * d[2],
-                );
-                let ray = Ray::new(origin, Vector::new(-d[0], -d[1], -d[2]));
-                if let Some(hit) = shape.cast_local_ray_and_get_normal(&ray, far, false) {
-                    let ri = far - hit.time_of_impact;
-                    let n = [hit.normal.x, hit.normal.y, hit.normal.z];
-                    let want = ri + need / dot(n, d).abs().max(0.25);
-                    if r < want {
-                        target = [0, 1, 2].map(|k| center[k] + want * d[k]);
+    // Each vertex's target is independent of the others': computed in parallel.
+    let targets: Vec<Option<V3>> = (0..old.len())
+        .into_par_iter()
+        .map(|i| {
+            let q = old[i];
+            if fixed[i] {
+                return None;
+            }
+            let h = frame.locate(q).h;
+            if h <= 0.0 {
+                return None;
+            }
+            let need = min_thickness.min(0.6 * h);
+            // Along the ray first (front vertices), then out from the closest intaglio point
+            // where that is still too near (a concave corner of the intaglio, another sheet).
+            let mut target = q;
+            if front[i] {
+                let v = sub(q, center);
+                let r = norm(v);
+                if r > 1e-9 {
+                    let d = scale(v, 1.0 / r);
+                    // From outside inward: the first hit is the intaglio's outermost crossing.
+                    let origin = [0, 1, 2].map(|k| center[k] + far * d[k]);
+                    if let Some((toi, n)) = idx.cast_ray(origin, scale(d, -1.0), far) {
+                        let ri = far - toi;
+                        let want = ri + need / dot(n, d).abs().max(0.25);
+                        if r < want {
+                            target = [0, 1, 2].map(|k| center[k] + want * d[k]);
+                        }
                     }
                 }
             }
-        }
-        if let Some(c) = idx.closest(target) {
-            // The intaglio faces the die: "inside" it is the crown material.
-            let dd = if c.inside { c.distance } else { -c.distance };
-            if dd < 0.95 * need && c.distance > 1e-9 {
-                let dir = scale(sub(target, c.point), 1.0 / c.distance);
-                let dir = if c.inside { dir } else { scale(dir, -1.0) };
-                target = [0, 1, 2].map(|k| c.point[k] + need * dir[k]);
+            if let Some(c) = idx.closest(target) {
+                // The intaglio faces the die: "inside" it is the crown material.
+                let dd = if c.inside { c.distance } else { -c.distance };
+                if dd < 0.95 * need && c.distance > 1e-9 {
+                    let dir = scale(sub(target, c.point), 1.0 / c.distance);
+                    let dir = if c.inside { dir } else { scale(dir, -1.0) };
+                    target = [0, 1, 2].map(|k| c.point[k] + need * dir[k]);
+                }
             }
+            (target != q).then_some(target)
+        })
+        .collect();
+    let mut new = old.clone();
+    let mut moved = vec![false; old.len()];
+    for (i, t) in targets.into_iter().enumerate() {
+        if let Some(t) = t {
+            new[i] = t;
+            moved[i] = true;
         }
-        if target == q {
-            continue;
-        }
-        new[i] = target;
-        moved[i] = true;
     }
     // Taper the moves into the surrounding surface (a ring of about four edges moves out by
     // a fraction of its neighbours' mean move), so a moved patch does not end in a step: a

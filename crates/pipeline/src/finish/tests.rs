@@ -282,3 +282,42 @@ fn self_intersection_and_pinched_vertex_are_found() {
     assert_eq!(check::non_manifold_vertices(&p), 1);
     assert!(!solid_report(&p).is_valid());
 }
+
+/// The restricted search finds exactly the full search's pairs that touch the subset (the
+/// re-check after adaptation keeps the unmoved pairs and searches only the moved faces).
+#[test]
+fn crossing_search_restricted_to_a_subset_agrees_with_the_full_one() {
+    // Three crossing tetrahedra in a row: a crosses b, b crosses c, a and c are apart.
+    let tet = |o: [f32; 3]| TriMesh {
+        positions: vec![
+            o,
+            [o[0] + 1.0, o[1], o[2]],
+            [o[0], o[1] + 1.0, o[2]],
+            [o[0], o[1], o[2] + 1.0],
+        ],
+        faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+    };
+    let mut m = TriMesh {
+        positions: Vec::new(),
+        faces: Vec::new(),
+    };
+    for o in [[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [0.4, 0.4, 0.4]] {
+        let t = tet(o);
+        let base = m.positions.len() as u32;
+        m.positions.extend(t.positions);
+        m.faces.extend(t.faces.iter().map(|f| f.map(|i| i + base)));
+    }
+    let all = check::intersecting_pairs(&m);
+    assert!(!all.is_empty());
+    for marked in [0..4usize, 4..8, 8..12, 0..0] {
+        let subset: Vec<bool> = (0..m.faces.len()).map(|f| marked.contains(&f)).collect();
+        let got = check::intersecting_pairs_among(&m, Some(&subset));
+        let want: Vec<(u32, u32)> = all
+            .iter()
+            .copied()
+            .filter(|&(i, j)| subset[i as usize] || subset[j as usize])
+            .collect();
+        assert_eq!(got, want, "faces {marked:?}");
+    }
+    assert_eq!(check::intersecting_pairs_among(&m, None), all);
+}
