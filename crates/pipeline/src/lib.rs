@@ -413,8 +413,9 @@ fn finish_stage(
 }
 
 /// Adapts the finished crown; the solid is re-checked and, should the deformed one fail a
-/// check, adaptation runs again with the cautious reaches ([`adapt::AdaptOptions::cautious`]);
-/// should that fail too, the unadapted solid is kept with a warning (never an invalid solid).
+/// check, adaptation runs again without the height fit, then with the cautious reaches
+/// ([`adapt::AdaptOptions::cautious`]); should those fail too, the unadapted solid is kept with
+/// a warning (never an invalid solid).
 fn adapt_stage(
     finished: &mut finish::Finished,
     local: &Local,
@@ -436,15 +437,34 @@ fn adapt_stage(
         Ok(r) => return r,
         Err(e) => *e,
     };
+    // First without the height fit (scaling the anatomy can fold a steep wall), then with
+    // the cautious reaches.
+    let no_fit = adapt::AdaptOptions {
+        fit_height: false,
+        ..options.adapt
+    };
     let cautious = options.adapt.cautious();
-    if cautious != options.adapt {
+    let mut tried = vec![options.adapt];
+    for (fallback, what) in [
+        (no_fit, "without the height fit".to_string()),
+        (
+            cautious,
+            format!(
+                "with the cautious reaches (occlusal {:.2} mm, proximal {:.2} mm, no height fit)",
+                cautious.occlusal_reach_mm, cautious.proximal_reach_mm
+            ),
+        ),
+    ] {
+        if tried.contains(&fallback) {
+            continue;
+        }
+        tried.push(fallback);
         *finished = before.clone();
         if let Ok((report, mut warnings)) =
-            adapt_checked(finished, &before, local, axis, around, options, &cautious)
+            adapt_checked(finished, &before, local, axis, around, options, &fallback)
         {
             warnings.push(format!(
-                "adaptation: the full reach gave an invalid solid ({why}); adapted again with the cautious reaches (occlusal {:.2} mm, proximal {:.2} mm, no height fit)",
-                cautious.occlusal_reach_mm, cautious.proximal_reach_mm
+                "adaptation: the full reach gave an invalid solid ({why}); adapted again {what}"
             ));
             return (report, warnings);
         }

@@ -167,4 +167,14 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
         failures.len()
     );
     assert!(adapted >= 5, "only {adapted} cases gave a solid");
+    // Issue 9's bands: planned (or open and reported) occlusal contacts and optimal proximal
+    // contacts in at least 90 % (model 2.0.0, 128³: 26/27 and 47/51).
+    assert!(
+        10 * occ_ok >= 9 * occ_n,
+        "occlusal planned or reported open {occ_ok}/{occ_n} < 90 %"
+    );
+    assert!(
+        10 * prox_ok >= 9 * prox_n,
+        "proximal optimal {prox_ok}/{prox_n} < 90 %"
+    );
 }
