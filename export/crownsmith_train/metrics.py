@@ -30,6 +30,7 @@ F64 = NDArray[np.float64]
 
 __all__ = [
     "SIGN_TRUST_MM",
+    "FOLD_COS",
     "RELIEF_CELL_MM",
     "RELIEF_CORE_FRACTION",
     "RELIEF_MIN_CELLS",
@@ -51,6 +52,9 @@ __all__ = [
 
 SIGN_TRUST_MM = 1.5
 """Open scans: a point behind the surface deeper than this counts as outside (spec §4)."""
+FOLD_COS = -0.5
+"""Open scans: two faces touching the closest feature with unit normals whose dot product is below
+this (more than 120° apart) make a fold, where an inside answer counts as outside (spec §4.3)."""
 RELIEF_CELL_MM = 0.5
 """Cell size of the occlusal height field, mm (spec §7)."""
 RELIEF_CORE_FRACTION = 0.7
@@ -173,6 +177,8 @@ class _Closest:
     point: F64
     distance: F64
     inside: NDArray[np.bool_]
+    # the surface folds at the closest feature (spec §4.3); only computed where ``inside``
+    folded: NDArray[np.bool_]
 
 
 class Surface:
@@ -244,11 +250,13 @@ class Surface:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if not self.signed:
             d, i = self._tree.query(p)
-            return _Closest(self.vertices[i], np.asarray(d, np.float64), np.zeros(p.shape[0], bool))
+            none = np.zeros(p.shape[0], bool)
+            return _Closest(self.vertices[i], np.asarray(d, np.float64), none, none.copy())
         d0, _ = self._tree.query(p)
         out_p = np.empty_like(p)
         out_d = np.empty(p.shape[0])
         inside = np.zeros(p.shape[0], bool)
+        folded = np.zeros(p.shape[0], bool)
         for n in range(p.shape[0]):
             # every face holding a point within d0 has a vertex within d0 + longest edge: exact pruning
             near = self._tree.query_ball_point(p[n], float(d0[n]) + self._max_edge + 1e-9)
@@ -261,7 +269,27 @@ class Surface:
             out_p[n], out_d[n] = cp[k], dd[k]
             normal = self._pseudo_normal(int(fi[k]), int(code[k]))
             inside[n] = float(np.dot(p[n] - cp[k], normal)) < 0.0
-        return _Closest(out_p, out_d, inside)
+            if inside[n]:
+                folded[n] = self._folded(int(fi[k]), int(code[k]))
+        return _Closest(out_p, out_d, inside, folded)
+
+    def _folded(self, face: int, code: int) -> bool:
+        """Spec §4.3: the feature's faces (a vertex's faces; an edge's faces; a face and its edge
+        neighbours) include two with unit normals more than 120° apart."""
+        tri = self.faces[face]
+        if code in (_V0, _V1, _V2):
+            v = int(tri[code])
+            fs = self._vf_faces[self._vf_start[v] : self._vf_start[v + 1]]
+        else:
+            pairs = [(0, 1), (1, 2), (2, 0)] if code == _FACE else [{_E01: (0, 1), _E12: (1, 2), _E20: (2, 0)}[code]]
+            parts = []
+            for i, j in pairs:
+                a, b = int(tri[i]), int(tri[j])
+                around = self._vf_faces[self._vf_start[a] : self._vf_start[a + 1]]
+                parts.append(around[(self.faces[around] == b).any(1)])
+            fs = np.unique(np.concatenate(parts))
+        n = self.face_normals[fs]
+        return bool((n @ n.T).min() < FOLD_COS)
 
     def _pseudo_normal(self, face: int, code: int) -> F64:
         tri = self.faces[face]
@@ -277,7 +305,7 @@ class Surface:
         """Signed distance (mm): negative inside. With ``sign_trust_mm`` (open scans) an inside point
         deeper than it counts as outside; ``None`` = no limit (closed surfaces). Unsigned for a point cloud."""
         c = self.closest(points)
-        inside = c.inside if sign_trust_mm is None else c.inside & (c.distance <= sign_trust_mm)
+        inside = c.inside if sign_trust_mm is None else c.inside & ~c.folded & (c.distance <= sign_trust_mm)
         return np.where(inside, -c.distance, c.distance)
 
 

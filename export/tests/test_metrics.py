@@ -119,6 +119,15 @@ def test_fixture_signed_distance_matches_brute_force(fx: dict) -> None:
     trust = box.signed_distance(bq, M.SIGN_TRUST_MM)
     np.testing.assert_allclose(trust, e["box_signed_distance_trust_mm"], rtol=1e-6, atol=1e-9)
     assert (trust != box.signed_distance(bq, None)).any()
+    sheet = M.Surface(fx["folded_sheet"]["vertices"], fx["folded_sheet"]["faces"])
+    sq = np.array(fx["folded_sheet"]["queries"])
+    st = sheet.signed_distance(sq, M.SIGN_TRUST_MM)
+    np.testing.assert_allclose(st, e["folded_sheet_signed_distance_trust_mm"], rtol=1e-6, atol=1e-9)
+    c = sheet.closest(sq)
+    folded = c.inside & c.folded
+    assert folded.tolist() == e["folded_sheet_folded"]
+    # a fold's inside answer is ignored: above the flipped faces and below their neighbours
+    assert folded.any() and (st[folded] > 0).all() and (st < 0).any()
 
 
 def test_fixture_anatomy_on_outer_surface(fx: dict) -> None:

@@ -107,6 +107,12 @@ pub struct Closest {
     /// vertex; Bærentzen & Aanæs 2005). Exact for closed, consistently oriented surfaces;
     /// always `false` for a point cloud (no orientation).
     pub inside: bool,
+    /// The surface folds at the closest feature: two of its faces (a vertex's faces, an edge's
+    /// faces, a face and its edge neighbours) have unit normals more than 120° apart ([`crate::tol::FOLD_COS`]; a scan's crumpled spot,
+    /// flipped faces or a spike, where the pseudo-normal does not tell the side). Only computed
+    /// for an inside answer (`false` otherwise). The open-scan rule counts such an
+    /// inside answer as outside (metrics-v1 §4.3). Always `false` for a point cloud.
+    pub folded: bool,
 }
 
 /// A surface prepared for distance queries: a triangle mesh in a bounding-volume hierarchy
@@ -122,9 +128,34 @@ pub struct Closest {
 /// [`SurfaceIndex::is_signed`] and warn.
 pub struct SurfaceIndex {
     mesh: Option<parry3d_f64::shape::TriMesh>,
+    /// Faces of each vertex (CSR over the indexed faces: `vf_faces[vf_start[v]..vf_start[v + 1]]`).
+    vf_start: Vec<u32>,
+    vf_faces: Vec<u32>,
     cloud: PointIndex,
     cloud_points: Vec<[f32; 3]>,
     len: usize,
+}
+
+/// Faces of each of `nv` vertices as CSR arrays (start offsets, face ids).
+fn vertex_faces(faces: &[[u32; 3]], nv: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut start = vec![0u32; nv + 1];
+    for f in faces {
+        for &v in f {
+            start[v as usize + 1] += 1;
+        }
+    }
+    for i in 0..nv {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut out = vec![0u32; start[nv] as usize];
+    for (fi, f) in faces.iter().enumerate() {
+        for &v in f {
+            out[fill[v as usize] as usize] = fi as u32;
+            fill[v as usize] += 1;
+        }
+    }
+    (start, out)
 }
 
 fn dvec(p: [f64; 3]) -> parry3d_f64::math::Vector {
@@ -163,6 +194,8 @@ impl SurfaceIndex {
             let len = cloud.len();
             return SurfaceIndex {
                 mesh: None,
+                vf_start: Vec::new(),
+                vf_faces: Vec::new(),
                 cloud,
                 cloud_points,
                 len,
@@ -185,8 +218,14 @@ impl SurfaceIndex {
             .ok()
         };
         let len = if tri.is_some() { len } else { 0 };
+        let (vf_start, vf_faces) = match &tri {
+            Some(t) => vertex_faces(t.indices(), nv),
+            None => (Vec::new(), Vec::new()),
+        };
         SurfaceIndex {
             mesh: tri,
+            vf_start,
+            vf_faces,
             cloud: PointIndex::new(&[]),
             cloud_points: Vec::new(),
             len,
@@ -216,14 +255,9 @@ impl SurfaceIndex {
             return None;
         }
         if let Some(m) = &self.mesh {
-            use parry3d_f64::query::PointQuery;
-            let proj = m.project_local_point(dvec(p), false);
-            let q = [proj.point.x, proj.point.y, proj.point.z];
-            return Some(Closest {
-                point: q,
-                distance: norm(sub(p, q)),
-                inside: proj.is_inside,
-            });
+            use parry3d_f64::query::PointQueryWithLocation;
+            let (proj, (face, loc)) = m.project_local_point_and_get_location(dvec(p), false);
+            return Some(self.answer(m, p, &proj, face, loc));
         }
         let (i, _) = self.cloud.nearest(p.map(|v| v as f32))?;
         let q = self.cloud_points[i].map(f64::from);
@@ -231,6 +265,86 @@ impl SurfaceIndex {
             point: q,
             distance: norm(sub(p, q)),
             inside: false,
+            folded: false,
+        })
+    }
+
+    fn answer(
+        &self,
+        m: &parry3d_f64::shape::TriMesh,
+        p: [f64; 3],
+        proj: &parry3d_f64::query::PointProjection,
+        face: u32,
+        loc: parry3d_f64::shape::TrianglePointLocation,
+    ) -> Closest {
+        use parry3d_f64::shape::TrianglePointLocation as L;
+        let q = [proj.point.x, proj.point.y, proj.point.z];
+        // Only an inside answer needs the fold test (it can only turn inside into outside).
+        let folded = proj.is_inside
+            && m.indices().get(face as usize).is_some_and(|t| match loc {
+                L::OnVertex(i) => self.folded_at(m, &[(t[i as usize % 3], None)]),
+                // parry's edge order: 0 = AB, 1 = BC, 2 = AC.
+                L::OnEdge(i, _) => {
+                    let (a, b) = match i {
+                        0 => (t[0], t[1]),
+                        1 => (t[1], t[2]),
+                        _ => (t[0], t[2]),
+                    };
+                    self.folded_at(m, &[(a, Some(b))])
+                }
+                L::OnFace(..) | L::OnSolid => self.folded_at(
+                    m,
+                    &[(t[0], Some(t[1])), (t[1], Some(t[2])), (t[2], Some(t[0]))],
+                ),
+            });
+        Closest {
+            point: q,
+            distance: norm(sub(p, q)),
+            inside: proj.is_inside,
+            folded,
+        }
+    }
+
+    /// Whether the faces of a feature include two whose unit normals are more than
+    /// [`crate::tol::FOLD_COS`] apart: the surface folds there. `feature` lists `(v, None)`
+    /// for the faces of vertex `v` or `(v, Some(w))` for the faces of edge `v`–`w`; a face is
+    /// its three edges (itself and its edge neighbours).
+    fn folded_at(&self, m: &parry3d_f64::shape::TriMesh, feature: &[(u32, Option<u32>)]) -> bool {
+        let idx = m.indices();
+        let verts = m.vertices();
+        let mut faces: Vec<u32> = Vec::new();
+        for &(v, w) in feature {
+            let v = v as usize;
+            if let (Some(&a), Some(&b)) = (self.vf_start.get(v), self.vf_start.get(v + 1)) {
+                faces.extend(
+                    self.vf_faces[a as usize..b as usize]
+                        .iter()
+                        .copied()
+                        .filter(|&f| {
+                            w.is_none_or(|w| idx.get(f as usize).is_some_and(|t| t.contains(&w)))
+                        }),
+                );
+            }
+        }
+        faces.sort_unstable();
+        faces.dedup();
+        let normals: Vec<[f64; 3]> = faces
+            .iter()
+            .filter_map(|&f| idx.get(f as usize))
+            .filter_map(|t| {
+                let c = t.map(|i| {
+                    let x = verts[i as usize];
+                    [x.x, x.y, x.z]
+                });
+                let n = cross(sub(c[1], c[0]), sub(c[2], c[0]));
+                let l = norm(n);
+                (l > 1e-12).then(|| n.map(|x| x / l))
+            })
+            .collect();
+        normals.iter().enumerate().any(|(i, a)| {
+            normals[i + 1..]
+                .iter()
+                .any(|b| dot(*a, *b) < crate::tol::FOLD_COS)
         })
     }
 
@@ -242,14 +356,10 @@ impl SurfaceIndex {
             return None;
         }
         if let Some(m) = &self.mesh {
-            use parry3d_f64::query::PointQuery;
-            let proj = m.project_local_point_with_max_dist(dvec(p), false, max_distance)?;
-            let q = [proj.point.x, proj.point.y, proj.point.z];
-            return Some(Closest {
-                point: q,
-                distance: norm(sub(p, q)),
-                inside: proj.is_inside,
-            });
+            use parry3d_f64::query::PointQueryWithLocation;
+            let (proj, (face, loc)) =
+                m.project_local_point_and_get_location_with_max_dist(dvec(p), false, max_distance)?;
+            return Some(self.answer(m, p, &proj, face, loc));
         }
         self.closest(p).filter(|c| c.distance <= max_distance)
     }
@@ -304,7 +414,9 @@ impl SurfaceIndex {
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
         match self.closest(p) {
             None => f64::INFINITY,
-            Some(c) if c.inside && c.distance <= crate::tol::SIGN_TRUST_MM => -c.distance,
+            Some(c) if c.inside && !c.folded && c.distance <= crate::tol::SIGN_TRUST_MM => {
+                -c.distance
+            }
             Some(c) => c.distance,
         }
     }
@@ -314,11 +426,13 @@ impl SurfaceIndex {
     /// [`crate::tol::SIGN_TRUST_MM`] the value, where given, equals `signed_distance(p)`.
     pub fn signed_distance_within(&self, p: [f64; 3], max_distance: f64) -> Option<f64> {
         let c = self.closest_within(p, max_distance)?;
-        Some(if c.inside && c.distance <= crate::tol::SIGN_TRUST_MM {
-            -c.distance
-        } else {
-            c.distance
-        })
+        Some(
+            if c.inside && !c.folded && c.distance <= crate::tol::SIGN_TRUST_MM {
+                -c.distance
+            } else {
+                c.distance
+            },
+        )
     }
 
     /// Signed distance without the depth limit of [`SurfaceIndex::signed_distance`], mm: for

@@ -46,6 +46,10 @@ pub mod tol {
     /// outside, so a point farther than this is reported outside (positive distance). Deeper
     /// penetrations than this are reported as this depth at least once the point is closer.
     pub const SIGN_TRUST_MM: f64 = 1.5;
+    /// Two faces touching the closest feature whose unit normals have a dot product below this
+    /// (more than 120° apart) make it a fold, where the open-scan rule ignores an inside answer
+    /// (metrics-v1 §4.3).
+    pub const FOLD_COS: f64 = -0.5;
 }
 
 /// An empty input where points are needed.

@@ -169,6 +169,34 @@ fn signed_distance_and_penetration_match_python() {
         changed += usize::from(u != t);
     }
     assert!(changed > 0, "the fixture must exercise the open-scan rule");
+    // An open sheet with a crumpled spot (flipped faces): the fold rule of the open-scan rule.
+    let sheet = TriMesh {
+        positions: f32s(&fx["folded_sheet"]["vertices"]),
+        faces: fx["folded_sheet"]["faces"]
+            .as_array()
+            .expect("faces")
+            .iter()
+            .map(|f| {
+                let f = f.as_array().expect("face");
+                [0, 1, 2].map(|k| f[k].as_u64().expect("index") as u32)
+            })
+            .collect(),
+    };
+    let ss = SurfaceIndex::new(&sheet, |_| true);
+    let (mut folds, mut trusted_inside) = (0, 0);
+    for (i, p) in v3(&fx["folded_sheet"]["queries"]).iter().enumerate() {
+        let t = num(&e["folded_sheet_signed_distance_trust_mm"][i]);
+        worst = worst.max(check("folded sheet trust", ss.signed_distance(*p), t));
+        let c = ss.closest(*p).expect("closest");
+        let want = e["folded_sheet_folded"][i].as_bool().expect("bool");
+        assert_eq!(c.inside && c.folded, want, "fold flag of sheet query {i}");
+        folds += usize::from(want);
+        trusted_inside += usize::from(t < 0.0);
+    }
+    assert!(
+        folds > 0 && trusted_inside > 0,
+        "the fixture must exercise the fold rule"
+    );
     // A point cloud (no faces): unsigned distance to the nearest vertex.
     let cloud = SurfaceIndex::new(
         &TriMesh {

@@ -167,8 +167,15 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
         failures.len()
     );
     assert!(adapted >= 5, "only {adapted} cases gave a solid");
-    // Issue 9's bands: planned (or open and reported) occlusal contacts and optimal proximal
-    // contacts in at least 90 % (model 2.0.0, 128³: 26/27 and 47/51).
+    // Issue 9's bands: no QA penetration of the antagonist over 0.005 mm, planned (or open and
+    // reported) occlusal contacts and optimal proximal contacts in at least 90 % (model 2.0.0,
+    // 128³: 27/27, 27/27 and 47/51).
+    assert_eq!(
+        pen_ok,
+        occ_n,
+        "QA penetration over 0.005 mm in {} cases",
+        occ_n - pen_ok
+    );
     assert!(
         10 * occ_ok >= 9 * occ_n,
         "occlusal planned or reported open {occ_ok}/{occ_n} < 90 %"
