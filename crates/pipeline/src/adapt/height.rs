@@ -27,6 +27,9 @@ pub const MIN_SCALE: f64 = 0.6;
 /// Bisection steps on the scale (2⁻¹⁰ of the 0.4 range ≈ 0.0004).
 const STEPS: usize = 10;
 
+/// A raised crown's closest vertex ends this far above the band's middle at most, mm.
+const RAISE_TOL_MM: f64 = 0.001;
+
 /// What the fit did.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct HeightFit {
@@ -149,17 +152,37 @@ pub(super) fn raise(
             .reduce(|| f64::INFINITY, f64::min)
     };
     let s_max = 1.0 + reach_mm / top;
-    if closest(&scaled(&base, heights, s_max)) > mid {
+    // g(s) = closest(s) − mid falls as s grows: the largest s with g(s) ≥ 0, bracketed by
+    // [lo, hi] with g(lo) ≥ 0 > g(hi) and found by regula falsi with the Illinois rule (a
+    // handful of evaluations where bisection took 14), to within RAISE_TOL_MM of the middle.
+    let g = |s: f64| closest(&scaled(&base, heights, s)) - mid;
+    let (mut lo, mut hi) = (1.0, s_max);
+    let (mut g_lo, mut g_hi) = (g(lo), g(hi));
+    if g_hi > 0.0 || g_lo.is_nan() || g_lo < 0.0 {
         return None;
     }
-    // closest(s) falls as s grows: the largest s with closest(s) ≥ mid.
-    let (mut lo, mut hi) = (1.0, s_max);
-    for _ in 0..STEPS + 4 {
-        let m = 0.5 * (lo + hi);
-        if closest(&scaled(&base, heights, m)) >= mid {
-            lo = m
+    let mut side = 0i8;
+    // The true g at `lo` (the Illinois rule scales the stored end values).
+    let mut at_lo = g_lo;
+    for _ in 0..2 * STEPS {
+        if at_lo <= RAISE_TOL_MM || hi - lo <= 1e-6 {
+            break;
+        }
+        let m = (lo - g_lo * (hi - lo) / (g_hi - g_lo))
+            .clamp(lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo));
+        let g_m = g(m);
+        if g_m >= 0.0 {
+            (lo, g_lo, at_lo) = (m, g_m, g_m);
+            if side == 1 {
+                g_hi *= 0.5;
+            }
+            side = 1;
         } else {
-            hi = m
+            (hi, g_hi) = (m, g_m);
+            if side == -1 {
+                g_lo *= 0.5;
+            }
+            side = -1;
         }
     }
     pos.copy_from_slice(&scaled(&base, heights, lo));

@@ -870,34 +870,46 @@ fn apply(
     clamped
 }
 
-/// Signed distances of the selected vertices to the target's surface, unbounded (`None`:
-/// not selected). With `previous` (positions and their distances), only the vertices that
-/// moved since are measured again.
+/// Signed distances of the selected vertices to the target's surface (`None`: not selected;
+/// `+∞`: farther than the bound below, when any vertex is nearer). With `previous` (positions
+/// and their distances), only the vertices that moved since are measured again.
 fn distances(
     t: &Target<'_>,
     pos: &[V3],
     previous: Option<(&[V3], &[Option<f64>])>,
 ) -> Vec<Option<f64>> {
-    (0..pos.len())
-        .into_par_iter()
-        .map(|i| {
-            let p = pos[i];
-            if let Some((q, d)) = previous
-                && q[i] == p
-                && d[i].is_some() == (t.select)(p)
-            {
-                return d[i];
-            }
-            if (t.select)(p) {
-                signed(t.surface, p, f64::INFINITY, t.dir)
-            } else {
-                None
-            }
-        })
-        .collect()
+    // Bounded queries (the BVH descent stops early): past the bound a vertex takes part in
+    // nothing — not a candidate of `solve` (|d| ≤ its horizon), not a contact, not a height
+    // raise's candidate (≤ nearest + reach + 0.5 with nearest ≤ hi + reach) — so it gets +∞;
+    // only when no vertex is that near are all measured exactly (the minimum is reported).
+    let bound = (t.hi + 2.0 * t.reach + 1.0).max(SIGN_TRUST_MM) + 1.0;
+    let run = |bound: f64| -> Vec<Option<f64>> {
+        (0..pos.len())
+            .into_par_iter()
+            .map(|i| {
+                let p = pos[i];
+                if let Some((q, d)) = previous
+                    && q[i] == p
+                    && d[i].is_some() == (t.select)(p)
+                    && d[i].is_some_and(|d| d.is_finite())
+                {
+                    return d[i];
+                }
+                if (t.select)(p) {
+                    Some(signed(t.surface, p, bound, t.dir).unwrap_or(f64::INFINITY))
+                } else {
+                    None
+                }
+            })
+            .collect()
+    };
+    let d = run(bound);
+    if d.iter().flatten().all(|v| v.is_infinite()) && d.iter().any(Option::is_some) {
+        return run(f64::INFINITY);
+    }
+    d
 }
 
-/// The minimum of `d`, `None` when empty.
 fn min_of(d: &[Option<f64>]) -> Option<f64> {
     let m = d.iter().flatten().copied().fold(f64::INFINITY, f64::min);
     m.is_finite().then_some(m)

@@ -296,13 +296,30 @@ pub fn intersecting_pairs_among(mesh: &TriMesh, subset: Option<&[bool]>) -> Vec<
     // (cell, triangle) for every cell a box touches, sorted by cell: one flat buffer instead
     // of a hash map of vectors (the search runs on every crown, twice with the intaglio).
     let mut entries: Vec<([i64; 3], u32)> = Vec::with_capacity(2 * n);
-    for (i, (lo, hi)) in boxes.iter().enumerate() {
-        let (a, b) = (key(*lo), key(*hi));
+    let cells_of = |i: usize, out: &mut Vec<([i64; 3], u32)>| {
+        let (a, b) = (key(boxes[i].0), key(boxes[i].1));
         for x in a[0]..=b[0] {
             for y in a[1]..=b[1] {
                 for z in a[2]..=b[2] {
-                    entries.push(([x, y, z], i as u32));
+                    out.push(([x, y, z], i as u32));
                 }
+            }
+        }
+    };
+    match subset {
+        None => (0..n).for_each(|i| cells_of(i, &mut entries)),
+        Some(_) => {
+            // Only cells a marked face touches can hold a pair with a marked face: the marked
+            // faces' cells first, then the other faces' entries in those cells only.
+            (0..n)
+                .filter(|&i| marked(i as u32))
+                .for_each(|i| cells_of(i, &mut entries));
+            let hot: HashSet<[i64; 3]> = entries.iter().map(|e| e.0).collect();
+            let mut rest = Vec::new();
+            for i in (0..n).filter(|&i| !marked(i as u32)) {
+                rest.clear();
+                cells_of(i, &mut rest);
+                entries.extend(rest.iter().filter(|e| hot.contains(&e.0)));
             }
         }
     }

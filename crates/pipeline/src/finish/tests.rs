@@ -301,7 +301,14 @@ fn crossing_search_restricted_to_a_subset_agrees_with_the_full_one() {
         positions: Vec::new(),
         faces: Vec::new(),
     };
-    for o in [[0.0, 0.0, 0.0], [0.2, 0.2, 0.2], [0.4, 0.4, 0.4]] {
+    // Crossing rows of three at several places, so the grid has many cells.
+    let origins: Vec<[f32; 3]> = (0..6)
+        .flat_map(|k| {
+            let c = [2.5 * k as f32, 1.5 * (k % 2) as f32, -0.7 * k as f32];
+            [0.0f32, 0.2, 0.4].map(|d| [c[0] + d, c[1] + d, c[2] + d])
+        })
+        .collect();
+    for o in origins {
         let t = tet(o);
         let base = m.positions.len() as u32;
         m.positions.extend(t.positions);
@@ -309,7 +316,8 @@ fn crossing_search_restricted_to_a_subset_agrees_with_the_full_one() {
     }
     let all = check::intersecting_pairs(&m);
     assert!(!all.is_empty());
-    for marked in [0..4usize, 4..8, 8..12, 0..0] {
+    let every_third = |f: usize| f % 3 == 1;
+    for marked in [0..4usize, 4..8, 8..12, 0..0, 30..40, 0..72] {
         let subset: Vec<bool> = (0..m.faces.len()).map(|f| marked.contains(&f)).collect();
         let got = check::intersecting_pairs_among(&m, Some(&subset));
         let want: Vec<(u32, u32)> = all
@@ -319,5 +327,12 @@ fn crossing_search_restricted_to_a_subset_agrees_with_the_full_one() {
             .collect();
         assert_eq!(got, want, "faces {marked:?}");
     }
+    let subset: Vec<bool> = (0..m.faces.len()).map(every_third).collect();
+    let want: Vec<(u32, u32)> = all
+        .iter()
+        .copied()
+        .filter(|&(i, j)| subset[i as usize] || subset[j as usize])
+        .collect();
+    assert_eq!(check::intersecting_pairs_among(&m, Some(&subset)), want);
     assert_eq!(check::intersecting_pairs_among(&m, None), all);
 }
