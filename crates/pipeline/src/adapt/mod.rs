@@ -683,6 +683,7 @@ fn solve(
             dir,
             &[(base[argmin], e, radius(e))],
             &base,
+            &walls_at(base.len()),
             pos,
             weight,
             heights,
@@ -693,6 +694,7 @@ fn solve(
     }
     // Then push everything closer than the band's lower end out to its middle.
     let base = pos.to_vec();
+    let base_walls = walls_at(base.len());
     let mut amp: BTreeMap<usize, f64> = BTreeMap::new();
     let mut frozen: BTreeSet<usize> = BTreeSet::new();
     let mut dir: Option<V3> = None;
@@ -754,7 +756,16 @@ fn solve(
         let sources = cover(&amp, &base);
         pos.copy_from_slice(&base);
         let clamped = apply(
-            dir, &sources, &base, pos, weight, heights, wall, limited, thin,
+            dir,
+            &sources,
+            &base,
+            &base_walls,
+            pos,
+            weight,
+            heights,
+            wall,
+            limited,
+            thin,
         );
         // A violator the wall held back keeps the move it got, and so does its neighbourhood
         // (no crease around a vertex that cannot follow); the next pass re-applies.
@@ -794,14 +805,21 @@ fn cover(amp: &BTreeMap<usize, f64>, pos: &[V3]) -> Vec<(V3, f64, f64)> {
     kept
 }
 
+/// Lazily computed walls under the `base` positions of one field (see [`apply`]).
+fn walls_at(n: usize) -> Vec<std::sync::OnceLock<f64>> {
+    (0..n).map(|_| std::sync::OnceLock::new()).collect()
+}
+
 /// Sets every vertex to its `base` position moved by the kernel field of `sources` (position,
 /// amplitude, radius; all of one sign) along `dir`, within the wall policy. Returns the
-/// vertices whose move the wall cut back.
+/// vertices whose move the wall cut back. `base_walls` caches the wall under each `base`
+/// position across the passes over one base. Vertices run in parallel (each is independent).
 #[allow(clippy::too_many_arguments)]
 fn apply(
     dir: V3,
     sources: &[(V3, f64, f64)],
     base: &[V3],
+    base_walls: &[std::sync::OnceLock<f64>],
     pos: &mut [V3],
     weight: &[f64],
     heights: &[f64],
@@ -809,7 +827,6 @@ fn apply(
     limited: &mut [bool],
     thin: &mut [bool],
 ) -> Vec<usize> {
-    let mut clamped = Vec::new();
     let rmax = sources.iter().map(|s| s.2).fold(0.0, f64::max);
     let (lo_box, hi_box) = sources.iter().fold(
         ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
@@ -820,52 +837,76 @@ fn apply(
             )
         },
     );
-    for i in 0..pos.len() {
-        let p = base[i];
-        if weight[i] <= 0.0 || (0..3).any(|k| p[k] < lo_box[k] - rmax || p[k] > hi_box[k] + rmax) {
-            continue;
-        }
-        let f = sources
-            .iter()
-            .map(|&(q, e, r)| e * kernel(dist2(p, q) / (r * r)))
-            .max_by(|a, b| a.abs().total_cmp(&b.abs()))
-            .unwrap_or(0.0);
-        let s = f * weight[i];
-        if s.abs() < 1e-7 {
-            continue;
-        }
-        let moved = |s: f64| [p[0] + s * dir[0], p[1] + s * dir[1], p[2] + s * dir[2]];
-        let mut q = moved(s);
-        if wall.intaglio.is_some() {
-            let need = wall.required(heights[i]);
-            let floor = match wall.policy {
-                ConflictPolicy::KeepThickness => need,
-                ConflictPolicy::KeepContact => need.min(HARD_FLOOR_MM),
+    /// A vertex's new position and whether the wall cut it back (`limited` under
+    /// keep-thickness) or it stays thin (keep-contact).
+    struct Moved {
+        to: V3,
+        clamped: bool,
+        limited: bool,
+        thin: bool,
+    }
+    let moves: Vec<Option<Moved>> = (0..pos.len())
+        .into_par_iter()
+        .map(|i| {
+            let p = base[i];
+            if weight[i] <= 0.0
+                || (0..3).any(|k| p[k] < lo_box[k] - rmax || p[k] > hi_box[k] + rmax)
+            {
+                return None;
+            }
+            let f = sources
+                .iter()
+                .map(|&(q, e, r)| e * kernel(dist2(p, q) / (r * r)))
+                .max_by(|a, b| a.abs().total_cmp(&b.abs()))
+                .unwrap_or(0.0);
+            let s = f * weight[i];
+            if s.abs() < 1e-7 {
+                return None;
+            }
+            let moved = |s: f64| [p[0] + s * dir[0], p[1] + s * dir[1], p[2] + s * dir[2]];
+            let mut m = Moved {
+                to: moved(s),
+                clamped: false,
+                limited: false,
+                thin: false,
             };
-            let start = wall.at(p);
-            let after = wall.at(q);
-            if after < floor && after < start {
-                // Cut the move back to where the wall is `floor` (bisection on the step).
-                let (mut a, mut b) = (0.0, 1.0);
-                for _ in 0..12 {
-                    let m = 0.5 * (a + b);
-                    if wall.at(moved(s * m)) >= floor {
-                        a = m;
-                    } else {
-                        b = m;
+            if wall.intaglio.is_some() {
+                let need = wall.required(heights[i]);
+                let floor = match wall.policy {
+                    ConflictPolicy::KeepThickness => need,
+                    ConflictPolicy::KeepContact => need.min(HARD_FLOOR_MM),
+                };
+                let start = *base_walls[i].get_or_init(|| wall.at(p));
+                let after = wall.at(m.to);
+                if after < floor && after < start {
+                    // Cut the move back to where the wall is `floor` (bisection on the step).
+                    let (mut a, mut b) = (0.0, 1.0);
+                    for _ in 0..12 {
+                        let h = 0.5 * (a + b);
+                        if wall.at(moved(s * h)) >= floor {
+                            a = h;
+                        } else {
+                            b = h;
+                        }
                     }
+                    m.to = moved(s * a);
+                    m.clamped = true;
+                    m.limited = wall.policy == ConflictPolicy::KeepThickness;
                 }
-                q = moved(s * a);
-                clamped.push(i);
-                if wall.policy == ConflictPolicy::KeepThickness {
-                    limited[i] = true;
-                }
+                m.thin = wall.policy == ConflictPolicy::KeepContact && wall.at(m.to) < need;
             }
-            if wall.policy == ConflictPolicy::KeepContact && wall.at(q) < need {
-                thin[i] = true;
-            }
+            Some(m)
+        })
+        .collect();
+    let mut clamped = Vec::new();
+    for (i, m) in moves.into_iter().enumerate() {
+        let Some(m) = m else { continue };
+        if m.clamped {
+            clamped.push(i);
         }
-        pos[i] = q;
+        limited[i] |= m.limited;
+        thin[i] |= m.thin;
+        pos[i] = m.to;
     }
     clamped
 }
