@@ -55,13 +55,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let crown = last.ok_or("no run")?;
     if std::env::var_os("CROWNSMITH_BENCH_SPANS").is_some() {
-        // One more run with every span's busy time on stderr (the profile of the figure).
+        // One more run with every span's busy time on stderr (the profile of the figure); a
+        // global subscriber, so spans on rayon's worker threads (trim ∥ intaglio, QA's
+        // thickness ∥ die index) are printed too.
         let sub = tracing_subscriber::fmt()
             .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
             .with_env_filter("crownsmith_pipeline=debug")
             .with_writer(std::io::stderr)
             .finish();
-        tracing::subscriber::with_default(sub, || pipeline.generate(&case, &opts))?;
+        tracing::subscriber::set_global_default(sub)?;
+        pipeline.generate(&case, &opts)?;
     }
     let threads = std::thread::available_parallelism().map_or(1, |p| p.get());
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();

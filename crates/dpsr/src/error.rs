@@ -52,6 +52,17 @@ pub enum DpsrError {
         /// Flat node index.
         index: usize,
     },
+    /// The marching-cubes lattice step is out of range for the grid.
+    #[error(
+        "mesh step {step} is not supported on a {res}³ grid: use 1 (every node) to {max} with at least 2 lattice nodes per axis",
+        max = crate::lattice::MAX_STEP
+    )]
+    MeshStep {
+        /// The step asked for.
+        step: usize,
+        /// The grid's resolution.
+        res: usize,
+    },
     /// An FFT plan failed (should not happen with validated sizes).
     #[error("FFT failed: {0}")]
     Fft(String),

@@ -50,6 +50,7 @@
 
 mod error;
 mod grid;
+pub mod lattice;
 pub mod marching_cubes;
 pub mod marching_cubes_tables;
 pub mod rasterize;
@@ -57,6 +58,7 @@ pub mod spectral;
 
 pub use error::DpsrError;
 pub use grid::{Grid3, UnitCube};
+pub use lattice::marching_cubes_coarse;
 pub use marching_cubes::{marching_cubes, marching_cubes_with};
 pub use spectral::{Dpsr, DpsrTimings};
 
@@ -87,16 +89,20 @@ pub const MIN_RESOLUTION: usize = 8;
 pub const MAX_RESOLUTION: usize = 512;
 
 /// Reconstruct a mesh in millimetres from oriented points in millimetres: map with `cube`, run
-/// DPSR, extract ψ = 0, map vertices back. Points outside the cube (with a 1-voxel margin) are
-/// dropped; the returned count says how many were kept.
+/// DPSR, extract ψ = 0 on every `mesh_step`-th grid node with the vertices snapped onto the full
+/// grid's level set ([`marching_cubes_coarse`]; 1 = every node), map vertices back. Points
+/// outside the cube (with a 1-voxel margin) are dropped; the returned count says how many were
+/// kept.
 ///
 /// # Errors
-/// Any [`DpsrError`] (e.g. [`DpsrError::NoPoints`] when no point is inside the cube).
+/// Any [`DpsrError`] (e.g. [`DpsrError::NoPoints`] when no point is inside the cube,
+/// [`DpsrError::MeshStep`] for a bad step).
 pub fn reconstruct_mm(
     dpsr: &Dpsr,
     cube: &UnitCube,
     points_mm: &[[f32; 3]],
     normals: &[[f32; 3]],
+    mesh_step: usize,
 ) -> Result<
     (
         crownsmith_mesh::TriMesh,
@@ -118,6 +124,6 @@ pub fn reconstruct_mm(
     let (psi, timings) = dpsr.solve_timed(&unit, &kept_normals)?;
     let start = std::time::Instant::now();
     let res = dpsr.res();
-    let mesh = marching_cubes_with(&psi, 0.0, |n| cube.node_to_mm(n, res))?;
+    let mesh = marching_cubes_coarse(&psi, 0.0, mesh_step, |n| cube.node_to_mm(n, res))?;
     Ok((mesh, kept.len(), timings, start.elapsed()))
 }

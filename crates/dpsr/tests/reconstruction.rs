@@ -146,7 +146,7 @@ fn analytic_shapes_at_128() {
     };
     let voxel = cube.voxel_mm(res);
     for s in shapes() {
-        let (mesh, kept, _, _) = reconstruct_mm(&dpsr, &cube, &s.points, &s.normals).unwrap();
+        let (mesh, kept, _, _) = reconstruct_mm(&dpsr, &cube, &s.points, &s.normals, 1).unwrap();
         assert_eq!(
             kept,
             s.points.len(),

@@ -107,12 +107,19 @@ pub struct Closest {
     /// vertex; Bærentzen & Aanæs 2005). Exact for closed, consistently oriented surfaces;
     /// always `false` for a point cloud (no orientation).
     pub inside: bool,
-    /// The surface folds at the closest feature: two of its faces (a vertex's faces, an edge's
-    /// faces, a face and its edge neighbours) have unit normals more than 120° apart ([`crate::tol::FOLD_COS`]; a scan's crumpled spot,
-    /// flipped faces or a spike, where the pseudo-normal does not tell the side). Only computed
-    /// for an inside answer (`false` otherwise). The open-scan rule counts such an
-    /// inside answer as outside (metrics-v1 §4.3). Always `false` for a point cloud.
-    pub folded: bool,
+    /// The closest face and where on it (vertex, edge, interior): what
+    /// [`SurfaceIndex::folded`] looks at. `None` for a point cloud.
+    feature: Option<(u32, At)>,
+}
+
+/// Where on its face a closest point lies (parry's `TrianglePointLocation` without the
+/// barycentric coordinates): a vertex of the face (0–2), an edge (parry's order: 0 = AB, 1 = BC,
+/// 2 = AC), or its interior.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum At {
+    Vertex(u32),
+    Edge(u32),
+    Face,
 }
 
 /// A surface prepared for distance queries: a triangle mesh in a bounding-volume hierarchy
@@ -134,6 +141,15 @@ pub struct SurfaceIndex {
     cloud: PointIndex,
     cloud_points: Vec<[f32; 3]>,
     len: usize,
+}
+
+impl std::fmt::Debug for SurfaceIndex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SurfaceIndex")
+            .field("signed", &self.is_signed())
+            .field("len", &self.len)
+            .finish_non_exhaustive()
+    }
 }
 
 /// Faces of each of `nv` vertices as CSR arrays (start offsets, face ids).
@@ -257,7 +273,7 @@ impl SurfaceIndex {
         if let Some(m) = &self.mesh {
             use parry3d_f64::query::PointQueryWithLocation;
             let (proj, (face, loc)) = m.project_local_point_and_get_location(dvec(p), false);
-            return Some(self.answer(m, p, &proj, face, loc));
+            return Some(self.answer(p, &proj, face, loc));
         }
         let (i, _) = self.cloud.nearest(p.map(|v| v as f32))?;
         let q = self.cloud_points[i].map(f64::from);
@@ -265,43 +281,68 @@ impl SurfaceIndex {
             point: q,
             distance: norm(sub(p, q)),
             inside: false,
-            folded: false,
+            feature: None,
         })
     }
 
     fn answer(
         &self,
-        m: &parry3d_f64::shape::TriMesh,
         p: [f64; 3],
         proj: &parry3d_f64::query::PointProjection,
         face: u32,
         loc: parry3d_f64::shape::TrianglePointLocation,
     ) -> Closest {
-        use parry3d_f64::shape::TrianglePointLocation as L;
         let q = [proj.point.x, proj.point.y, proj.point.z];
-        // Only an inside answer needs the fold test (it can only turn inside into outside).
-        let folded = proj.is_inside
-            && m.indices().get(face as usize).is_some_and(|t| match loc {
-                L::OnVertex(i) => self.folded_at(m, &[(t[i as usize % 3], None)]),
-                // parry's edge order: 0 = AB, 1 = BC, 2 = AC.
-                L::OnEdge(i, _) => {
-                    let (a, b) = match i {
-                        0 => (t[0], t[1]),
-                        1 => (t[1], t[2]),
-                        _ => (t[0], t[2]),
-                    };
-                    self.folded_at(m, &[(a, Some(b))])
-                }
-                L::OnFace(..) | L::OnSolid => self.folded_at(
-                    m,
-                    &[(t[0], Some(t[1])), (t[1], Some(t[2])), (t[2], Some(t[0]))],
-                ),
-            });
         Closest {
             point: q,
             distance: norm(sub(p, q)),
             inside: proj.is_inside,
-            folded,
+            feature: Some((
+                face,
+                match loc {
+                    parry3d_f64::shape::TrianglePointLocation::OnVertex(i) => At::Vertex(i),
+                    parry3d_f64::shape::TrianglePointLocation::OnEdge(i, _) => At::Edge(i),
+                    _ => At::Face,
+                },
+            )),
+        }
+    }
+
+    /// Whether the surface folds at the feature closest to `c`'s query: two of its faces (a
+    /// vertex's faces, an edge's faces, a face and its edge neighbours) have unit normals more
+    /// than 120° apart ([`crate::tol::FOLD_COS`]; a scan's crumpled spot, flipped faces or a
+    /// spike, where the pseudo-normal does not tell the side). The open-scan rule counts an
+    /// inside answer at a fold as outside (metrics-v1 §4.3); [`SurfaceIndex::signed_distance`]
+    /// applies it. Computed on demand (it reads the feature's faces): `false` for a point
+    /// cloud and for an outside answer (the rule can only turn inside into outside).
+    pub fn folded(&self, c: &Closest) -> bool {
+        let (Some(m), Some((face, loc)), true) = (&self.mesh, c.feature, c.inside) else {
+            return false;
+        };
+        m.indices().get(face as usize).is_some_and(|t| match loc {
+            At::Vertex(i) => self.folded_at(m, &[(t[i as usize % 3], None)]),
+            At::Edge(i) => {
+                let (a, b) = match i {
+                    0 => (t[0], t[1]),
+                    1 => (t[1], t[2]),
+                    _ => (t[0], t[2]),
+                };
+                self.folded_at(m, &[(a, Some(b))])
+            }
+            At::Face => self.folded_at(
+                m,
+                &[(t[0], Some(t[1])), (t[1], Some(t[2])), (t[2], Some(t[0]))],
+            ),
+        })
+    }
+
+    /// The open-scan sign of `c`: negative (inside) only for an inside answer within
+    /// [`crate::tol::SIGN_TRUST_MM`] that is not at a fold.
+    fn open_scan_signed(&self, c: &Closest) -> f64 {
+        if c.inside && c.distance <= crate::tol::SIGN_TRUST_MM && !self.folded(c) {
+            -c.distance
+        } else {
+            c.distance
         }
     }
 
@@ -359,7 +400,7 @@ impl SurfaceIndex {
             use parry3d_f64::query::PointQueryWithLocation;
             let (proj, (face, loc)) =
                 m.project_local_point_and_get_location_with_max_dist(dvec(p), false, max_distance)?;
-            return Some(self.answer(m, p, &proj, face, loc));
+            return Some(self.answer(p, &proj, face, loc));
         }
         self.closest(p).filter(|c| c.distance <= max_distance)
     }
@@ -412,13 +453,8 @@ impl SurfaceIndex {
     /// `−` inside within [`crate::tol::SIGN_TRUST_MM`] (scans are open surfaces, so deeper
     /// points count as outside). Unsigned (≥ 0) for a point cloud. `+∞` for an empty index.
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
-        match self.closest(p) {
-            None => f64::INFINITY,
-            Some(c) if c.inside && !c.folded && c.distance <= crate::tol::SIGN_TRUST_MM => {
-                -c.distance
-            }
-            Some(c) => c.distance,
-        }
+        self.closest(p)
+            .map_or(f64::INFINITY, |c| self.open_scan_signed(&c))
     }
 
     /// [`SurfaceIndex::signed_distance`] where the surface is at most `max_distance` mm from
@@ -426,13 +462,7 @@ impl SurfaceIndex {
     /// [`crate::tol::SIGN_TRUST_MM`] the value, where given, equals `signed_distance(p)`.
     pub fn signed_distance_within(&self, p: [f64; 3], max_distance: f64) -> Option<f64> {
         let c = self.closest_within(p, max_distance)?;
-        Some(
-            if c.inside && !c.folded && c.distance <= crate::tol::SIGN_TRUST_MM {
-                -c.distance
-            } else {
-                c.distance
-            },
-        )
+        Some(self.open_scan_signed(&c))
     }
 
     /// Signed distance without the depth limit of [`SurfaceIndex::signed_distance`], mm: for

@@ -189,7 +189,7 @@ fn signed_distance_and_penetration_match_python() {
         worst = worst.max(check("folded sheet trust", ss.signed_distance(*p), t));
         let c = ss.closest(*p).expect("closest");
         let want = e["folded_sheet_folded"][i].as_bool().expect("bool");
-        assert_eq!(c.inside && c.folded, want, "fold flag of sheet query {i}");
+        assert_eq!(ss.folded(&c), want, "fold flag of sheet query {i}");
         folds += usize::from(want);
         trusted_inside += usize::from(t < 0.0);
     }

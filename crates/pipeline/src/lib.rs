@@ -70,6 +70,11 @@ pub struct Options {
     pub dpsr_resolution: Option<usize>,
     /// DPSR σ, SAP units (0–8).
     pub dpsr_sigma: Option<f64>,
+    /// Marching cubes on every `mesh_step`-th node of the DPSR grid, vertices snapped onto the
+    /// full grid's surface (1–4; see [`crownsmith_dpsr::lattice`]). `None` =
+    /// [`default_mesh_step`] of the resolution (2 at 128³: a 0.34 mm lattice, about a quarter of
+    /// the triangles, every vertex on the 128³ surface).
+    pub mesh_step: Option<usize>,
     /// Return the model's predicted points (mm, case frame).
     pub return_point_cloud: bool,
     /// Skip QA.
@@ -235,7 +240,7 @@ impl Pipeline {
     pub fn generate(&self, case: &Case, options: &Options) -> Result<Crown, PipelineError> {
         let manifest = self.model.manifest();
         let mut t = Timings::default();
-        let (res, sigma) = surface_params(options, manifest)?;
+        let (res, sigma, step) = surface_params(options, manifest)?;
         let plausibility = stage!("validate", options, t.validate, validate_all(case, options))?;
         let ctx = stage!("context", options, t.context, {
             context::build_context(case, manifest)
@@ -244,7 +249,7 @@ impl Pipeline {
         (t.queue, t.infer) = (out.queue, out.run);
         let solver = self.solver(res, sigma)?;
         let surf = stage!("dpsr", options, t.dpsr, {
-            surface::reconstruct(&solver, manifest, &ctx.frame, &out)
+            surface::reconstruct(&solver, step, manifest, &ctx.frame, &out)
         })?;
         (t.dpsr, t.mesh) = (surf.dpsr, surf.mc);
         let mut warnings = plausibility;
@@ -306,10 +311,18 @@ impl Pipeline {
     }
 }
 
+/// The marching-cubes lattice step used when [`Options::mesh_step`] is `None`: 2 from 96³ up
+/// (at the default 128³ over the 22 mm cube a 0.34 mm lattice: finer than the model's 8,192
+/// predicted points resolve on a crown, and the chord between snapped vertices stays within
+/// about 0.02 mm of the 128³ surface), 1 below.
+pub fn default_mesh_step(resolution: usize) -> usize {
+    if resolution >= 96 { 2 } else { 1 }
+}
+
 fn surface_params(
     options: &Options,
     manifest: &crownsmith_model::Manifest,
-) -> Result<(usize, f64), PipelineError> {
+) -> Result<(usize, f64, usize), PipelineError> {
     let res = options.dpsr_resolution.unwrap_or(manifest.dpsr.resolution);
     let sigma = options.dpsr_sigma.unwrap_or(manifest.dpsr.sigma);
     if !crownsmith_model::dpsr_resolution_ok(res) {
@@ -328,7 +341,17 @@ fn surface_params(
             format!("{sigma} is not in 0–8"),
         ));
     }
-    Ok((res, sigma))
+    let step = options.mesh_step.unwrap_or_else(|| default_mesh_step(res));
+    if !(1..=crownsmith_dpsr::lattice::MAX_STEP).contains(&step) || res / step < 16 {
+        return Err(PipelineError::invalid(
+            "options.mesh_step",
+            format!(
+                "{step} is not in 1–{} with at least 16 lattice nodes per axis at {res}³",
+                crownsmith_dpsr::lattice::MAX_STEP
+            ),
+        ));
+    }
+    Ok((res, sigma, step))
 }
 
 /// Validation of the case (with its plausibility warnings) and of the finish and QA options.

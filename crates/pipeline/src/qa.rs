@@ -260,12 +260,24 @@ pub(crate) fn assess(
         });
     }
     drop(proximal_span);
-    let thickness_span = tracing::info_span!("qa_thickness").entered();
-    let thickness = finished
-        .intaglio_surface
-        .as_ref()
-        .and_then(|inner| thickness(finished, inner, margin, options));
-    drop(thickness_span);
+    // The die's index (a single-threaded BVH build, the largest of QA) is built on one core
+    // while the thickness queries run on the other.
+    let (thickness, die_index) = rayon::join(
+        || {
+            let _g = tracing::info_span!("qa_thickness").entered();
+            finished
+                .intaglio_surface
+                .as_ref()
+                .and_then(|inner| thickness(finished, inner, margin, options))
+        },
+        || {
+            let _g = tracing::info_span!("qa_die_index").entered();
+            finished
+                .intaglio_surface
+                .as_ref()
+                .map(|_| SurfaceIndex::new(die, |_| true))
+        },
+    );
     if let Some(t) = &thickness
         && t.share_below_min > 0.0
     {
@@ -279,10 +291,7 @@ pub(crate) fn assess(
     }
     let intaglio_gap = finished.intaglio_surface.as_ref().and_then(|inner| {
         let _g = tracing::info_span!("qa_gap").entered();
-        let d = SurfaceIndex::new(die, |_| true);
-        if !d.is_signed() {
-            return None;
-        }
+        let d = die_index.as_ref().filter(|d| d.is_signed())?;
         let v: Vec<f64> = inner
             .positions
             .par_iter()
@@ -313,7 +322,14 @@ fn thickness(
     margin: &[V3],
     options: &QaOptions,
 ) -> Option<ThicknessReport> {
-    let idx = SurfaceIndex::new(inner, |_| true);
+    let built;
+    let idx = match &finished.intaglio_index {
+        Some(i) => i.as_ref(),
+        None => {
+            built = SurfaceIndex::new(inner, |_| true);
+            &built
+        }
+    };
     if !idx.is_signed() {
         return None;
     }

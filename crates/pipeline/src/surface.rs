@@ -1,5 +1,6 @@
 //! Stages 4–5, surface: the model's predicted oriented points (model units) back to model-frame
-//! mm, DPSR in the manifest's cube, marching cubes at ψ = 0.
+//! mm, DPSR in the manifest's cube, marching cubes at ψ = 0 on every `mesh_step`-th node with
+//! the vertices snapped onto the full grid's surface.
 
 use std::time::Duration;
 
@@ -26,12 +27,14 @@ pub(crate) struct Surface {
     pub warnings: Vec<String>,
 }
 
-/// Reconstructs the surface of `out` (model units, frame `frame`) with `solver`.
+/// Reconstructs the surface of `out` (model units, frame `frame`) with `solver`, extracted on
+/// every `mesh_step`-th grid node.
 ///
 /// # Errors
 /// [`PipelineError::Surface`] when DPSR fails or marching cubes finds no surface.
 pub(crate) fn reconstruct(
     solver: &Dpsr,
+    mesh_step: usize,
     manifest: &Manifest,
     frame: &Frame,
     out: &ModelOutput,
@@ -56,7 +59,7 @@ pub(crate) fn reconstruct(
         center: [c[0] / sc, c[1] / sc, c[2] / sc],
         side: manifest.dpsr.cube_side_mm,
     };
-    let (mesh, kept, dt, mc) = reconstruct_mm(solver, &cube, &points, &normals)
+    let (mesh, kept, dt, mc) = reconstruct_mm(solver, &cube, &points, &normals, mesh_step)
         .map_err(|e| PipelineError::Surface(e.to_string()))?;
     let mut warnings = Vec::new();
     if kept < points.len() {

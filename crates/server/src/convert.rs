@@ -208,6 +208,7 @@ fn options_of(
     Ok(Options {
         dpsr_resolution: (o.dpsr_resolution != 0).then_some(o.dpsr_resolution as usize),
         dpsr_sigma: o.dpsr_sigma.map(f64::from),
+        mesh_step: (o.mesh_step != 0).then_some(o.mesh_step as usize),
         return_point_cloud: o.return_point_cloud,
         skip_qa: o.skip_qa,
         deadline: Some(deadline),

@@ -198,6 +198,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                             &Options {
                                 dpsr_resolution: args.surface.res,
                                 dpsr_sigma: args.surface.sigma,
+                                mesh_step: args.surface.mesh_step,
                                 finish: args.finish.options().0,
                                 qa: args.finish.options().1,
                                 adapt: args.finish.options().2,

@@ -85,6 +85,10 @@ pub struct SurfaceArgs {
     /// DPSR σ in SAP units [default: the manifest's, 2.0].
     #[arg(long)]
     pub sigma: Option<f64>,
+    /// Marching cubes on every N-th DPSR grid node, vertices snapped onto the full grid's
+    /// surface (1–4) [default: 2 from --res 96 up, else 1]; 1 = densest mesh, slowest finishing.
+    #[arg(long, value_name = "N")]
+    pub mesh_step: Option<usize>,
 }
 
 /// Finish (intaglio) and QA flags, mm.

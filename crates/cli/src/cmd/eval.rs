@@ -123,6 +123,7 @@ fn evaluate_case(
             &Options {
                 dpsr_resolution: args.surface.res,
                 dpsr_sigma: args.surface.sigma,
+                mesh_step: args.surface.mesh_step,
                 ..Options::default()
             },
         )

@@ -28,6 +28,10 @@ pub struct Args {
     /// Gaussian smoothing σ in SAP units (2 for predicted points, 0 for dense clean samples).
     #[arg(long, default_value_t = 2.0)]
     pub sigma: f64,
+    /// Marching cubes on every N-th grid node, vertices snapped onto the full grid's surface
+    /// (1–4; 1 = every node).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub mesh_step: usize,
     /// Side of the reconstruction cube, mm (default: 1.25 × the largest extent of the points).
     #[arg(long, value_name = "MM")]
     pub cube: Option<f64>,
@@ -72,7 +76,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         side,
     };
     let dpsr = Dpsr::new(args.res, args.sigma)?;
-    let (mut mesh, kept, t, mc_time) = reconstruct_mm(&dpsr, &cube, &cloud.positions, normals)?;
+    let (mut mesh, kept, t, mc_time) =
+        reconstruct_mm(&dpsr, &cube, &cloud.positions, normals, args.mesh_step)?;
     if mesh.faces.is_empty() {
         bail!(
             "the reconstruction is empty: the points do not enclose a volume at this resolution (try a higher --res or a smaller --sigma)"

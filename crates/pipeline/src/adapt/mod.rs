@@ -60,6 +60,9 @@ use crate::qa::Side;
 
 /// Passes of measure → move per surface.
 pub const MAX_ITERATIONS: usize = 12;
+/// Rounds of (bump toward an open contact, push out of the band's lower end) per target: a
+/// round ends open above the band when the push-out overshoots; the next bumps again.
+pub const CLOSE_ROUNDS: usize = 3;
 
 /// The thinnest wall the stage ever leaves under a vertex it moved, mm (either policy).
 pub const HARD_FLOOR_MM: f64 = 0.1;
@@ -425,13 +428,10 @@ pub(crate) fn adapt(
         .iter()
         .map(|h| smoothstep((h - WEIGHT_FROM_MM) / (WEIGHT_TO_MM - WEIGHT_FROM_MM)))
         .collect();
-    let intaglio = finished
-        .intaglio_surface
-        .as_ref()
-        .map(|m| SurfaceIndex::new(m, |_| true));
+    let intaglio = finished.intaglio_index.clone();
     drop(span);
     let wall = Wall {
-        intaglio: intaglio.as_ref().filter(|i| i.is_signed()),
+        intaglio: intaglio.as_deref().filter(|i| i.is_signed()),
         min: min_thickness_mm,
         policy: options.policy,
     };
@@ -674,109 +674,126 @@ fn solve(
         // Deeper than adaptation may move: left as designed and reported (see `conflicts`).
         return Some(before);
     }
-    // An open contact within reach: one bump toward the surface at the nearest vertex first.
-    if before > t.hi && t.reach > 0.0 && before - mid <= t.reach {
-        let e = mid - before;
-        let dir = way_min.filter(|a| dot(*a, t.dir) > 0.3).unwrap_or(t.dir);
-        let base = pos.to_vec();
-        apply(
-            dir,
-            &[(base[argmin], e, radius(e))],
-            &base,
-            &walls_at(base.len()),
-            pos,
-            weight,
-            heights,
-            wall,
-            limited,
-            thin,
-        );
-    }
-    // Then push everything closer than the band's lower end out to its middle.
-    let base = pos.to_vec();
-    let base_walls = walls_at(base.len());
-    let mut amp: BTreeMap<usize, f64> = BTreeMap::new();
-    let mut frozen: BTreeSet<usize> = BTreeSet::new();
-    let mut dir: Option<V3> = None;
-    let mut pending = false;
-    let cap = (1.5 * (mid - before.min(t.lo)).max(0.0) + 1e-3).min(t.max_move + 1e-3);
-    for _ in 0..MAX_ITERATIONS {
-        let m = measure(pos);
-        let viol: Vec<(usize, f64, Option<V3>)> = m.into_iter().filter(|x| x.1 < t.lo).collect();
-        if viol.is_empty() && !pending {
+    // Bump toward an open contact, push out of the lower end of the band; on a coarse mesh
+    // the push-out can overshoot past the band's upper end (the contact vertex's neighbours
+    // follow it), so an open result within reach gets up to CLOSE_ROUNDS − 1 more rounds.
+    let mut now = (argmin, before, way_min);
+    for round in 0..CLOSE_ROUNDS {
+        // An open contact within reach: one bump toward the surface at the nearest vertex first.
+        let (argmin, current, way_min) = now;
+        if current > t.hi && t.reach > 0.0 && current - mid <= t.reach {
+            let e = mid - current;
+            let dir = way_min.filter(|a| dot(*a, t.dir) > 0.3).unwrap_or(t.dir);
+            let base = pos.to_vec();
+            apply(
+                dir,
+                &[(base[argmin], e, radius(e))],
+                &base,
+                &walls_at(base.len()),
+                pos,
+                weight,
+                heights,
+                wall,
+                limited,
+                thin,
+            );
+        } else if round > 0 {
             break;
         }
-        // One direction for the target: the move-weighted mean of the first violators' ways
-        // out of the surface (the stage's axis when they cancel or point sideways).
-        let dir = *dir.get_or_insert_with(|| {
-            let mut way = [0.0; 3];
-            for &(_, d, a) in &viol {
-                if let Some(a) = a {
-                    for k in 0..3 {
-                        way[k] += (mid - d) * a[k];
+        // Then push everything closer than the band's lower end out to its middle.
+        let base = pos.to_vec();
+        let base_walls = walls_at(base.len());
+        let mut amp: BTreeMap<usize, f64> = BTreeMap::new();
+        let mut frozen: BTreeSet<usize> = BTreeSet::new();
+        let mut dir: Option<V3> = None;
+        let mut pending = false;
+        let cap = (1.5 * (mid - current.min(t.lo)).max(0.0) + 1e-3).min(t.max_move + 1e-3);
+        for _ in 0..MAX_ITERATIONS {
+            let m = measure(pos);
+            let viol: Vec<(usize, f64, Option<V3>)> =
+                m.into_iter().filter(|x| x.1 < t.lo).collect();
+            if viol.is_empty() && !pending {
+                break;
+            }
+            // One direction for the target: the move-weighted mean of the first violators' ways
+            // out of the surface (the stage's axis when they cancel or point sideways).
+            let dir = *dir.get_or_insert_with(|| {
+                let mut way = [0.0; 3];
+                for &(_, d, a) in &viol {
+                    if let Some(a) = a {
+                        for k in 0..3 {
+                            way[k] += (mid - d) * a[k];
+                        }
                     }
                 }
+                if t.horizontal {
+                    // A neighbour is pushed against along the arch, never up into the bite.
+                    way[2] = 0.0;
+                }
+                let l = norm(way);
+                if l > 1e-9 && dot(way, t.dir) / l > 0.5 {
+                    [way[0] / l, way[1] / l, way[2] / l]
+                } else {
+                    t.dir
+                }
+            });
+            let mut grew = false;
+            for &(i, d, _) in &viol {
+                if frozen.contains(&i) {
+                    continue;
+                }
+                // What the vertex still needs, in field units (the weight scales its move; near
+                // the rim the weight is small and the vertex is left short rather than the field
+                // blown up around it). No amplitude exceeds 1.5 × the deepest violation at entry.
+                let w = weight[i].max(MIN_SOURCE_WEIGHT);
+                let need = (mid - d) / w;
+                let done = dot(sub(pos[i], base[i]), dir) / w;
+                let a = amp.entry(i).or_insert(done.max(0.0));
+                let next = (*a + need).min(cap);
+                grew |= next > *a + 1e-6;
+                *a = next;
             }
-            if t.horizontal {
-                // A neighbour is pushed against along the arch, never up into the bite.
-                way[2] = 0.0;
+            if !grew && !pending {
+                break;
             }
-            let l = norm(way);
-            if l > 1e-9 && dot(way, t.dir) / l > 0.5 {
-                [way[0] / l, way[1] / l, way[2] / l]
-            } else {
-                t.dir
+            tracing::debug!(
+                min = viol.iter().map(|v| v.1).fold(f64::INFINITY, f64::min),
+                violators = viol.len(),
+                frozen = frozen.len(),
+                "adapt pass"
+            );
+            let sources = cover(&amp, &base);
+            pos.copy_from_slice(&base);
+            let clamped = apply(
+                dir,
+                &sources,
+                &base,
+                &base_walls,
+                pos,
+                weight,
+                heights,
+                wall,
+                limited,
+                thin,
+            );
+            // A violator the wall held back keeps the move it got, and so does its neighbourhood
+            // (no crease around a vertex that cannot follow); the next pass re-applies.
+            pending = false;
+            for i in clamped {
+                if let Some(a) = amp.get_mut(&i)
+                    && frozen.insert(i)
+                {
+                    *a = dot(sub(pos[i], base[i]), dir).max(0.0) / weight[i].max(MIN_SOURCE_WEIGHT);
+                    pending = true;
+                }
             }
-        });
-        let mut grew = false;
-        for &(i, d, _) in &viol {
-            if frozen.contains(&i) {
-                continue;
-            }
-            // What the vertex still needs, in field units (the weight scales its move; near
-            // the rim the weight is small and the vertex is left short rather than the field
-            // blown up around it). No amplitude exceeds 1.5 × the deepest violation at entry.
-            let w = weight[i].max(MIN_SOURCE_WEIGHT);
-            let need = (mid - d) / w;
-            let done = dot(sub(pos[i], base[i]), dir) / w;
-            let a = amp.entry(i).or_insert(done.max(0.0));
-            let next = (*a + need).min(cap);
-            grew |= next > *a + 1e-6;
-            *a = next;
         }
-        if !grew && !pending {
+        let Some(&m) = measure(pos).iter().min_by(|a, b| a.1.total_cmp(&b.1)) else {
             break;
-        }
-        tracing::debug!(
-            min = viol.iter().map(|v| v.1).fold(f64::INFINITY, f64::min),
-            violators = viol.len(),
-            frozen = frozen.len(),
-            "adapt pass"
-        );
-        let sources = cover(&amp, &base);
-        pos.copy_from_slice(&base);
-        let clamped = apply(
-            dir,
-            &sources,
-            &base,
-            &base_walls,
-            pos,
-            weight,
-            heights,
-            wall,
-            limited,
-            thin,
-        );
-        // A violator the wall held back keeps the move it got, and so does its neighbourhood
-        // (no crease around a vertex that cannot follow); the next pass re-applies.
-        pending = false;
-        for i in clamped {
-            if let Some(a) = amp.get_mut(&i)
-                && frozen.insert(i)
-            {
-                *a = dot(sub(pos[i], base[i]), dir).max(0.0) / weight[i].max(MIN_SOURCE_WEIGHT);
-                pending = true;
-            }
+        };
+        now = m;
+        if now.1 <= t.hi {
+            break;
         }
     }
     Some(before)

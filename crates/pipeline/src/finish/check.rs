@@ -292,19 +292,44 @@ pub fn intersecting_pairs_among(mesh: &TriMesh, subset: Option<&[bool]>) -> Vec<
         .sum::<f64>()
         / n as f64;
     let cell = (2.0 * mean_extent).max(1e-6);
-    let key = |p: V3| p.map(|v| (v / cell).floor() as i64);
+    // Cells counted from the lower corner of all boxes, packed 21 bits per axis into one u64
+    // (sorting and comparing one word; a mesh spanning over 2²¹ cells per axis — far beyond
+    // any crown — would alias cells, which only adds candidate pairs, never loses one).
+    let origin = boxes.iter().fold([f64::INFINITY; 3], |m, b| {
+        [m[0].min(b.0[0]), m[1].min(b.0[1]), m[2].min(b.0[2])]
+    });
+    let coord = |p: V3| [0, 1, 2].map(|k| ((p[k] - origin[k]) / cell).floor().max(0.0) as u64);
+    let pack =
+        |c: [u64; 3]| ((c[0] & 0x1f_ffff) << 42) | ((c[1] & 0x1f_ffff) << 21) | (c[2] & 0x1f_ffff);
+    let key = |p: V3| pack(coord(p));
     // (cell, triangle) for every cell a box touches, sorted by cell: one flat buffer instead
     // of a hash map of vectors (the search runs on every crown, twice with the intaglio).
-    let mut entries: Vec<([i64; 3], u32)> = Vec::with_capacity(2 * n);
-    let cells_of = |i: usize, out: &mut Vec<([i64; 3], u32)>| {
-        let (a, b) = (key(boxes[i].0), key(boxes[i].1));
+    let mut entries: Vec<(u64, u32)> = Vec::with_capacity(2 * n);
+    let cells_of = |i: usize, out: &mut Vec<(u64, u32)>| {
+        let (a, b) = (coord(boxes[i].0), coord(boxes[i].1));
         for x in a[0]..=b[0] {
             for y in a[1]..=b[1] {
                 for z in a[2]..=b[2] {
-                    out.push(([x, y, z], i as u32));
+                    out.push((pack([x, y, z]), i as u32));
                 }
             }
         }
+    };
+    // Triangle `b`'s vertices other than those it shares with `a` strictly on one side of
+    // `a`'s plane: no edge of either can cross the other's interior (the two meet `a`'s plane
+    // at most in shared vertices).
+    let apart = |a: &[V3; 3], fa: [u32; 3], b: &[V3; 3], fb: [u32; 3]| {
+        let nrm = cross(sub(a[1], a[0]), sub(a[2], a[0]));
+        let (mut pos, mut neg) = (false, false);
+        for k in 0..3 {
+            if fa.contains(&fb[k]) {
+                continue;
+            }
+            let d = dot(nrm, sub(b[k], a[0]));
+            pos |= d >= 0.0;
+            neg |= d <= 0.0;
+        }
+        pos != neg
     };
     match subset {
         None => (0..n).for_each(|i| cells_of(i, &mut entries)),
@@ -314,7 +339,7 @@ pub fn intersecting_pairs_among(mesh: &TriMesh, subset: Option<&[bool]>) -> Vec<
             (0..n)
                 .filter(|&i| marked(i as u32))
                 .for_each(|i| cells_of(i, &mut entries));
-            let hot: HashSet<[i64; 3]> = entries.iter().map(|e| e.0).collect();
+            let hot: HashSet<u64> = entries.iter().map(|e| e.0).collect();
             let mut rest = Vec::new();
             for i in (0..n).filter(|&i| !marked(i as u32)) {
                 rest.clear();
@@ -360,6 +385,9 @@ pub fn intersecting_pairs_among(mesh: &TriMesh, subset: Option<&[bool]>) -> Vec<
                     continue;
                 }
                 let (ti, tj) = (tris[i as usize], tris[j as usize]);
+                if apart(&ti, fi, &tj, fj) || apart(&tj, fj, &ti, fi) {
+                    continue;
+                }
                 // With one shared vertex only the edges away from it can cross the other
                 // triangle (an edge from the shared vertex meets it there, or lies in its plane).
                 let away = |f: [u32; 3], k: usize, other: [u32; 3]| {

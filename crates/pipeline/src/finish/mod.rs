@@ -161,6 +161,10 @@ pub struct Finished {
     pub outer_surface: TriMesh,
     /// The intaglio surface (faces toward the die), model-frame mm; `None` for an outer shell.
     pub intaglio_surface: Option<TriMesh>,
+    /// [`Finished::intaglio_surface`] indexed for distance queries (built once: thickening,
+    /// adaptation's wall and QA's thickness all measure against it; adaptation moves only the
+    /// outer surface). `None` for an outer shell.
+    pub intaglio_index: Option<std::sync::Arc<crownsmith_metrics::SurfaceIndex>>,
     /// Validity of [`Finished::mesh`] (`None` for an outer shell).
     pub solid: Option<SolidReport>,
     /// The crossing face pairs of [`Finished::mesh`] counted in [`Finished::solid`] (indices
@@ -191,10 +195,31 @@ pub fn finish(
     let frame = margin::MarginFrame::new(margin, axis)
         .ok_or_else(|| FinishError::Margin("fewer than 3 distinct points".into()))?;
     let mut warnings = Vec::new();
-    let outer = {
-        let _g = tracing::info_span!("trim").entered();
-        trim::trim(surface, &frame, options.emergence_band_mm)?
+    let gap = intaglio::GapProfile {
+        cement_gap: options.cement_gap_mm,
+        margin_distance: options.margin_distance_mm,
+        margin_gap: options.margin_gap_mm,
+        spacing: options.spacing_mm,
+        ramp: 0.2,
     };
+    // The outer surface's trim and the intaglio are independent (the intaglio only needs the
+    // outer surface's edge length): built side by side, one core each.
+    let crown = crownsmith_mesh::topology::largest_component(surface);
+    let edge = intaglio::median_edge(&crown);
+    let parent = tracing::Span::current();
+    let (outer, inner) = rayon::join(
+        || {
+            let _g = tracing::info_span!(parent: &parent, "trim").entered();
+            trim::trim(&crown, edge, &frame, options.emergence_band_mm)
+        },
+        || {
+            (options.output == OutputKind::Solid).then(|| {
+                let _g = tracing::info_span!(parent: &parent, "intaglio").entered();
+                intaglio::build(die, &frame, &gap, edge)
+            })
+        },
+    );
+    let outer = outer?;
     let to_v3 = |p: &[f32; 3]| p.map(f64::from);
     let rim: Vec<V3> = outer
         .rim
@@ -209,22 +234,13 @@ pub fn finish(
             outer: outer_pts,
             outer_surface: outer.mesh,
             intaglio_surface: None,
+            intaglio_index: None,
             solid: None,
             crossing_pairs: Vec::new(),
             warnings,
         });
     }
-    let gap = intaglio::GapProfile {
-        cement_gap: options.cement_gap_mm,
-        margin_distance: options.margin_distance_mm,
-        margin_gap: options.margin_gap_mm,
-        spacing: options.spacing_mm,
-        ramp: 0.2,
-    };
-    let inner = {
-        let _g = tracing::info_span!("intaglio").entered();
-        intaglio::build(die, &frame, &gap, outer.edge)?
-    };
+    let inner = inner.ok_or_else(|| FinishError::Die("no intaglio was built".into()))??;
     if inner.blocked_vertices > 0 {
         warnings.push(format!(
             "{} intaglio vertices were blocked out (undercut along the insertion axis)",
@@ -232,6 +248,8 @@ pub fn finish(
         ));
     }
     let mut outer = outer;
+    let intaglio_index =
+        std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(&inner.mesh, |_| true));
     let thickened = {
         let _g = tracing::info_span!("thicken").entered();
         let center = star_center(&inner.mesh, &frame);
@@ -239,6 +257,7 @@ pub fn finish(
             &mut outer.mesh,
             &outer.rim,
             &inner.mesh,
+            &intaglio_index,
             &frame,
             center,
             options.min_thickness_mm,
@@ -296,6 +315,7 @@ pub fn finish(
         outer: outer_pts,
         outer_surface: outer.mesh,
         intaglio_surface: Some(inner.mesh),
+        intaglio_index: Some(intaglio_index),
         solid: Some(report),
         crossing_pairs: pairs,
         warnings,
@@ -335,7 +355,7 @@ fn star_center(intaglio: &TriMesh, frame: &margin::MarginFrame) -> V3 {
 /// the star centre `center` through it where its faces face away from the centre (moving every
 /// vertex of a surface that is star-shaped around one point along its own ray keeps it free of
 /// folds), else along the direction from its closest intaglio point; a ring around each moved
-/// patch follows with a tapering share. Moves are then shortened (halved, at last taken back)
+/// patch follows with a tapering share. `idx` indexes `intaglio`. Moves are then shortened (halved, at last taken back)
 /// wherever a face would turn by more than 60° or shrink under 10 µm², so thickening never
 /// creates a fold or a sliver (where it has to stop short, QA reports the thin wall).
 /// Returns the vertices moved.
@@ -343,6 +363,7 @@ fn thicken(
     outer: &mut TriMesh,
     rim: &[u32],
     intaglio: &TriMesh,
+    idx: &crownsmith_metrics::SurfaceIndex,
     frame: &margin::MarginFrame,
     center: V3,
     min_thickness: f64,
@@ -352,7 +373,6 @@ fn thicken(
     if min_thickness <= 0.0 {
         return 0;
     }
-    let idx = crownsmith_metrics::SurfaceIndex::new(intaglio, |_| true);
     if !idx.is_signed() {
         return 0;
     }

@@ -5,11 +5,9 @@
 
 use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
-use crownsmith_mesh::topology::largest_component;
 
 use super::FinishError;
 use super::cut::{boundary_loops_strict, cut_positive, largest_by_area};
-use super::intaglio::median_edge;
 use super::margin::MarginFrame;
 use crate::linalg::{V3, sub};
 
@@ -19,22 +17,20 @@ pub(crate) struct Outer {
     pub mesh: TriMesh,
     /// The rim loop (on the margin line), in the direction the faces traverse it.
     pub rim: Vec<u32>,
-    /// Median edge length of the surface, mm.
-    pub edge: f64,
 }
 
-/// Cuts `surface` (outward, model-frame mm) along the margin and blends a band of `band` mm.
+/// Cuts `crown` (the reconstruction's largest component, outward, model-frame mm, median edge
+/// `edge` mm) along the margin and blends a band of `band` mm.
 pub(crate) fn trim(
-    surface: &TriMesh,
+    crown: &TriMesh,
+    edge: f64,
     frame: &MarginFrame,
     band: f64,
 ) -> Result<Outer, FinishError> {
-    let crown = largest_component(surface);
-    let edge = median_edge(&crown);
     // Marching cubes leaves tiny triangles where the surface passes near grid nodes.
     let crown = {
         let _g = tracing::info_span!("outer_remesh").entered();
-        super::remesh::remesh(&crown, edge)
+        super::remesh::remesh(crown, edge)
     };
     let h: Vec<f64> = crown
         .positions
@@ -120,5 +116,5 @@ pub(crate) fn trim(
         let d = d.map(|x| x / wsum);
         *p = [q[0] + w * d[0], q[1] + w * d[1], q[2] + w * d[2]].map(|v| v as f32);
     }
-    Ok(Outer { mesh, rim, edge })
+    Ok(Outer { mesh, rim })
 }
