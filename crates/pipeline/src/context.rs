@@ -3,6 +3,7 @@
 //! `tests/context_fixture.rs` proves it reproduces the Python builder.
 
 use crownsmith_model::{LingualReference, Manifest};
+use rayon::prelude::*;
 
 use crate::linalg::{V3, covariance, cross, dist2, dot, mean, norm, scale, sub, sym_eigen};
 use crate::{Case, PipelineError};
@@ -126,6 +127,12 @@ pub fn farthest_point_sampling(points: &[V3], count: usize) -> Vec<usize> {
     }
     let k = n.min(count);
     let mut order = Vec::with_capacity(count);
+    // Coordinates in three arrays and the running minimum updated in its own pass (no branch
+    // on the index), so the distance loop vectorises; the arg-max is a second pass in index
+    // order. Same float64 arithmetic as `dist2`, so the same order as the plain loop.
+    let xs: Vec<f64> = points.iter().map(|p| p[0]).collect();
+    let ys: Vec<f64> = points.iter().map(|p| p[1]).collect();
+    let zs: Vec<f64> = points.iter().map(|p| p[2]).collect();
     let mut running = vec![f64::INFINITY; n];
     let mut current = 0usize;
     for i in 0..k {
@@ -133,24 +140,40 @@ pub fn farthest_point_sampling(points: &[V3], count: usize) -> Vec<usize> {
         if i + 1 == k {
             break;
         }
-        let c = points[current];
-        let mut best = f64::NEG_INFINITY;
-        let mut best_i = 0usize;
-        for (j, p) in points.iter().enumerate() {
-            let d = dist2(*p, c);
-            let r = &mut running[j];
-            if d < *r {
-                *r = d;
-            }
-            if j == current {
-                *r = -1.0;
-            }
-            if *r > best {
-                best = *r;
-                best_i = j;
+        // A chosen point never wins again (its distance to itself, 0, keeps −1).
+        running[current] = -1.0;
+        let (cx, cy, cz) = (xs[current], ys[current], zs[current]);
+        // The maximum in LANES independent accumulators (no dependency chain), then the
+        // first index holding it: the lowest-index arg-max, as the plain loop's strict `>`.
+        const LANES: usize = 4;
+        let mut top = [f64::NEG_INFINITY; LANES];
+        let step = |r: &mut f64, x: f64, y: f64, z: f64, t: &mut f64| {
+            let (dx, dy, dz) = (x - cx, y - cy, z - cz);
+            let d = dx * dx + dy * dy + dz * dz;
+            let v = if d < *r { d } else { *r };
+            *r = v;
+            *t = if v > *t { v } else { *t };
+        };
+        let whole = n / LANES * LANES;
+        let (head, tail) = running.split_at_mut(whole);
+        for (((r, x), y), z) in head
+            .chunks_exact_mut(LANES)
+            .zip(xs.chunks_exact(LANES))
+            .zip(ys.chunks_exact(LANES))
+            .zip(zs.chunks_exact(LANES))
+        {
+            for l in 0..LANES {
+                step(&mut r[l], x[l], y[l], z[l], &mut top[l]);
             }
         }
-        current = best_i;
+        for (l, r) in tail.iter_mut().enumerate() {
+            let j = whole + l;
+            step(r, xs[j], ys[j], zs[j], &mut top[0]);
+        }
+        let best = top
+            .iter()
+            .fold(f64::NEG_INFINITY, |m, &v| if v > m { v } else { m });
+        current = running.iter().position(|&r| r == best).unwrap_or(0);
     }
     let k = order.len();
     while order.len() < count {
@@ -293,28 +316,36 @@ pub fn build_context(case: &Case, manifest: &Manifest) -> Result<Context, Pipeli
         ),
     ];
     let total = cp.total_points();
+    // The three blocks' samplings are independent (each a serial FPS): one task each.
+    let sampled: Vec<Result<Vec<usize>, PipelineError>> = blocks
+        .par_iter()
+        .map(|(field, verts, count)| {
+            let v = vertices_f64(verts);
+            let crop = crop_indices(&v, frame.origin, cp.crop_radius_mm);
+            if crop.is_empty() {
+                return Err(PipelineError::invalid(
+                    *field,
+                    format!(
+                        "no vertex within {} mm of the margin centroid ({} vertices in total); check that it is in the same frame as the margin line (mm)",
+                        cp.crop_radius_mm,
+                        v.len()
+                    ),
+                ));
+            }
+            let cropped: Vec<V3> = crop.iter().map(|&i| v[i]).collect();
+            Ok(farthest_point_sampling(&cropped, *count)
+                .into_iter()
+                .map(|i| crop[i])
+                .collect())
+        })
+        .collect();
     let mut context = Vec::with_capacity(total * 6);
     let mut indices: [Vec<usize>; 3] = Default::default();
-    for (b, (field, verts, count)) in blocks.iter().enumerate() {
-        let v = vertices_f64(verts);
-        let crop = crop_indices(&v, frame.origin, cp.crop_radius_mm);
-        if crop.is_empty() {
-            return Err(PipelineError::invalid(
-                *field,
-                format!(
-                    "no vertex within {} mm of the margin centroid ({} vertices in total); check that it is in the same frame as the margin line (mm)",
-                    cp.crop_radius_mm,
-                    v.len()
-                ),
-            ));
-        }
-        let cropped: Vec<V3> = crop.iter().map(|&i| v[i]).collect();
-        let chosen: Vec<usize> = farthest_point_sampling(&cropped, *count)
-            .into_iter()
-            .map(|i| crop[i])
-            .collect();
+    for (b, ((_, verts, _), chosen)) in blocks.iter().zip(sampled).enumerate() {
+        let chosen = chosen?;
         for &i in &chosen {
-            let q = frame.to_model(v[i]);
+            let p = verts[i];
+            let q = frame.to_model([f64::from(p[0]), f64::from(p[1]), f64::from(p[2])]);
             let mut row = [q[0] as f32, q[1] as f32, q[2] as f32, 0.0, 0.0, 0.0];
             row[3 + b] = 1.0;
             context.extend_from_slice(&row);
@@ -374,5 +405,68 @@ mod tests {
         // Duplicates: a chosen point never wins again.
         let dup = [[0.0; 3], [0.0; 3], [1.0, 0.0, 0.0]];
         assert_eq!(farthest_point_sampling(&dup, 3), vec![0, 2, 1]);
+    }
+
+    /// The plain one-loop FPS of §2.2 (update, mark the current point, arg-max in one pass).
+    fn fps_plain(points: &[V3], count: usize) -> Vec<usize> {
+        let n = points.len();
+        let k = n.min(count);
+        let mut order = Vec::new();
+        let mut running = vec![f64::INFINITY; n];
+        let mut current = 0usize;
+        for i in 0..k {
+            order.push(current);
+            if i + 1 == k {
+                break;
+            }
+            let (mut best, mut best_i) = (f64::NEG_INFINITY, 0usize);
+            for (j, p) in points.iter().enumerate() {
+                let d = dist2(*p, points[current]);
+                if d < running[j] {
+                    running[j] = d;
+                }
+                if j == current {
+                    running[j] = -1.0;
+                }
+                if running[j] > best {
+                    best = running[j];
+                    best_i = j;
+                }
+            }
+            current = best_i;
+        }
+        let k = order.len();
+        while order.len() < count {
+            order.push(order[order.len() % k]);
+        }
+        order
+    }
+
+    /// The vectorised FPS picks exactly the plain loop's order, ties included: a lattice (many
+    /// equal distances), duplicated points, and a scattered cloud.
+    #[test]
+    fn fps_matches_the_plain_loop_with_ties() {
+        let mut pts: Vec<V3> = Vec::new();
+        for i in 0..12 {
+            for j in 0..10 {
+                for k in 0..6 {
+                    pts.push([i as f64 * 0.5, j as f64 * 0.5, k as f64 * 0.5]);
+                }
+            }
+        }
+        pts.extend_from_within(..40);
+        let mut s: u64 = 7;
+        for _ in 0..500 {
+            s = s.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            let u = |s: u64, sh: u32| ((s >> sh) & 0xffff) as f64 / 6553.6;
+            pts.push([u(s, 0), u(s, 16), u(s, 32)]);
+        }
+        for count in [1, 7, 256, 1259, 1300] {
+            assert_eq!(
+                farthest_point_sampling(&pts, count),
+                fps_plain(&pts, count),
+                "{count} points"
+            );
+        }
     }
 }
