@@ -389,6 +389,37 @@ impl SurfaceIndex {
         })
     }
 
+    /// [`SurfaceIndex::closest`] of every point of `points`, in parallel over runs of
+    /// consecutive points: within a run each query is bounded by its distance to the previous
+    /// answer's surface point (a point on the surface, so never nearer than the answer), which
+    /// lets the BVH descent discard most of the tree when consecutive points are near each
+    /// other, as a mesh's vertices in their stored order are. The same distances as one
+    /// [`SurfaceIndex::closest`] per point.
+    pub fn closest_many(&self, points: &[[f64; 3]]) -> Vec<Option<Closest>> {
+        use rayon::prelude::*;
+        const RUN: usize = 64;
+        points
+            .par_chunks(RUN)
+            .flat_map_iter(|run| {
+                let mut last: Option<[f64; 3]> = None;
+                run.iter()
+                    .map(|&p| {
+                        let c = last
+                            .and_then(|q| {
+                                // Slightly past the known surface point, so rounding cannot
+                                // make the bounded search miss it.
+                                let bound = norm(sub(p, q)) * (1.0 + 1e-9) + 1e-9;
+                                self.closest_within(p, bound)
+                            })
+                            .or_else(|| self.closest(p));
+                        last = c.map(|c| c.point);
+                        c
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
     /// Like [`SurfaceIndex::closest`], but `None` as well when the surface is farther than
     /// `max_distance` mm from `p` (the BVH descent stops early, so this is cheaper for far
     /// queries).
@@ -705,6 +736,32 @@ mod tests {
             ]);
         }
         check(&m, &anchors, |p| p.iter().all(|v| v.abs() < 1.0));
+    }
+
+    /// The warm-started batch query gives every point the distance and side of a single
+    /// query, for points in a coherent order (a sweep) and in a scattered one.
+    #[test]
+    fn closest_many_equals_one_query_per_point() {
+        let m = cube();
+        let s = SurfaceIndex::new(&m, |_| true);
+        let mut sweep: Vec<[f64; 3]> = Vec::new();
+        for i in 0..40 {
+            for j in 0..40 {
+                sweep.push([-1.6 + 0.08 * i as f64, -1.5 + 0.075 * j as f64, 0.37]);
+            }
+        }
+        let anchors: Vec<[f64; 3]> = m.positions.iter().map(|p| p.map(f64::from)).collect();
+        for pts in [sweep, probes(&anchors)] {
+            let many = s.closest_many(&pts);
+            assert_eq!(many.len(), pts.len());
+            for (p, c) in pts.iter().zip(many) {
+                let (a, b) = (s.closest(*p).expect("one"), c.expect("many"));
+                assert!((a.distance - b.distance).abs() < 1e-12, "{p:?}");
+                if a.distance > 1e-9 {
+                    assert_eq!(a.inside, b.inside, "{p:?}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -260,24 +260,13 @@ pub(crate) fn assess(
         });
     }
     drop(proximal_span);
-    // The die's index (a single-threaded BVH build, the largest of QA) is built on one core
-    // while the thickness queries run on the other.
-    let (thickness, die_index) = rayon::join(
-        || {
-            let _g = tracing::info_span!("qa_thickness").entered();
-            finished
-                .intaglio_surface
-                .as_ref()
-                .and_then(|inner| thickness(finished, inner, margin, options))
-        },
-        || {
-            let _g = tracing::info_span!("qa_die_index").entered();
-            finished
-                .intaglio_surface
-                .as_ref()
-                .map(|_| SurfaceIndex::new(die, |_| true))
-        },
-    );
+    let thickness = {
+        let _g = tracing::info_span!("qa_thickness").entered();
+        finished
+            .intaglio_surface
+            .as_ref()
+            .and_then(|inner| thickness(finished, inner, margin, options))
+    };
     if let Some(t) = &thickness
         && t.share_below_min > 0.0
     {
@@ -291,11 +280,24 @@ pub(crate) fn assess(
     }
     let intaglio_gap = finished.intaglio_surface.as_ref().and_then(|inner| {
         let _g = tracing::info_span!("qa_gap").entered();
-        let d = die_index.as_ref().filter(|d| d.is_signed())?;
-        let v: Vec<f64> = inner
-            .positions
-            .par_iter()
-            .map(|p| d.signed_distance_unbounded(p.map(f64::from)))
+        // Finishing indexed the die crop it read (`die` is the same crop).
+        let built;
+        let d = match &finished.die_index {
+            Some(d) => d.as_ref(),
+            None => {
+                built = SurfaceIndex::new(die, |_| true);
+                &built
+            }
+        };
+        if !d.is_signed() {
+            return None;
+        }
+        let pts: Vec<V3> = inner.positions.iter().map(|p| p.map(f64::from)).collect();
+        let v: Vec<f64> = d
+            .closest_many(&pts)
+            .into_iter()
+            .flatten()
+            .map(|c| if c.inside { -c.distance } else { c.distance })
             .collect();
         DistanceStats::of(&v)
     });
@@ -336,11 +338,17 @@ fn thickness(
     // Distances to the margin through the frame's sample index (a scan over every segment
     // per vertex was most of the QA time).
     let frame = crate::finish::margin::MarginFrame::new(margin, [0.0, 0.0, 1.0])?;
-    let mut t: Vec<(f64, V3)> = finished
+    let pts: Vec<V3> = finished
         .outer
         .par_iter()
-        .filter(|p| frame.distance(**p) >= options.thickness_margin_exclusion_mm)
-        .map(|p| (-idx.signed_distance_unbounded(*p), *p))
+        .copied()
+        .filter(|p| frame.distance(*p) >= options.thickness_margin_exclusion_mm)
+        .collect();
+    let mut t: Vec<(f64, V3)> = idx
+        .closest_many(&pts)
+        .into_iter()
+        .zip(&pts)
+        .filter_map(|(c, p)| c.map(|c| (if c.inside { c.distance } else { -c.distance }, *p)))
         .collect();
     if t.is_empty() {
         return None;

@@ -114,6 +114,16 @@ pub fn solid_report(mesh: &TriMesh) -> SolidReport {
 
 /// [`solid_report`] and the crossing face pairs it counted (see [`intersecting_pairs`]).
 pub fn solid_report_and_pairs(mesh: &TriMesh) -> (SolidReport, Vec<(u32, u32)>) {
+    solid_report_and_pairs_among(mesh, None)
+}
+
+/// [`solid_report_and_pairs`] where only pairs with a face marked in `subset` can cross (the
+/// caller knows the unmarked faces are free of crossings among themselves, e.g. an intaglio
+/// its untangling left clean); `None` = search every pair.
+pub fn solid_report_and_pairs_among(
+    mesh: &TriMesh,
+    subset: Option<&[bool]>,
+) -> (SolidReport, Vec<(u32, u32)>) {
     let r = MeshReport::of(mesh);
     let degenerate = mesh
         .faces
@@ -132,7 +142,7 @@ pub fn solid_report_and_pairs(mesh: &TriMesh) -> (SolidReport, Vec<(u32, u32)>) 
         .iter()
         .filter(|p| !seen.insert(p.map(|v| if v == 0.0 { 0 } else { v.to_bits() })))
         .count();
-    let pairs = intersecting_pairs(mesh);
+    let pairs = intersecting_pairs_among(mesh, subset);
     (
         SolidReport {
             watertight: r.watertight,
@@ -331,9 +341,11 @@ pub fn intersecting_pairs_among(mesh: &TriMesh, subset: Option<&[bool]>) -> Vec<
         }
         pos != neg
     };
+    // With most faces marked, listing every face's cells is cheaper than a hash set of the
+    // marked faces' cells (the pair test still skips unmarked pairs).
+    let few = subset.is_some_and(|s| 4 * s.iter().filter(|&&m| m).count() < n);
     match subset {
-        None => (0..n).for_each(|i| cells_of(i, &mut entries)),
-        Some(_) => {
+        Some(_) if few => {
             // Only cells a marked face touches can hold a pair with a marked face: the marked
             // faces' cells first, then the other faces' entries in those cells only.
             (0..n)
@@ -347,6 +359,7 @@ pub fn intersecting_pairs_among(mesh: &TriMesh, subset: Option<&[bool]>) -> Vec<
                 entries.extend(rest.iter().filter(|e| hot.contains(&e.0)));
             }
         }
+        _ => (0..n).for_each(|i| cells_of(i, &mut entries)),
     }
     entries.par_sort_unstable();
     // Runs of one cell, tested in parallel in chunks of runs (most runs yield nothing).

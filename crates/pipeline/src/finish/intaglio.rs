@@ -2,6 +2,7 @@
 //! out along the insertion axis, faces turned toward the die (the solid's outside there).
 
 use crownsmith_mesh::TriMesh;
+use rayon::prelude::*;
 
 use super::FinishError;
 use super::cut::{boundary_loops_strict, cut_positive, largest_by_area};
@@ -40,6 +41,8 @@ pub(crate) struct Intaglio {
     pub blocked_vertices: usize,
     /// Crossing triangle pairs the offset die cap had before untangling (folds of the scan).
     pub inherited_crossings: usize,
+    /// Crossing triangle pairs left after untangling (0: the intaglio alone is free of them).
+    pub crossings_left: usize,
 }
 
 /// Angle-weighted vertex normals of `mesh` (outward = the faces' counter-clockwise side).
@@ -106,9 +109,11 @@ pub(crate) fn build(
             "the die has no triangles near the margin (a point cloud cannot carry an intaglio); send the die as a mesh or ask for the outer shell".into(),
         ));
     }
+    // Heights of the die's vertices above the margin, in parallel (the die crop is the
+    // largest mesh finishing reads).
     let h: Vec<f64> = die
         .positions
-        .iter()
+        .par_iter()
         .map(|p| frame.locate(p.map(f64::from)).h)
         .collect();
     let snap = 0.25 * median_edge(die);
@@ -193,7 +198,7 @@ pub(crate) fn build(
         let _g = tracing::info_span!("block_out").entered();
         block_out(&mut cap, frame, &normals, &on_rim)
     };
-    let (inherited_crossings, _) = {
+    let (inherited_crossings, crossings_left) = {
         let _g = tracing::info_span!("untangle").entered();
         untangle(&mut cap, &on_rim)
     };
@@ -208,6 +213,7 @@ pub(crate) fn build(
         rim,
         blocked_vertices,
         inherited_crossings,
+        crossings_left,
     })
 }
 

@@ -165,6 +165,9 @@ pub struct Finished {
     /// adaptation's wall and QA's thickness all measure against it; adaptation moves only the
     /// outer surface). `None` for an outer shell.
     pub intaglio_index: Option<std::sync::Arc<crownsmith_metrics::SurfaceIndex>>,
+    /// The die crop finishing read, indexed for distance queries (QA's intaglio-to-die gap);
+    /// `None` for an outer shell.
+    pub die_index: Option<std::sync::Arc<crownsmith_metrics::SurfaceIndex>>,
     /// Validity of [`Finished::mesh`] (`None` for an outer shell).
     pub solid: Option<SolidReport>,
     /// The crossing face pairs of [`Finished::mesh`] counted in [`Finished::solid`] (indices
@@ -207,13 +210,23 @@ pub fn finish(
     let crown = crownsmith_mesh::topology::largest_component(surface);
     let edge = intaglio::median_edge(&crown);
     let parent = tracing::Span::current();
-    let (outer, inner) = rayon::join(
+    let solid = options.output == OutputKind::Solid;
+    let ((outer, die_index), inner) = rayon::join(
         || {
-            let _g = tracing::info_span!(parent: &parent, "trim").entered();
-            trim::trim(&crown, edge, &frame, options.emergence_band_mm)
+            let outer = {
+                let _g = tracing::info_span!(parent: &parent, "trim").entered();
+                trim::trim(&crown, edge, &frame, options.emergence_band_mm)
+            };
+            // The die's index for QA's intaglio gap fills the time the trim leaves free
+            // (the intaglio takes about twice as long).
+            let die_index = solid.then(|| {
+                let _g = tracing::info_span!(parent: &parent, "die_index").entered();
+                std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(die, |_| true))
+            });
+            (outer, die_index)
         },
         || {
-            (options.output == OutputKind::Solid).then(|| {
+            solid.then(|| {
                 let _g = tracing::info_span!(parent: &parent, "intaglio").entered();
                 intaglio::build(die, &frame, &gap, edge)
             })
@@ -235,6 +248,7 @@ pub fn finish(
             outer_surface: outer.mesh,
             intaglio_surface: None,
             intaglio_index: None,
+            die_index: None,
             solid: None,
             crossing_pairs: Vec::new(),
             warnings,
@@ -283,7 +297,16 @@ pub fn finish(
     mesh.faces.extend(strip);
     let (report, pairs) = {
         let _g = tracing::info_span!("check").entered();
-        check::solid_report_and_pairs(&mesh)
+        // An intaglio its untangling left clean cannot cross itself: only pairs with an outer
+        // or margin-strip face are searched.
+        let (lo, hi) = (
+            outer.mesh.faces.len(),
+            outer.mesh.faces.len() + inner.mesh.faces.len(),
+        );
+        let marked: Vec<bool> = (0..mesh.faces.len())
+            .map(|f| inner.crossings_left > 0 || !(lo..hi).contains(&f))
+            .collect();
+        check::solid_report_and_pairs_among(&mesh, Some(&marked))
     };
     let crossing_only = SolidReport {
         self_intersections: 0,
@@ -316,6 +339,7 @@ pub fn finish(
         outer_surface: outer.mesh,
         intaglio_surface: Some(inner.mesh),
         intaglio_index: Some(intaglio_index),
+        die_index,
         solid: Some(report),
         crossing_pairs: pairs,
         warnings,
@@ -400,39 +424,49 @@ fn thicken(
             .iter()
             .map(|p| norm(sub(p.map(f64::from), center)))
             .fold(1.0f64, f64::max);
-    // Each vertex's target is independent of the others': computed in parallel.
-    let targets: Vec<Option<V3>> = (0..old.len())
+    // Each vertex's target is independent of the others': computed in parallel, the rays
+    // first, then one warm-started closest-point pass over the ray targets.
+    let need_at = |i: usize| -> Option<f64> {
+        if fixed[i] {
+            return None;
+        }
+        let h = frame.locate(old[i]).h;
+        (h > 0.0).then(|| min_thickness.min(0.6 * h))
+    };
+    let needs_of: Vec<Option<f64>> = (0..old.len()).into_par_iter().map(need_at).collect();
+    // Along the ray first (front vertices), then out from the closest intaglio point where
+    // that is still too near (a concave corner of the intaglio, another sheet).
+    let ray_targets: Vec<V3> = (0..old.len())
         .into_par_iter()
         .map(|i| {
             let q = old[i];
-            if fixed[i] {
-                return None;
+            let (Some(need), true) = (needs_of[i], front[i]) else {
+                return q;
+            };
+            let v = sub(q, center);
+            let r = norm(v);
+            if r <= 1e-9 {
+                return q;
             }
-            let h = frame.locate(q).h;
-            if h <= 0.0 {
-                return None;
-            }
-            let need = min_thickness.min(0.6 * h);
-            // Along the ray first (front vertices), then out from the closest intaglio point
-            // where that is still too near (a concave corner of the intaglio, another sheet).
-            let mut target = q;
-            if front[i] {
-                let v = sub(q, center);
-                let r = norm(v);
-                if r > 1e-9 {
-                    let d = scale(v, 1.0 / r);
-                    // From outside inward: the first hit is the intaglio's outermost crossing.
-                    let origin = [0, 1, 2].map(|k| center[k] + far * d[k]);
-                    if let Some((toi, n)) = idx.cast_ray(origin, scale(d, -1.0), far) {
-                        let ri = far - toi;
-                        let want = ri + need / dot(n, d).abs().max(0.25);
-                        if r < want {
-                            target = [0, 1, 2].map(|k| center[k] + want * d[k]);
-                        }
-                    }
+            let d = scale(v, 1.0 / r);
+            // From outside inward: the first hit is the intaglio's outermost crossing.
+            let origin = [0, 1, 2].map(|k| center[k] + far * d[k]);
+            if let Some((toi, n)) = idx.cast_ray(origin, scale(d, -1.0), far) {
+                let ri = far - toi;
+                let want = ri + need / dot(n, d).abs().max(0.25);
+                if r < want {
+                    return [0, 1, 2].map(|k| center[k] + want * d[k]);
                 }
             }
-            if let Some(c) = idx.closest(target) {
+            q
+        })
+        .collect();
+    let closest = idx.closest_many(&ray_targets);
+    let targets: Vec<Option<V3>> = (0..old.len())
+        .map(|i| {
+            let need = needs_of[i]?;
+            let mut target = ray_targets[i];
+            if let Some(c) = closest[i] {
                 // The intaglio faces the die: "inside" it is the crown material.
                 let dd = if c.inside { c.distance } else { -c.distance };
                 if dd < 0.95 * need && c.distance > 1e-9 {
@@ -441,7 +475,7 @@ fn thicken(
                     target = [0, 1, 2].map(|k| c.point[k] + need * dir[k]);
                 }
             }
-            (target != q).then_some(target)
+            (target != old[i]).then_some(target)
         })
         .collect();
     let mut new = old.clone();

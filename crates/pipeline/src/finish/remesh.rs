@@ -4,14 +4,21 @@
 //! Hand-written because the collapse needs this project's guards (link condition, no normal
 //! flip, no edge longer than 4/3 of the target, boundary untouched) on plain index buffers.
 
-use std::collections::{HashMap, HashSet};
-
 use crownsmith_mesh::TriMesh;
 
 use crate::linalg::{V3, cross, dot, norm, sub};
 
 fn face_normal(p: [V3; 3]) -> V3 {
     cross(sub(p[1], p[0]), sub(p[2], p[0]))
+}
+
+/// An undirected edge as one sortable word: `(min << 32) | max`.
+fn key(a: u32, b: u32) -> u64 {
+    (u64::from(a.min(b)) << 32) | u64::from(a.max(b))
+}
+
+fn ends(k: u64) -> (u32, u32) {
+    ((k >> 32) as u32, k as u32)
 }
 
 /// Collapses interior edges shorter than `0.6 · target` mm, and the shortest edge of every face
@@ -31,38 +38,60 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             vf[v as usize].push(fi as u32);
         }
     }
-    // Boundary vertices stay.
-    let mut edge_count: HashMap<(u32, u32), u32> = HashMap::new();
-    for f in &mesh.faces {
-        for k in 0..3 {
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            *edge_count.entry((a.min(b), a.max(b))).or_insert(0) += 1;
-        }
-    }
+    // Every edge with its face count (sorted keys, counted by runs): boundary and
+    // non-manifold edges (count ≠ 2) fix their vertices.
+    let mut all: Vec<u64> = mesh
+        .faces
+        .iter()
+        .flat_map(|f| [key(f[0], f[1]), key(f[1], f[2]), key(f[2], f[0])])
+        .collect();
+    all.sort_unstable();
     let mut fixed = vec![false; pos.len()];
-    for (&(a, b), &c) in &edge_count {
-        if c != 2 {
+    let mut unique: Vec<u64> = Vec::with_capacity(all.len() / 2 + 1);
+    let mut i = 0;
+    while i < all.len() {
+        let mut j = i + 1;
+        while j < all.len() && all[j] == all[i] {
+            j += 1;
+        }
+        if j - i != 2 {
+            let (a, b) = ends(all[i]);
             fixed[a as usize] = true;
             fixed[b as usize] = true;
         }
+        unique.push(all[i]);
+        i = j;
     }
-    let mut edges: Vec<(f64, u32, u32)> = edge_count
-        .keys()
-        .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
-        .filter(|e| e.0 < short)
-        .collect();
-    let mut tiny = tiny_edges(
-        &mesh.faces.iter().map(|f| Some(*f)).collect::<Vec<_>>(),
-        &pos,
-    );
-    edges.extend(
-        tiny.iter()
-            .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])) - 1e3, a, b)),
-    );
-    // Ties broken by the vertex ids: the hash maps above iterate in a random order, and the
-    // result must not depend on it (the pipeline is deterministic).
-    edges.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+    drop(all);
+    let length = |pos: &[V3], k: u64| {
+        let (a, b) = ends(k);
+        norm(sub(pos[a as usize], pos[b as usize]))
+    };
+    let mut tiny = tiny_edges(&faces, &pos);
+    // Candidates: short edges by length, tiny faces' edges first (length − 1000); ties broken
+    // by the vertex ids, so the result is deterministic.
+    let candidates = |pos: &[V3], edges: &mut dyn Iterator<Item = u64>, tiny: &[u64]| {
+        let mut c: Vec<(f64, u32, u32)> = edges
+            .map(|k| (length(pos, k), k))
+            .filter(|e| e.0 < short)
+            .map(|(l, k)| {
+                let (a, b) = ends(k);
+                (l, a, b)
+            })
+            .collect();
+        c.extend(tiny.iter().map(|&k| {
+            let (a, b) = ends(k);
+            (length(pos, k) - 1e3, a, b)
+        }));
+        c.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+        c
+    };
+    let mut edges = candidates(&pos, &mut unique.iter().copied(), &tiny);
+    drop(unique);
     let mut dead = vec![false; pos.len()];
+    // Scratch buffers reused by every candidate.
+    let (mut fa, mut fb, mut shared) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ra, mut rb) = (Vec::new(), Vec::new());
     for _pass in 0..6 {
         let mut any = false;
         for &(_, a, b) in &edges {
@@ -70,37 +99,42 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             if dead[a] || dead[b] || fixed[a] || fixed[b] {
                 continue;
             }
-            let forced = tiny.contains(&(a.min(b) as u32, a.max(b) as u32));
+            let forced = tiny.binary_search(&key(a as u32, b as u32)).is_ok();
             if !forced && norm(sub(pos[a], pos[b])) >= short {
                 continue;
             }
-            let fa: Vec<u32> = vf[a]
-                .iter()
-                .copied()
-                .filter(|&f| faces[f as usize].is_some())
-                .collect();
-            let fb: Vec<u32> = vf[b]
-                .iter()
-                .copied()
-                .filter(|&f| faces[f as usize].is_some())
-                .collect();
-            let shared: Vec<u32> = fa.iter().copied().filter(|f| fb.contains(f)).collect();
+            fa.clear();
+            fa.extend(
+                vf[a]
+                    .iter()
+                    .copied()
+                    .filter(|&f| faces[f as usize].is_some()),
+            );
+            fb.clear();
+            fb.extend(
+                vf[b]
+                    .iter()
+                    .copied()
+                    .filter(|&f| faces[f as usize].is_some()),
+            );
+            shared.clear();
+            shared.extend(fa.iter().copied().filter(|f| fb.contains(f)));
             if shared.len() != 2 {
                 continue;
             }
             // Link condition: the one-rings of a and b share exactly the two opposite vertices.
-            // (Sorted small vectors: a hash set per candidate edge was most of the time.)
-            let ring = |fs: &[u32], me: usize| -> Vec<u32> {
-                let mut r: Vec<u32> = fs
-                    .iter()
-                    .flat_map(|&f| faces[f as usize].unwrap_or([0; 3]))
-                    .filter(|&v| v as usize != me)
-                    .collect();
+            let ring = |fs: &[u32], me: usize, r: &mut Vec<u32>| {
+                r.clear();
+                r.extend(
+                    fs.iter()
+                        .flat_map(|&f| faces[f as usize].unwrap_or([0; 3]))
+                        .filter(|&v| v as usize != me),
+                );
                 r.sort_unstable();
                 r.dedup();
-                r
             };
-            let (ra, rb) = (ring(&fa, a), ring(&fb, b));
+            ring(&fa, a, &mut ra);
+            ring(&fb, b, &mut rb);
             if ra.iter().filter(|v| rb.binary_search(v).is_ok()).count() != 2 {
                 continue;
             }
@@ -145,17 +179,14 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
                 true
             };
             // A forced collapse (an edge of a near-zero face) may also go to either end.
-            let candidates: &[V3] = if forced {
-                &[mid, pos[a], pos[b]]
+            let chosen = if forced {
+                [mid, pos[a], pos[b]].into_iter().find(|&m| acceptable(m))
             } else {
-                &[mid]
+                Some(mid).filter(|&m| acceptable(m))
             };
-            let chosen = candidates.iter().copied().find(|&m| acceptable(m));
-            let ok = chosen.is_some();
-            let m = chosen.unwrap_or(mid);
-            if !ok {
+            let Some(m) = chosen else {
                 continue;
-            }
+            };
             for &f in &shared {
                 faces[f as usize] = None;
             }
@@ -177,21 +208,16 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             break;
         }
         tiny = tiny_edges(&faces, &pos);
-        edges = faces
-            .iter()
-            .flatten()
-            .flat_map(|f| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])])
-            .filter(|&(a, b)| a < b)
-            .map(|(a, b)| (norm(sub(pos[a as usize], pos[b as usize])), a, b))
-            .filter(|e| e.0 < short)
-            .collect();
-        edges.extend(
-            tiny.iter()
-                .map(|&(a, b)| (norm(sub(pos[a as usize], pos[b as usize])) - 1e3, a, b)),
+        edges = candidates(
+            &pos,
+            &mut faces
+                .iter()
+                .flatten()
+                .flat_map(|f| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])])
+                .filter(|&(a, b)| a < b)
+                .map(|(a, b)| key(a, b)),
+            &tiny,
         );
-        // Ties broken by the vertex ids: the hash maps above iterate in a random order, and the
-        // result must not depend on it (the pipeline is deterministic).
-        edges.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
     }
     let mut out = TriMesh {
         positions: pos.iter().map(|p| p.map(|v| v as f32)).collect(),
@@ -201,21 +227,19 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
     out
 }
 
-/// The edges of every live face under 10 µm² (near-degenerate), as sorted pairs, shortest
-/// first within a face.
-fn tiny_edges(faces: &[Option<[u32; 3]>], pos: &[V3]) -> HashSet<(u32, u32)> {
-    faces
+/// The edges of every live face under 10 µm² (near-degenerate) as sorted, deduplicated
+/// [`key`]s.
+fn tiny_edges(faces: &[Option<[u32; 3]>], pos: &[V3]) -> Vec<u64> {
+    let mut t: Vec<u64> = faces
         .iter()
         .flatten()
         .filter(|f| {
             let p = f.map(|v| pos[v as usize]);
             0.5 * norm(face_normal(p)) < 1e-5
         })
-        .flat_map(|f| {
-            (0..3).map(move |k| {
-                let (a, b) = (f[k], f[(k + 1) % 3]);
-                (a.min(b), a.max(b))
-            })
-        })
-        .collect()
+        .flat_map(|f| (0..3).map(move |k| key(f[k], f[(k + 1) % 3])))
+        .collect();
+    t.sort_unstable();
+    t.dedup();
+    t
 }

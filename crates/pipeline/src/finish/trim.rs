@@ -5,6 +5,7 @@
 
 use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
+use rayon::prelude::*;
 
 use super::FinishError;
 use super::cut::{boundary_loops_strict, cut_positive, largest_by_area};
@@ -34,7 +35,7 @@ pub(crate) fn trim(
     };
     let h: Vec<f64> = crown
         .positions
-        .iter()
+        .par_iter()
         .map(|p| frame.locate(p.map(f64::from)).h)
         .collect();
     let (piece, _) = cut_positive(&crown, &h, 0.25 * edge);
@@ -82,39 +83,43 @@ pub(crate) fn trim(
     for (k, &v) in rim.iter().enumerate() {
         rim_slot[v as usize] = k;
     }
-    for (vi, p) in mesh.positions.iter_mut().enumerate() {
-        let q = p.map(f64::from);
-        if rim_slot[vi] != usize::MAX {
-            // Exactly onto the line.
-            *p = targets[rim_slot[vi]].map(|v| v as f32);
-            continue;
-        }
-        let w = if is_rim[vi] {
-            1.0
-        } else {
-            let hh = frame.locate(q).h;
-            if hh >= band {
-                continue;
+    // Each vertex's blend reads only the rim: in parallel.
+    mesh.positions
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(vi, p)| {
+            let q = p.map(f64::from);
+            if rim_slot[vi] != usize::MAX {
+                // Exactly onto the line.
+                *p = targets[rim_slot[vi]].map(|v| v as f32);
+                return;
             }
-            let t = (1.0 - hh.max(0.0) / band).clamp(0.0, 1.0);
-            t * t * (3.0 - 2.0 * t)
-        };
-        // Inverse-distance blend of the 4 nearest rim displacements (no seams in the band).
-        let near = index.knn(*p, 4);
-        if near.is_empty() {
-            continue;
-        }
-        let mut d = [0.0f64; 3];
-        let mut wsum = 0.0;
-        for (k, dist) in near {
-            let wk = 1.0 / (f64::from(dist) + 1e-3).powi(2);
-            for c in 0..3 {
-                d[c] += wk * disp[k][c];
+            let w = if is_rim[vi] {
+                1.0
+            } else {
+                let hh = frame.locate(q).h;
+                if hh >= band {
+                    return;
+                }
+                let t = (1.0 - hh.max(0.0) / band).clamp(0.0, 1.0);
+                t * t * (3.0 - 2.0 * t)
+            };
+            // Inverse-distance blend of the 4 nearest rim displacements (no seams in the band).
+            let near = index.knn(*p, 4);
+            if near.is_empty() {
+                return;
             }
-            wsum += wk;
-        }
-        let d = d.map(|x| x / wsum);
-        *p = [q[0] + w * d[0], q[1] + w * d[1], q[2] + w * d[2]].map(|v| v as f32);
-    }
+            let mut d = [0.0f64; 3];
+            let mut wsum = 0.0;
+            for (k, dist) in near {
+                let wk = 1.0 / (f64::from(dist) + 1e-3).powi(2);
+                for c in 0..3 {
+                    d[c] += wk * disp[k][c];
+                }
+                wsum += wk;
+            }
+            let d = d.map(|x| x / wsum);
+            *p = [q[0] + w * d[0], q[1] + w * d[1], q[2] + w * d[2]].map(|v| v as f32);
+        });
     Ok(Outer { mesh, rim })
 }
