@@ -260,13 +260,26 @@ pub(crate) fn assess(
         });
     }
     drop(proximal_span);
-    let thickness = {
-        let _g = tracing::info_span!("qa_thickness").entered();
-        finished
-            .intaglio_surface
-            .as_ref()
-            .and_then(|inner| thickness(finished, inner, margin, options))
-    };
+    // The die's index (a single-threaded BVH build over the die faces near the intaglio) is
+    // built on one core while the thickness queries run on the other.
+    let parent = tracing::Span::current();
+    let (thickness, die_index) = rayon::join(
+        || {
+            let _g = tracing::info_span!(parent: &parent, "qa_thickness").entered();
+            finished
+                .intaglio_surface
+                .as_ref()
+                .and_then(|inner| thickness(finished, inner, margin, options))
+        },
+        || {
+            let _g = tracing::info_span!(parent: &parent, "qa_die_index").entered();
+            let near = &finished.die_near;
+            finished
+                .intaglio_surface
+                .as_ref()
+                .map(|_| SurfaceIndex::new(die, |f| near.get(f).copied().unwrap_or(true)))
+        },
+    );
     if let Some(t) = &thickness
         && t.share_below_min > 0.0
     {
@@ -280,24 +293,25 @@ pub(crate) fn assess(
     }
     let intaglio_gap = finished.intaglio_surface.as_ref().and_then(|inner| {
         let _g = tracing::info_span!("qa_gap").entered();
-        // Finishing indexed the die crop it read (`die` is the same crop).
-        let built;
-        let d = match &finished.die_index {
-            Some(d) => d.as_ref(),
-            None => {
-                built = SurfaceIndex::new(die, |_| true);
-                &built
-            }
-        };
-        if !d.is_signed() {
-            return None;
-        }
+        let d = die_index.as_ref().filter(|d| d.is_signed())?;
         let pts: Vec<V3> = inner.positions.iter().map(|p| p.map(f64::from)).collect();
+        let signed = |c: crownsmith_metrics::Closest| {
+            if c.inside { -c.distance } else { c.distance }
+        };
+        // The index holds the die from 1 mm below the margin up (`Finished::die_near`); an
+        // intaglio vertex farther than that from it is measured on the whole die crop.
+        let whole = std::sync::OnceLock::new();
         let v: Vec<f64> = d
             .closest_many(&pts)
             .into_iter()
-            .flatten()
-            .map(|c| if c.inside { -c.distance } else { c.distance })
+            .zip(&pts)
+            .filter_map(|(c, p)| match c {
+                Some(c) if c.distance <= crate::finish::DIE_NEAR_MM => Some(signed(c)),
+                _ => whole
+                    .get_or_init(|| SurfaceIndex::new(die, |_| true))
+                    .closest(*p)
+                    .map(signed),
+            })
             .collect();
         DistanceStats::of(&v)
     });

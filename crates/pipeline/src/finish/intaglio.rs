@@ -43,7 +43,13 @@ pub(crate) struct Intaglio {
     pub inherited_crossings: usize,
     /// Crossing triangle pairs left after untangling (0: the intaglio alone is free of them).
     pub crossings_left: usize,
+    /// Per face of the die crop: a vertex at most [`DIE_NEAR_MM`] below the margin (the
+    /// part of the die an intaglio vertex can be nearest to).
+    pub die_near: Vec<bool>,
 }
+
+/// How far below the margin a die face may lie and still count as near the intaglio, mm.
+pub(crate) const DIE_NEAR_MM: f64 = 1.0;
 
 /// Angle-weighted vertex normals of `mesh` (outward = the faces' counter-clockwise side).
 pub(crate) fn vertex_normals(mesh: &TriMesh) -> Vec<V3> {
@@ -115,6 +121,14 @@ pub(crate) fn build(
         .positions
         .par_iter()
         .map(|p| frame.locate(p.map(f64::from)).h)
+        .collect();
+    let die_near: Vec<bool> = die
+        .faces
+        .iter()
+        .map(|f| {
+            f.iter()
+                .any(|&v| h.get(v as usize).is_some_and(|&x| x >= -DIE_NEAR_MM))
+        })
         .collect();
     let snap = 0.25 * median_edge(die);
     let (piece, _) = cut_positive(die, &h, snap);
@@ -214,6 +228,7 @@ pub(crate) fn build(
         blocked_vertices,
         inherited_crossings,
         crossings_left,
+        die_near,
     })
 }
 

@@ -39,6 +39,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::linalg::{V3, norm, scale};
 pub use check::{SolidReport, solid_report, stl_round_trip_report};
+pub(crate) use intaglio::DIE_NEAR_MM;
 
 /// What the finish stage returns.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -165,9 +166,9 @@ pub struct Finished {
     /// adaptation's wall and QA's thickness all measure against it; adaptation moves only the
     /// outer surface). `None` for an outer shell.
     pub intaglio_index: Option<std::sync::Arc<crownsmith_metrics::SurfaceIndex>>,
-    /// The die crop finishing read, indexed for distance queries (QA's intaglio-to-die gap);
-    /// `None` for an outer shell.
-    pub die_index: Option<std::sync::Arc<crownsmith_metrics::SurfaceIndex>>,
+    /// Per face of the die crop finishing read: within 1 mm below the margin or above it, the
+    /// part QA's intaglio-to-die gap measures against (empty for an outer shell).
+    pub die_near: Vec<bool>,
     /// Validity of [`Finished::mesh`] (`None` for an outer shell).
     pub solid: Option<SolidReport>,
     /// The crossing face pairs of [`Finished::mesh`] counted in [`Finished::solid`] (indices
@@ -211,19 +212,10 @@ pub fn finish(
     let edge = intaglio::median_edge(&crown);
     let parent = tracing::Span::current();
     let solid = options.output == OutputKind::Solid;
-    let ((outer, die_index), inner) = rayon::join(
+    let (outer, inner) = rayon::join(
         || {
-            let outer = {
-                let _g = tracing::info_span!(parent: &parent, "trim").entered();
-                trim::trim(&crown, edge, &frame, options.emergence_band_mm)
-            };
-            // The die's index for QA's intaglio gap fills the time the trim leaves free
-            // (the intaglio takes about twice as long).
-            let die_index = solid.then(|| {
-                let _g = tracing::info_span!(parent: &parent, "die_index").entered();
-                std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(die, |_| true))
-            });
-            (outer, die_index)
+            let _g = tracing::info_span!(parent: &parent, "trim").entered();
+            trim::trim(&crown, edge, &frame, options.emergence_band_mm)
         },
         || {
             solid.then(|| {
@@ -248,7 +240,7 @@ pub fn finish(
             outer_surface: outer.mesh,
             intaglio_surface: None,
             intaglio_index: None,
-            die_index: None,
+            die_near: Vec::new(),
             solid: None,
             crossing_pairs: Vec::new(),
             warnings,
@@ -339,7 +331,7 @@ pub fn finish(
         outer_surface: outer.mesh,
         intaglio_surface: Some(inner.mesh),
         intaglio_index: Some(intaglio_index),
-        die_index,
+        die_near: inner.die_near,
         solid: Some(report),
         crossing_pairs: pairs,
         warnings,
