@@ -533,57 +533,33 @@ fn adapt_checked(
         .map(|c| format!("adaptation: {c}"))
         .collect();
     if report.max_displacement_mm > 0.0 && finished.solid.is_some() {
-        // Only positions moved: the topology checks (closed, oriented, manifold, components)
-        // carry over; the geometry ones are redone.
-        let mut check = before
-            .solid
-            .unwrap_or_else(|| finish::solid_report(&before.mesh));
-        let mesh = &finished.mesh;
-        check.volume_mm3 = crownsmith_mesh::topology::signed_volume(mesh);
-        check.degenerate_faces = (0..mesh.faces.len())
-            .filter(|&fi| {
-                let f = mesh.faces[fi];
-                f[0] == f[1]
-                    || f[1] == f[2]
-                    || f[0] == f[2]
-                    || finish::check::triangle_area(mesh.triangle(fi))
-                        < finish::check::MIN_TRIANGLE_AREA_MM2
-            })
-            .count();
-        // Only faces with a moved vertex can have gained or lost a crossing: the designed
-        // solid's pairs between unmoved faces stand, the rest is searched again.
-        let moved_vertex: Vec<bool> = mesh
-            .positions
-            .iter()
-            .zip(&before.mesh.positions)
-            .map(|(a, b)| a != b)
-            .collect();
-        let moved: Vec<bool> = mesh
-            .faces
-            .iter()
-            .map(|f| f.iter().any(|&v| moved_vertex[v as usize]))
-            .collect();
-        let mut pairs: Vec<(u32, u32)> = before
-            .crossing_pairs
-            .iter()
-            .copied()
-            .filter(|&(i, j)| !moved[i as usize] && !moved[j as usize])
-            .collect();
-        pairs.extend(finish::check::intersecting_pairs_among(mesh, Some(&moved)));
-        pairs.sort_unstable();
-        pairs.dedup();
-        check.self_intersections = pairs.len();
-        // Moving vertices keeps the topology; what can break is geometry: degenerate or
-        // crossing triangles, the volume's sign. Crossings the designed solid already had (and
-        // was allowed to have, see FinishOptions::reject_self_intersections; scanned dies
-        // bring thousands into the intaglio) may stay; adaptation must not add any that
-        // involve the outer surface, the only part it moves (its faces come first).
+        let (check, pairs) = recheck(finished, before);
+        // New crossings of the outer surface (a contact moved a wall into the intaglio) get one
+        // pass of the finishing's separation before the deformed solid is judged.
         let n_outer = finished.outer_surface.faces.len() as u32;
         let outer = |p: &[(u32, u32)]| {
             p.iter()
                 .filter(|(i, j)| *i < n_outer || *j < n_outer)
                 .count()
         };
+        let (check, pairs) = if outer(&pairs) > outer(&before.crossing_pairs)
+            && finish::separate_finished(
+                finished,
+                &local.margin,
+                axis,
+                options.finish.min_thickness_mm,
+                &pairs,
+            ) > 0
+        {
+            recheck(finished, before)
+        } else {
+            (check, pairs)
+        };
+        // Moving vertices keeps the topology; what can break is geometry: degenerate or
+        // crossing triangles, the volume's sign. Crossings the designed solid already had (and
+        // was allowed to have, see FinishOptions::reject_self_intersections; scanned dies
+        // bring thousands into the intaglio) may stay; adaptation must not add any that
+        // involve the outer surface, the only part it moves (its faces come first).
         let crossings_ok = check.self_intersections == 0
             || (!options.finish.reject_self_intersections
                 && outer(&pairs) <= outer(&before.crossing_pairs));
@@ -600,6 +576,55 @@ fn adapt_checked(
         }
     }
     Ok((report, warnings))
+}
+
+/// The solid checks of `finished` after adaptation moved positions of `before`: the topology
+/// checks (closed, oriented, manifold, components) carry over; the geometry ones are redone, and
+/// crossings are searched again only among faces with a moved vertex (the designed solid's
+/// pairs between unmoved faces stand).
+fn recheck(
+    finished: &finish::Finished,
+    before: &finish::Finished,
+) -> (finish::SolidReport, Vec<(u32, u32)>) {
+    let mut check = before
+        .solid
+        .unwrap_or_else(|| finish::solid_report(&before.mesh));
+    let mesh = &finished.mesh;
+    check.volume_mm3 = crownsmith_mesh::topology::signed_volume(mesh);
+    check.degenerate_faces = (0..mesh.faces.len())
+        .filter(|&fi| {
+            let f = mesh.faces[fi];
+            f[0] == f[1]
+                || f[1] == f[2]
+                || f[0] == f[2]
+                || finish::check::triangle_area(mesh.triangle(fi))
+                    < finish::check::MIN_TRIANGLE_AREA_MM2
+        })
+        .count();
+    // Only faces with a moved vertex can have gained or lost a crossing: the designed
+    // solid's pairs between unmoved faces stand, the rest is searched again.
+    let moved_vertex: Vec<bool> = mesh
+        .positions
+        .iter()
+        .zip(&before.mesh.positions)
+        .map(|(a, b)| a != b)
+        .collect();
+    let moved: Vec<bool> = mesh
+        .faces
+        .iter()
+        .map(|f| f.iter().any(|&v| moved_vertex[v as usize]))
+        .collect();
+    let mut pairs: Vec<(u32, u32)> = before
+        .crossing_pairs
+        .iter()
+        .copied()
+        .filter(|&(i, j)| !moved[i as usize] && !moved[j as usize])
+        .collect();
+    pairs.extend(finish::check::intersecting_pairs_among(mesh, Some(&moved)));
+    pairs.sort_unstable();
+    pairs.dedup();
+    check.self_intersections = pairs.len();
+    (check, pairs)
 }
 
 /// The crown in the case frame.

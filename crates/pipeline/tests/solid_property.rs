@@ -144,6 +144,7 @@ fn heldout_cases_of_all_tooth_positions_give_valid_solids() {
     let p = pipeline();
     let mut failures = Vec::new();
     let mut fdis = std::collections::BTreeSet::new();
+    let (mut clean, mut crossing) = (0usize, 0usize);
     for path in &cases {
         let name = path
             .file_name()
@@ -157,18 +158,35 @@ fn heldout_cases_of_all_tooth_positions_give_valid_solids() {
         };
         fdis.insert(case.tooth_fdi);
         match check(&p, &case, &name) {
-            Ok(si) => eprintln!(
-                "{name} (FDI {}): valid, {si} crossing pairs",
-                case.tooth_fdi
-            ),
+            Ok(si) => {
+                eprintln!(
+                    "{name} (FDI {}): valid, {si} crossing pairs",
+                    case.tooth_fdi
+                );
+                clean += usize::from(si == 0);
+                crossing += si;
+            }
             Err(e) => failures.push(e),
         }
     }
-    eprintln!("{} cases, {} tooth positions", cases.len(), fdis.len());
+    eprintln!(
+        "{} cases, {} tooth positions; {clean} free of crossings, {crossing} crossing pairs in all",
+        cases.len(),
+        fdis.len()
+    );
     assert!(
         failures.is_empty(),
         "{} of {} cases: {failures:#?}",
         failures.len(),
         cases.len()
     );
+    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (17 of 27
+    // clean, 134 pairs; 6 and 1,315 before the outer surface was separated from the intaglio)
+    // must not get much worse.
+    if cases.len() == 27 {
+        assert!(
+            clean >= 16 && crossing <= 180,
+            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 17, 134)"
+        );
+    }
 }

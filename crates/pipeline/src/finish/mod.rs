@@ -287,19 +287,40 @@ pub fn finish(
     mesh.faces
         .extend(inner.mesh.faces.iter().map(|f| f.map(|i| i + base)));
     mesh.faces.extend(strip);
-    let (report, pairs) = {
+    // An intaglio its untangling left clean cannot cross itself: only pairs with an outer or
+    // margin-strip face are searched.
+    let (lo, hi) = (
+        outer.mesh.faces.len(),
+        outer.mesh.faces.len() + inner.mesh.faces.len(),
+    );
+    let marked: Vec<bool> = (0..mesh.faces.len())
+        .map(|f| inner.crossings_left > 0 || !(lo..hi).contains(&f))
+        .collect();
+    let (mut report, mut pairs) = {
         let _g = tracing::info_span!("check").entered();
-        // An intaglio its untangling left clean cannot cross itself: only pairs with an outer
-        // or margin-strip face are searched.
-        let (lo, hi) = (
-            outer.mesh.faces.len(),
-            outer.mesh.faces.len() + inner.mesh.faces.len(),
-        );
-        let marked: Vec<bool> = (0..mesh.faces.len())
-            .map(|f| inner.crossings_left > 0 || !(lo..hi).contains(&f))
-            .collect();
         check::solid_report_and_pairs_among(&mesh, Some(&marked))
     };
+    if pairs.iter().any(|&(a, _)| (a as usize) < lo) && options.min_thickness_mm > 0.0 {
+        // Where the predicted outer surface still runs through the intaglio, move the crossing
+        // outer faces out to the wall (as thickening does, from their own closest intaglio
+        // points) and check again.
+        let _g = tracing::info_span!("separate").entered();
+        let moved = separate(
+            &mut mesh,
+            lo,
+            &outer.rim,
+            &intaglio_index,
+            &frame,
+            options.min_thickness_mm,
+            &pairs,
+        );
+        if moved > 0 {
+            (report, pairs) = check::solid_report_and_pairs_among(&mesh, Some(&marked));
+            let n = outer.mesh.positions.len();
+            outer.mesh.positions.copy_from_slice(&mesh.positions[..n]);
+        }
+    }
+    let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
     let crossing_only = SolidReport {
         self_intersections: 0,
         ..report
@@ -336,6 +357,239 @@ pub fn finish(
         crossing_pairs: pairs,
         warnings,
     })
+}
+
+/// [`separate`] on a finished (and adapted) solid whose `pairs` (indices into its faces)
+/// include outer faces: the rim is the outer surface's boundary, the frame that of `margin`
+/// (model-frame mm) about `axis`. Moves the outer vertices of `finished` (its mesh, outer
+/// surface and outer points together) and returns how many moved; the caller checks again.
+pub(crate) fn separate_finished(
+    finished: &mut Finished,
+    margin: &[V3],
+    axis: V3,
+    min_thickness: f64,
+    pairs: &[(u32, u32)],
+) -> usize {
+    let (Some(idx), Some(frame)) = (
+        finished.intaglio_index.clone(),
+        margin::MarginFrame::new(margin, axis),
+    ) else {
+        return 0;
+    };
+    if min_thickness <= 0.0 {
+        return 0;
+    }
+    let outer_faces = finished.outer_surface.faces.len();
+    let rim: Vec<u32> = crownsmith_mesh::topology::boundary_loops(&finished.outer_surface)
+        .into_iter()
+        .flatten()
+        .collect();
+    let moved = separate(
+        &mut finished.mesh,
+        outer_faces,
+        &rim,
+        &idx,
+        &frame,
+        min_thickness,
+        pairs,
+    );
+    if moved > 0 {
+        let n = finished.outer_surface.positions.len();
+        finished
+            .outer_surface
+            .positions
+            .copy_from_slice(&finished.mesh.positions[..n]);
+        for (o, p) in finished.outer.iter_mut().zip(&finished.mesh.positions[..n]) {
+            *o = p.map(f64::from);
+        }
+    }
+    moved
+}
+
+/// How far a crossing outer vertex already at its wall steps out per round of [`separate`], mm.
+const STEP_OUT_MM: f64 = 0.03;
+/// Rounds of [`separate`].
+const SEPARATE_ROUNDS: usize = 30;
+/// Rings of neighbours a [`separate`] move tapers over.
+const TAPER_RINGS: usize = 4;
+
+/// Moves the outer vertices of crossing pairs (and their neighbours, tapering over
+/// [`TAPER_RINGS`] rings) out to the wall over the intaglio, in up to [`SEPARATE_ROUNDS`] rounds
+/// while crossings with outer faces remain: each non-rim vertex of a crossing outer face goes to
+/// its closest intaglio point plus the local minimum wall (`min(min_thickness, 0.6 · h)`, at
+/// least 0.02 mm) on the material side, or [`STEP_OUT_MM`] farther out than it is when it
+/// already has that wall (a face from the rim over a die that bulges between the margin and
+/// the vertex). Moves that would turn a face by more than 60° or shrink it under 10 µm² are
+/// halved, at last taken back. A round can also make new crossings: the state with the fewest
+/// crossing pairs is kept. `mesh` is the solid (its first `outer_faces` faces are the outer
+/// surface, whose vertices come first; `rim` stays). Returns the vertices moved.
+fn separate(
+    mesh: &mut TriMesh,
+    outer_faces: usize,
+    rim: &[u32],
+    intaglio: &crownsmith_metrics::SurfaceIndex,
+    frame: &margin::MarginFrame,
+    min_thickness: f64,
+    pairs: &[(u32, u32)],
+) -> usize {
+    use crate::linalg::{cross, dot, sub};
+    let nv = mesh.faces[..outer_faces]
+        .iter()
+        .flatten()
+        .map(|&v| v as usize + 1)
+        .max()
+        .unwrap_or(0);
+    let mut fixed = vec![false; nv];
+    for &v in rim {
+        if let Some(f) = fixed.get_mut(v as usize) {
+            *f = true;
+        }
+    }
+    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); nv];
+    let mut vf: Vec<Vec<u32>> = vec![Vec::new(); nv];
+    for (fi, f) in mesh.faces[..outer_faces].iter().enumerate() {
+        for k in 0..3 {
+            vf[f[k] as usize].push(fi as u32);
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if !nbr[a as usize].contains(&b) {
+                nbr[a as usize].push(b);
+                nbr[b as usize].push(a);
+            }
+        }
+    }
+    let normal = |t: [V3; 3]| cross(sub(t[1], t[0]), sub(t[2], t[0]));
+    let mut pairs = pairs.to_vec();
+    let mut ever = vec![false; nv];
+    // The state with the fewest crossing pairs is what stays (a round can also make new ones).
+    let mut best = (pairs.len(), mesh.positions[..nv].to_vec(), ever.clone());
+    for _round in 0..SEPARATE_ROUNDS {
+        let mut active = vec![false; nv];
+        for &(a, b) in &pairs {
+            for f in [a, b] {
+                if (f as usize) < outer_faces {
+                    for &v in &mesh.faces[f as usize] {
+                        active[v as usize] = !fixed[v as usize];
+                    }
+                }
+            }
+        }
+        let seeds: Vec<usize> = (0..nv).filter(|&v| active[v]).collect();
+        if seeds.is_empty() {
+            break;
+        }
+        let old: Vec<V3> = mesh.positions[..nv]
+            .iter()
+            .map(|p| p.map(f64::from))
+            .collect();
+        let mut new = old.clone();
+        let mut moved = vec![false; nv];
+        for &v in &seeds {
+            let p = old[v];
+            let Some(c) = intaglio.closest(p) else {
+                continue;
+            };
+            let need = min_thickness.min(0.6 * frame.locate(p).h).max(0.02);
+            let dd = if c.inside { c.distance } else { -c.distance };
+            if c.distance <= 1e-9 {
+                continue;
+            }
+            // A vertex already at its wall whose face still crosses (a face from the rim over
+            // a die that bulges between the margin and the vertex) steps out a little more.
+            let want = need.max(dd + STEP_OUT_MM);
+            let dir = scale(sub(p, c.point), 1.0 / c.distance);
+            let dir = if c.inside { dir } else { scale(dir, -1.0) };
+            new[v] = [0, 1, 2].map(|k| c.point[k] + want * dir[k]);
+            moved[v] = true;
+        }
+        // The one-ring around the moved vertices follows with a tapering share.
+        let pushed = moved.clone();
+        for _ in 0..TAPER_RINGS {
+            let disp: Vec<V3> = new.iter().zip(&old).map(|(n, o)| sub(*n, *o)).collect();
+            for v in 0..nv {
+                if fixed[v] || pushed[v] || !nbr[v].iter().any(|&w| moved[w as usize]) {
+                    continue;
+                }
+                let mut m = [0.0; 3];
+                for &w in &nbr[v] {
+                    for k in 0..3 {
+                        m[k] += disp[w as usize][k];
+                    }
+                }
+                let m = scale(m, 0.5 / nbr[v].len() as f64);
+                if norm(m) > norm(disp[v]) + 1e-6 {
+                    new[v] = [0, 1, 2].map(|k| old[v][k] + m[k]);
+                    moved[v] = true;
+                }
+            }
+        }
+        // No fold, no sliver: halve the moves of a bad face's vertices, at last take them back.
+        let touched: Vec<u32> = {
+            let mut t: Vec<u32> = (0..nv)
+                .filter(|&v| moved[v])
+                .flat_map(|v| vf[v].iter().copied())
+                .collect();
+            t.sort_unstable();
+            t.dedup();
+            t
+        };
+        for attempt in 0..12 {
+            let mut bad = Vec::new();
+            for &fi in &touched {
+                let f = mesh.faces[fi as usize];
+                let (n0, n1) = (
+                    normal(f.map(|i| old[i as usize])),
+                    normal(f.map(|i| new[i as usize])),
+                );
+                let (l0, l1) = (norm(n0), norm(n1));
+                if dot(n0, n1) < 0.5 * l0 * l1 || 0.5 * l1 < 1e-5 {
+                    bad.extend(f.iter().copied().filter(|&i| moved[i as usize]));
+                }
+            }
+            if bad.is_empty() {
+                break;
+            }
+            for i in bad {
+                let i = i as usize;
+                if attempt == 11 {
+                    new[i] = old[i];
+                    moved[i] = false;
+                } else {
+                    new[i] = [0, 1, 2].map(|k| old[i][k] + 0.5 * (new[i][k] - old[i][k]));
+                }
+            }
+        }
+        if !moved.iter().any(|&m| m) {
+            break;
+        }
+        for v in 0..nv {
+            if moved[v] {
+                mesh.positions[v] = new[v].map(|x| x as f32);
+                ever[v] = true;
+            }
+        }
+        // Pairs between faces that did not move stay as they were; the rest are searched again.
+        let mut face_moved = vec![false; mesh.faces.len()];
+        for &fi in &touched {
+            face_moved[fi as usize] = true;
+        }
+        let mut next: Vec<(u32, u32)> = pairs
+            .iter()
+            .copied()
+            .filter(|&(a, b)| !face_moved[a as usize] && !face_moved[b as usize])
+            .collect();
+        next.extend(check::intersecting_pairs_among(mesh, Some(&face_moved)));
+        next.sort_unstable();
+        next.dedup();
+        pairs = next;
+        if pairs.len() < best.0 {
+            best = (pairs.len(), mesh.positions[..nv].to_vec(), ever.clone());
+        }
+        if !pairs.iter().any(|&(a, _)| (a as usize) < outer_faces) {
+            break;
+        }
+    }
+    mesh.positions[..nv].copy_from_slice(&best.1);
+    best.2.iter().filter(|&&m| m).count()
 }
 
 /// The point the outer surface and the intaglio are seen from: on the insertion axis through
