@@ -180,13 +180,13 @@ fn heldout_cases_of_all_tooth_positions_give_valid_solids() {
         failures.len(),
         cases.len()
     );
-    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (17 of 27
-    // clean, 134 pairs; 6 and 1,315 before the outer surface was separated from the intaglio)
+    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (18 of 27
+    // clean, 141 pairs; 6 and 1,315 before the outer surface was separated from the intaglio)
     // must not get much worse.
     if cases.len() == 27 {
         assert!(
             clean >= 16 && crossing <= 180,
-            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 17, 134)"
+            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 18, 141)"
         );
     }
 }

@@ -432,7 +432,7 @@ fn separate(
     min_thickness: f64,
     pairs: &[(u32, u32)],
 ) -> usize {
-    use crate::linalg::{cross, dot, sub};
+    use crate::linalg::sub;
     let nv = mesh.faces[..outer_faces]
         .iter()
         .flatten()
@@ -457,7 +457,6 @@ fn separate(
             }
         }
     }
-    let normal = |t: [V3; 3]| cross(sub(t[1], t[0]), sub(t[2], t[0]));
     let mut pairs = pairs.to_vec();
     let mut ever = vec![false; nv];
     // The state with the fewest crossing pairs is what stays (a round can also make new ones).
@@ -501,28 +500,19 @@ fn separate(
             new[v] = [0, 1, 2].map(|k| c.point[k] + want * dir[k]);
             moved[v] = true;
         }
-        // The one-ring around the moved vertices follows with a tapering share.
+        // The rings around the moved vertices follow with a tapering share; then no fold, no
+        // sliver.
         let pushed = moved.clone();
-        for _ in 0..TAPER_RINGS {
-            let disp: Vec<V3> = new.iter().zip(&old).map(|(n, o)| sub(*n, *o)).collect();
-            for v in 0..nv {
-                if fixed[v] || pushed[v] || !nbr[v].iter().any(|&w| moved[w as usize]) {
-                    continue;
-                }
-                let mut m = [0.0; 3];
-                for &w in &nbr[v] {
-                    for k in 0..3 {
-                        m[k] += disp[w as usize][k];
-                    }
-                }
-                let m = scale(m, 0.5 / nbr[v].len() as f64);
-                if norm(m) > norm(disp[v]) + 1e-6 {
-                    new[v] = [0, 1, 2].map(|k| old[v][k] + m[k]);
-                    moved[v] = true;
-                }
-            }
-        }
-        // No fold, no sliver: halve the moves of a bad face's vertices, at last take them back.
+        taper(
+            &mut new,
+            &old,
+            &nbr,
+            &fixed,
+            &pushed,
+            &mut moved,
+            TAPER_RINGS,
+            0.5,
+        );
         let touched: Vec<u32> = {
             let mut t: Vec<u32> = (0..nv)
                 .filter(|&v| moved[v])
@@ -532,32 +522,9 @@ fn separate(
             t.dedup();
             t
         };
-        for attempt in 0..12 {
-            let mut bad = Vec::new();
-            for &fi in &touched {
-                let f = mesh.faces[fi as usize];
-                let (n0, n1) = (
-                    normal(f.map(|i| old[i as usize])),
-                    normal(f.map(|i| new[i as usize])),
-                );
-                let (l0, l1) = (norm(n0), norm(n1));
-                if dot(n0, n1) < 0.5 * l0 * l1 || 0.5 * l1 < 1e-5 {
-                    bad.extend(f.iter().copied().filter(|&i| moved[i as usize]));
-                }
-            }
-            if bad.is_empty() {
-                break;
-            }
-            for i in bad {
-                let i = i as usize;
-                if attempt == 11 {
-                    new[i] = old[i];
-                    moved[i] = false;
-                } else {
-                    new[i] = [0, 1, 2].map(|k| old[i][k] + 0.5 * (new[i][k] - old[i][k]));
-                }
-            }
-        }
+        let touched_faces: Vec<[u32; 3]> =
+            touched.iter().map(|&f| mesh.faces[f as usize]).collect();
+        unfold(&mut new, &old, &mut moved, &touched_faces);
         if !moved.iter().any(|&m| m) {
             break;
         }
@@ -746,10 +713,42 @@ fn thicken(
         }
     }
     let needs = moved.clone();
-    for _ in 0..4 {
-        let disp: Vec<V3> = new.iter().zip(&old).map(|(n, o)| sub(*n, *o)).collect();
+    taper(&mut new, &old, &nbr, &fixed, &needs, &mut moved, 4, 0.6);
+    // Only faces with a moved vertex can fold; the moved set only shrinks from here.
+    let touched: Vec<[u32; 3]> = outer
+        .faces
+        .iter()
+        .copied()
+        .filter(|f| f.iter().any(|&i| moved[i as usize]))
+        .collect();
+    unfold(&mut new, &old, &mut moved, &touched);
+    for (p, q) in outer.positions.iter_mut().zip(&new) {
+        *p = q.map(|x| x as f32);
+    }
+    moved.iter().zip(&needs).filter(|&(&m, &n)| m && n).count()
+}
+
+/// Tapers moves into the surrounding surface, so a moved patch does not end in a step (a step
+/// turns its faces, and [`unfold`] would take it back): for `rings` rounds every vertex neither
+/// `fixed` nor `pinned` (the vertices whose moves are the sources) moves by `share` × the mean
+/// displacement of its neighbours `nbr` where that is larger than its own, and is marked in
+/// `moved`.
+#[allow(clippy::too_many_arguments)]
+fn taper(
+    new: &mut [V3],
+    old: &[V3],
+    nbr: &[Vec<u32>],
+    fixed: &[bool],
+    pinned: &[bool],
+    moved: &mut [bool],
+    rings: usize,
+    share: f64,
+) {
+    use crate::linalg::sub;
+    for _ in 0..rings {
+        let disp: Vec<V3> = new.iter().zip(old).map(|(n, o)| sub(*n, *o)).collect();
         for i in 0..old.len() {
-            if fixed[i] || needs[i] || nbr[i].is_empty() {
+            if fixed[i] || pinned[i] || nbr[i].is_empty() {
                 continue;
             }
             let mut m = [0.0; 3];
@@ -758,28 +757,26 @@ fn thicken(
                     m[k] += disp[j as usize][k];
                 }
             }
-            let m = scale(m, 0.6 / nbr[i].len() as f64);
+            let m = scale(m, share / nbr[i].len() as f64);
             if norm(m) > norm(disp[i]) + 1e-6 {
                 new[i] = [0, 1, 2].map(|k| old[i][k] + m[k]);
                 moved[i] = true;
             }
         }
     }
-    // Halve the moves of the vertices of every face that would fold or collapse, until none
-    // does (a vertex halved 12 times is put back): taking a move back whole leaves a step
-    // that folds the next face, and so on over the whole patch.
+}
+
+/// Halves the moves (`old` → `new`) of the vertices of every face of `faces` that would turn by
+/// more than 60° or shrink under 10 µm², until none does; a vertex halved 12 times is put back,
+/// and whatever still folds after 40 rounds goes back whole (taking a move back whole at once
+/// leaves a step that folds the next face, and so on over the whole patch). `moved` is cleared
+/// for the vertices put back.
+fn unfold(new: &mut [V3], old: &[V3], moved: &mut [bool], faces: &[[u32; 3]]) {
+    use crate::linalg::{cross, dot, sub};
     let normal = |t: [V3; 3]| cross(sub(t[1], t[0]), sub(t[2], t[0]));
-    // Only faces with a moved vertex can fold; the moved set only shrinks from here.
-    let touched: Vec<[u32; 3]> = outer
-        .faces
-        .iter()
-        .copied()
-        .filter(|f| f.iter().any(|&i| moved[i as usize]))
-        .collect();
-    let mut halved = vec![0u8; old.len()];
-    for _ in 0..40 {
+    let bad_vertices = |new: &[V3], moved: &[bool]| {
         let mut bad = Vec::new();
-        for f in &touched {
+        for f in faces {
             if !f.iter().any(|&i| moved[i as usize]) {
                 continue;
             }
@@ -790,11 +787,16 @@ fn thicken(
                 bad.extend(f.iter().copied().filter(|&i| moved[i as usize]));
             }
         }
+        bad.sort_unstable();
+        bad.dedup();
+        bad
+    };
+    let mut halved = vec![0u8; old.len()];
+    for _ in 0..40 {
+        let bad = bad_vertices(new, moved);
         if bad.is_empty() {
             break;
         }
-        bad.sort_unstable();
-        bad.dedup();
         for i in bad {
             let i = i as usize;
             halved[i] += 1;
@@ -806,20 +808,8 @@ fn thicken(
             }
         }
     }
-    // Whatever still folds after that goes back whole.
     loop {
-        let mut undo = Vec::new();
-        for f in &touched {
-            if !f.iter().any(|&i| moved[i as usize]) {
-                continue;
-            }
-            let n0 = normal(f.map(|i| old[i as usize]));
-            let n1 = normal(f.map(|i| new[i as usize]));
-            let (l0, l1) = (norm(n0), norm(n1));
-            if dot(n0, n1) < 0.5 * l0 * l1 || 0.5 * l1 < 1e-5 {
-                undo.extend(f.iter().copied().filter(|&i| moved[i as usize]));
-            }
-        }
+        let undo = bad_vertices(new, moved);
         if undo.is_empty() {
             break;
         }
@@ -828,10 +818,6 @@ fn thicken(
             moved[i as usize] = false;
         }
     }
-    for (p, q) in outer.positions.iter_mut().zip(&new) {
-        *p = q.map(|x| x as f32);
-    }
-    moved.iter().zip(&needs).filter(|&(&m, &n)| m && n).count()
 }
 
 #[cfg(test)]
