@@ -248,6 +248,12 @@ async fn bad_inputs_are_invalid_argument_naming_the_field() {
         ..Default::default()
     });
     expect_invalid(&mut client, r, "options.dpsr_resolution").await;
+    let mut r = sample_request();
+    r.options = Some(proto::GenerateOptions {
+        mesh_step: 9,
+        ..Default::default()
+    });
+    expect_invalid(&mut client, r, "options.mesh_step").await;
 
     // The server is still healthy after all of that.
     client
