@@ -16,8 +16,14 @@
 //!    margin line (the margin face, as wide as the margin gap).
 //! 5. **Check** ([`check`]): closed, edge- and vertex-manifold, outward, one component, no
 //!    degenerate triangles, no coincident vertices — otherwise a [`FinishError`], never a
-//!    silent bad solid. Crossing triangles are counted; by default they give a warning (and
-//!    the count in QA) rather than an error, see [`FinishOptions::reject_self_intersections`].
+//!    silent bad solid. Crossing triangles are counted; where outer faces cross the intaglio,
+//!    they are first moved out to the wall (`separate`, also run by adaptation before it
+//!    judges a deformed solid) and the solid checked again; what crossings remain give a
+//!    warning (and the count in QA) rather than an error by default, see
+//!    [`FinishOptions::reject_self_intersections`].
+//!
+//! Steps 1 and 2 run side by side (the intaglio only needs the outer surface's edge length);
+//! the intaglio's distance index is built once and kept in [`Finished`] for adaptation and QA.
 //!
 //! # Limitations
 //! Undercut block-out works in cylindrical coordinates about the insertion axis through the
