@@ -37,8 +37,10 @@ pub(crate) fn parse_grpc_timeout(v: &str) -> Option<Duration> {
 }
 
 impl CrownsmithService {
-    /// The request's deadline: the client's `grpc-timeout` (minus a small margin so that our
-    /// DEADLINE_EXCEEDED answers before the transport cancels), capped by `request_timeout_s`.
+    /// The request's deadline: the client's `grpc-timeout` minus a margin (5 %, at most 50 ms)
+    /// so that our DEADLINE_EXCEEDED usually answers before the client's own timer cancels the
+    /// call, capped by `request_timeout_s`. On a machine saturated by a running generation the
+    /// answer can still lose that race; the client then reports CANCELLED "Timeout expired".
     fn deadline<T>(&self, req: &Request<T>) -> Instant {
         let cap = Duration::from_secs_f64(self.state.config.request_timeout_s);
         let client = req
@@ -46,7 +48,7 @@ impl CrownsmithService {
             .get("grpc-timeout")
             .and_then(|v| v.to_str().ok())
             .and_then(parse_grpc_timeout)
-            .map(|d| d.saturating_sub((d / 50).min(Duration::from_millis(20))));
+            .map(|d| d.saturating_sub((d / 20).min(Duration::from_millis(50))));
         Instant::now() + client.map_or(cap, |d| d.min(cap))
     }
 

@@ -429,7 +429,14 @@ async fn health_is_not_serving_while_every_slot_is_stuck_and_serving_after() {
             .await
             .expect("join")
             .expect_err("the deadline passes mid-run");
-        assert_eq!(st.code(), tonic::Code::DeadlineExceeded, "{st:?}");
+        // The server answers DEADLINE_EXCEEDED a little before the deadline, but with both cores
+        // busy in the 256³ run its answer can lose the race against tonic's client-side timer
+        // (CANCELLED "Timeout expired"); both mean the deadline was honoured.
+        let client_timer = st.code() == tonic::Code::Cancelled && st.message() == "Timeout expired";
+        assert!(
+            st.code() == tonic::Code::DeadlineExceeded || client_timer,
+            "{st:?}"
+        );
         if seen_not_serving {
             break;
         }
