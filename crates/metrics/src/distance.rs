@@ -3,13 +3,13 @@
 use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],
@@ -19,60 +19,71 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 fn add_scaled(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
     [a[0] + t * b[0], a[1] + t * b[1], a[2] + t * b[2]]
 }
-fn norm(a: [f64; 3]) -> f64 {
+pub(crate) fn norm(a: [f64; 3]) -> f64 {
     dot(a, a).sqrt()
 }
 
 /// The closest point to `p` on triangle `(a, b, c)` (Ericson, *Real-Time Collision Detection*,
 /// §5.1.5). Degenerate triangles give a point on their longest edge or a vertex.
 pub fn closest_point_on_triangle(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> [f64; 3] {
+    project_on_triangle(p, a, b, c).0
+}
+
+/// [`closest_point_on_triangle`] with where on the triangle the point lies: a vertex (0 = a,
+/// 1 = b, 2 = c), an edge (parry's order: 0 = ab, 1 = bc, 2 = ac) or the interior.
+pub(crate) fn project_on_triangle(
+    p: [f64; 3],
+    a: [f64; 3],
+    b: [f64; 3],
+    c: [f64; 3],
+) -> ([f64; 3], At) {
     let ab = sub(b, a);
     let ac = sub(c, a);
     let ap = sub(p, a);
     let d1 = dot(ab, ap);
     let d2 = dot(ac, ap);
     if d1 <= 0.0 && d2 <= 0.0 {
-        return a;
+        return (a, At::Vertex(0));
     }
     let bp = sub(p, b);
     let d3 = dot(ab, bp);
     let d4 = dot(ac, bp);
     if d3 >= 0.0 && d4 <= d3 {
-        return b;
+        return (b, At::Vertex(1));
     }
     let vc = d1 * d4 - d3 * d2;
     if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 && d1 - d3 != 0.0 {
-        return add_scaled(a, ab, d1 / (d1 - d3));
+        return (add_scaled(a, ab, d1 / (d1 - d3)), At::Edge(0));
     }
     let cp = sub(p, c);
     let d5 = dot(ab, cp);
     let d6 = dot(ac, cp);
     if d6 >= 0.0 && d5 <= d6 {
-        return c;
+        return (c, At::Vertex(2));
     }
     let vb = d5 * d2 - d1 * d6;
     if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 && d2 - d6 != 0.0 {
-        return add_scaled(a, ac, d2 / (d2 - d6));
+        return (add_scaled(a, ac, d2 / (d2 - d6)), At::Edge(2));
     }
     let va = d3 * d6 - d5 * d4;
     let e = (d4 - d3) + (d5 - d6);
     if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 && e != 0.0 {
-        return add_scaled(b, sub(c, b), (d4 - d3) / e);
+        return (add_scaled(b, sub(c, b), (d4 - d3) / e), At::Edge(1));
     }
     let denom = va + vb + vc;
     if denom == 0.0 {
-        // Degenerate: best of the three edges' endpoints.
-        let mut best = a;
-        for q in [b, c] {
-            if norm(sub(p, q)) < norm(sub(p, best)) {
-                best = q;
+        // Degenerate: best of the three vertices.
+        let mut best = (a, At::Vertex(0));
+        for (k, q) in [(1, b), (2, c)] {
+            if norm(sub(p, q)) < norm(sub(p, best.0)) {
+                best = (q, At::Vertex(k));
             }
         }
         return best;
     }
     let v = vb / denom;
     let w = vc / denom;
-    add_scaled(add_scaled(a, ab, v), ac, w)
+    (add_scaled(add_scaled(a, ab, v), ac, w), At::Face)
 }
 
 /// Distance from `p` to the closed polyline `line` (`#N × 3`, the last point joins the first), mm.
@@ -109,14 +120,14 @@ pub struct Closest {
     pub inside: bool,
     /// The closest face and where on it (vertex, edge, interior): what
     /// [`SurfaceIndex::folded`] looks at. `None` for a point cloud.
-    feature: Option<(u32, At)>,
+    pub(crate) feature: Option<(u32, At)>,
 }
 
 /// Where on its face a closest point lies (parry's `TrianglePointLocation` without the
 /// barycentric coordinates): a vertex of the face (0–2), an edge (parry's order: 0 = AB, 1 = BC,
 /// 2 = AC), or its interior.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum At {
+pub(crate) enum At {
     Vertex(u32),
     Edge(u32),
     Face,
@@ -153,7 +164,7 @@ impl std::fmt::Debug for SurfaceIndex {
 }
 
 /// Faces of each of `nv` vertices as CSR arrays (start offsets, face ids).
-fn vertex_faces(faces: &[[u32; 3]], nv: usize) -> (Vec<u32>, Vec<u32>) {
+pub(crate) fn vertex_faces(faces: &[[u32; 3]], nv: usize) -> (Vec<u32>, Vec<u32>) {
     let mut start = vec![0u32; nv + 1];
     for f in faces {
         for &v in f {

@@ -21,6 +21,7 @@
 
 pub mod anatomy;
 mod distance;
+pub mod near;
 mod validity;
 
 pub use anatomy::{
@@ -28,6 +29,7 @@ pub use anatomy::{
     outer_face_mask,
 };
 pub use distance::{Closest, SurfaceIndex, closest_point_on_triangle, point_polyline_distance};
+pub use near::NearIndex;
 pub use validity::{MeshValidity, mesh_validity};
 
 use crownsmith_mesh::spatial::PointIndex;

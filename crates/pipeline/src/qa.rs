@@ -4,8 +4,8 @@
 use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
 use crownsmith_metrics::{
-    DistanceStats, MeshValidity, OcclusalReport, ProximalClass, SurfaceIndex, margin_fit,
-    mesh_validity, min_signed_distance, occlusal_report,
+    DistanceStats, MeshValidity, NearIndex, OcclusalReport, ProximalClass, SurfaceIndex,
+    margin_fit, mesh_validity, min_signed_distance, occlusal_report,
 };
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -260,26 +260,13 @@ pub(crate) fn assess(
         });
     }
     drop(proximal_span);
-    // The die's index (a single-threaded BVH build over the die faces near the intaglio) is
-    // built on one core while the thickness queries run on the other.
-    let parent = tracing::Span::current();
-    let (thickness, die_index) = rayon::join(
-        || {
-            let _g = tracing::info_span!(parent: &parent, "qa_thickness").entered();
-            finished
-                .intaglio_surface
-                .as_ref()
-                .and_then(|inner| thickness(finished, inner, margin, options))
-        },
-        || {
-            let _g = tracing::info_span!(parent: &parent, "qa_die_index").entered();
-            let near = &finished.die_near;
-            finished
-                .intaglio_surface
-                .as_ref()
-                .map(|_| SurfaceIndex::new(die, |f| near.get(f).copied().unwrap_or(true)))
-        },
-    );
+    let thickness = {
+        let _g = tracing::info_span!("qa_thickness").entered();
+        finished
+            .intaglio_surface
+            .as_ref()
+            .and_then(|inner| thickness(finished, inner, margin, options))
+    };
     if let Some(t) = &thickness
         && t.share_below_min > 0.0
     {
@@ -293,24 +280,34 @@ pub(crate) fn assess(
     }
     let intaglio_gap = finished.intaglio_surface.as_ref().and_then(|inner| {
         let _g = tracing::info_span!("qa_gap").entered();
-        let d = die_index.as_ref().filter(|d| d.is_signed())?;
-        let pts: Vec<V3> = inner.positions.iter().map(|p| p.map(f64::from)).collect();
+        if die.faces.is_empty() {
+            // A point-cloud die has no side: no signed gap.
+            return None;
+        }
+        // The die from 1 mm below the margin up (`Finished::die_near`) on a grid, which builds
+        // in a fraction of a BVH's time and answers the (short) gap queries exactly; an
+        // intaglio vertex with no die face within 1 mm is measured on the whole die crop.
+        let near = &finished.die_near;
+        let d = {
+            let _g = tracing::info_span!("qa_die_index").entered();
+            NearIndex::new(die, |f| near.get(f).copied().unwrap_or(true))
+        };
         let signed = |c: crownsmith_metrics::Closest| {
             if c.inside { -c.distance } else { c.distance }
         };
-        // The index holds the die from 1 mm below the margin up (`Finished::die_near`); an
-        // intaglio vertex farther than that from it is measured on the whole die crop.
         let whole = std::sync::OnceLock::new();
-        let v: Vec<f64> = d
-            .closest_many(&pts)
-            .into_iter()
-            .zip(&pts)
-            .filter_map(|(c, p)| match c {
-                Some(c) if c.distance <= crate::finish::DIE_NEAR_MM => Some(signed(c)),
-                _ => whole
-                    .get_or_init(|| SurfaceIndex::new(die, |_| true))
-                    .closest(*p)
-                    .map(signed),
+        let v: Vec<f64> = inner
+            .positions
+            .par_iter()
+            .filter_map(|p| {
+                let p = p.map(f64::from);
+                d.closest_within(p, crate::finish::DIE_NEAR_MM)
+                    .or_else(|| {
+                        whole
+                            .get_or_init(|| SurfaceIndex::new(die, |_| true))
+                            .closest(p)
+                    })
+                    .map(signed)
             })
             .collect();
         DistanceStats::of(&v)

@@ -124,31 +124,43 @@ pub fn solid_report_and_pairs_among(
     mesh: &TriMesh,
     subset: Option<&[bool]>,
 ) -> (SolidReport, Vec<(u32, u32)>) {
-    let r = MeshReport::of(mesh);
-    let degenerate = mesh
-        .faces
-        .iter()
-        .enumerate()
-        .filter(|(fi, f)| {
-            f[0] == f[1]
-                || f[1] == f[2]
-                || f[0] == f[2]
-                || crate::finish::cut::tri_area(mesh.triangle(*fi)) < MIN_TRIANGLE_AREA_MM2
-        })
-        .count();
-    let mut seen: HashSet<[u32; 3]> = HashSet::new();
-    let duplicate_vertices = mesh
-        .positions
-        .iter()
-        .filter(|p| !seen.insert(p.map(|v| if v == 0.0 { 0 } else { v.to_bits() })))
-        .count();
-    let pairs = intersecting_pairs_among(mesh, subset);
+    // The topology counts (one core) beside the crossing search (which splits its pair tests
+    // over the cores).
+    let ((r, degenerate, duplicate_vertices, non_manifold_vertices), pairs) = rayon::join(
+        || {
+            let r = MeshReport::of(mesh);
+            let degenerate = mesh
+                .faces
+                .iter()
+                .enumerate()
+                .filter(|(fi, f)| {
+                    f[0] == f[1]
+                        || f[1] == f[2]
+                        || f[0] == f[2]
+                        || crate::finish::cut::tri_area(mesh.triangle(*fi)) < MIN_TRIANGLE_AREA_MM2
+                })
+                .count();
+            let mut seen: HashSet<[u32; 3]> = HashSet::new();
+            let duplicate_vertices = mesh
+                .positions
+                .iter()
+                .filter(|p| !seen.insert(p.map(|v| if v == 0.0 { 0 } else { v.to_bits() })))
+                .count();
+            (
+                r,
+                degenerate,
+                duplicate_vertices,
+                non_manifold_vertices(mesh),
+            )
+        },
+        || intersecting_pairs_among(mesh, subset),
+    );
     (
         SolidReport {
             watertight: r.watertight,
             oriented: r.closed_oriented,
             non_manifold_edges: r.non_manifold_edges,
-            non_manifold_vertices: non_manifold_vertices(mesh),
+            non_manifold_vertices,
             components: r.components,
             volume_mm3: r.signed_volume,
             degenerate_faces: degenerate,

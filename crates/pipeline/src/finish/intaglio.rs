@@ -102,10 +102,20 @@ pub(crate) fn median_edge(mesh: &TriMesh) -> f64 {
     *e.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
+/// The heights of `die`'s vertices above the margin `frame` (mm, in vertex order), in
+/// parallel: the die crop is the largest mesh finishing reads, and [`build`] needs them all.
+pub(crate) fn die_heights(die: &TriMesh, frame: &MarginFrame) -> Vec<f64> {
+    die.positions
+        .par_iter()
+        .map(|p| frame.locate(p.map(f64::from)).h)
+        .collect()
+}
+
 /// Builds the intaglio from `die` (model-frame mm) above the margin `frame`, remeshed to edges
-/// of about `edge` mm.
+/// of about `edge` mm; `h` holds the die's vertex heights ([`die_heights`]).
 pub(crate) fn build(
     die: &TriMesh,
+    h: &[f64],
     frame: &MarginFrame,
     gap: &GapProfile,
     edge: f64,
@@ -115,13 +125,6 @@ pub(crate) fn build(
             "the die has no triangles near the margin (a point cloud cannot carry an intaglio); send the die as a mesh or ask for the outer shell".into(),
         ));
     }
-    // Heights of the die's vertices above the margin, in parallel (the die crop is the
-    // largest mesh finishing reads).
-    let h: Vec<f64> = die
-        .positions
-        .par_iter()
-        .map(|p| frame.locate(p.map(f64::from)).h)
-        .collect();
     let die_near: Vec<bool> = die
         .faces
         .iter()
@@ -131,7 +134,7 @@ pub(crate) fn build(
         })
         .collect();
     let snap = 0.25 * median_edge(die);
-    let (piece, _) = cut_positive(die, &h, snap);
+    let (piece, _) = cut_positive(die, h, snap);
     if piece.faces.is_empty() {
         return Err(FinishError::Die(
             "no part of the die lies above the margin line; check that the margin is on the die"

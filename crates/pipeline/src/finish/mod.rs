@@ -213,11 +213,18 @@ pub fn finish(
         ramp: 0.2,
     };
     // The outer surface's trim and the intaglio are independent (the intaglio only needs the
-    // outer surface's edge length): built side by side, one core each.
+    // outer surface's edge length): built side by side, one core each, after the die's heights
+    // (on both cores; the intaglio is the longer branch).
     let crown = crownsmith_mesh::topology::largest_component(surface);
     let edge = intaglio::median_edge(&crown);
     let parent = tracing::Span::current();
     let solid = options.output == OutputKind::Solid;
+    let die_h = if solid && !die.faces.is_empty() {
+        let _g = tracing::info_span!("die_heights").entered();
+        intaglio::die_heights(die, &frame)
+    } else {
+        Vec::new()
+    };
     let (outer, inner) = rayon::join(
         || {
             let _g = tracing::info_span!(parent: &parent, "trim").entered();
@@ -226,7 +233,7 @@ pub fn finish(
         || {
             solid.then(|| {
                 let _g = tracing::info_span!(parent: &parent, "intaglio").entered();
-                intaglio::build(die, &frame, &gap, edge)
+                intaglio::build(die, &die_h, &frame, &gap, edge)
             })
         },
     );
