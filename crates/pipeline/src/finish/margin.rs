@@ -6,8 +6,6 @@
 //! surface is the surface's intersection with the ruled band swept by the margin line's
 //! outward normals — the "margin cylinder" the outer surface and the die are cut along.
 
-use crownsmith_mesh::spatial::PointIndex;
-
 use crate::linalg::{V3, dot, norm, scale, sub};
 
 fn add(a: V3, b: V3) -> V3 {
@@ -28,19 +26,25 @@ pub(crate) struct Foot {
     pub h: f64,
 }
 
-/// A closed margin polyline with a per-vertex up direction and a search index.
+/// A closed margin polyline with a per-vertex up direction and its segments in groups with
+/// bounding spheres (the nearest-segment search).
 pub(crate) struct MarginFrame {
     pts: Vec<V3>,
     cum: Vec<f64>,
     up: Vec<V3>,
     length: f64,
-    index: PointIndex,
-    seg_of: Vec<u32>,
+    /// Segment `i` runs from `pts[i]` along `seg_dir[i]` (to `pts[i + 1]`, wrapping).
+    seg_dir: Vec<V3>,
+    /// `|seg_dir[i]|²`, mm².
+    seg_l2: Vec<f64>,
+    /// Bounding sphere (centre, radius) of each run of [`GROUP`] consecutive segments.
+    groups: Vec<(V3, f64)>,
     /// The insertion axis (unit).
     pub axis: V3,
 }
 
-const SAMPLE_MM: f64 = 0.05;
+/// Segments per group of the nearest-segment search.
+const GROUP: usize = 8;
 
 impl MarginFrame {
     /// `margin`: closed polyline, mm (≥ 3 distinct points); `axis`: insertion direction (unit).
@@ -70,30 +74,64 @@ impl MarginFrame {
                 if norm(u) < 1e-6 { axis } else { unit(u) }
             })
             .collect();
-        // Dense samples (≤ 0.05 mm apart) so the nearest sample lies on or next to the
-        // nearest segment.
-        let mut samples = Vec::new();
-        let mut seg_of = Vec::new();
-        for i in 0..n {
-            let a = pts[i];
-            let b = pts[(i + 1) % n];
-            let k = ((cum[i + 1] - cum[i]) / SAMPLE_MM).ceil().max(1.0) as usize;
-            for j in 0..k {
-                let t = j as f64 / k as f64;
-                samples.push(add(a, scale(sub(b, a), t)).map(|v| v as f32));
-                seg_of.push(i as u32);
-            }
-        }
-        let index = PointIndex::new(&samples);
+        let seg_dir: Vec<V3> = (0..n).map(|i| sub(pts[(i + 1) % n], pts[i])).collect();
+        let seg_l2 = seg_dir.iter().map(|d| dot(*d, *d)).collect();
+        let groups = (0..n)
+            .step_by(GROUP)
+            .map(|g| {
+                let ends: Vec<V3> = (g..=(g + GROUP).min(n)).map(|i| pts[i % n]).collect();
+                let c = crate::linalg::mean(&ends);
+                let r = ends.iter().map(|q| norm(sub(*q, c))).fold(0.0, f64::max);
+                (c, r)
+            })
+            .collect();
         Some(MarginFrame {
             pts,
             cum,
             up,
             length,
-            index,
-            seg_of,
+            seg_dir,
+            seg_l2,
+            groups,
             axis,
         })
+    }
+
+    /// The segment nearest to `p`: `(segment, parameter in [0, 1], squared distance mm²)`.
+    /// Exact: groups of segments are scanned nearest bounding sphere first and skipped once
+    /// their sphere is farther than the best segment so far; ties go to the lower segment.
+    fn nearest_segment(&self, p: V3) -> (usize, f64, f64) {
+        let n = self.pts.len();
+        let mut order: Vec<(f64, usize)> = self
+            .groups
+            .iter()
+            .enumerate()
+            .map(|(g, (c, r))| ((norm(sub(p, *c)) - r).max(0.0), g))
+            .collect();
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut best = (0usize, 0.0f64, f64::INFINITY);
+        for (lb, g) in order {
+            if lb * lb > best.2 {
+                break;
+            }
+            for i in g * GROUP..((g + 1) * GROUP).min(n) {
+                let a = self.pts[i];
+                let ab = self.seg_dir[i];
+                let ap = sub(p, a);
+                let l2 = self.seg_l2[i];
+                let t = if l2 > 0.0 {
+                    (dot(ap, ab) / l2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let d = sub(ap, scale(ab, t));
+                let d2 = dot(d, d);
+                if d2 < best.2 || (d2 == best.2 && i < best.0) {
+                    best = (i, t, d2);
+                }
+            }
+        }
+        best
     }
 
     /// Mean of the margin polyline's vertices, mm.
@@ -123,60 +161,16 @@ impl MarginFrame {
         ))
     }
 
-    /// Distance from `p` to the margin polyline, mm (the nearest of the five segments around
-    /// the nearest dense sample, as [`MarginFrame::locate`]).
+    /// Distance from `p` to the margin polyline, mm.
     pub(crate) fn distance(&self, p: V3) -> f64 {
-        let n = self.pts.len();
-        let near = self
-            .index
-            .nearest(p.map(|v| v as f32))
-            .map_or(0, |(k, _)| self.seg_of[k] as usize);
-        (0..5)
-            .map(|d| {
-                let i = (near + n + d - 2) % n;
-                let a = self.pts[i];
-                let ab = sub(self.pts[(i + 1) % n], a);
-                let l2 = dot(ab, ab);
-                let t = if l2 > 0.0 {
-                    (dot(sub(p, a), ab) / l2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                norm(sub(p, add(a, scale(ab, t))))
-            })
-            .fold(f64::INFINITY, f64::min)
+        self.nearest_segment(p).2.sqrt()
     }
 
-    /// The foot of `p` on the margin line and its height above it.
+    /// The foot of `p` on the margin line (its nearest point) and its height above it.
     pub(crate) fn locate(&self, p: V3) -> Foot {
-        let n = self.pts.len();
-        let near = self
-            .index
-            .nearest(p.map(|v| v as f32))
-            .map_or(0, |(k, _)| self.seg_of[k] as usize);
-        let mut best = (f64::INFINITY, 0usize, 0.0f64);
-        for d in 0..5 {
-            let i = (near + n + d - 2) % n;
-            let a = self.pts[i];
-            let ab = sub(self.pts[(i + 1) % n], a);
-            let l2 = dot(ab, ab);
-            let t = if l2 > 0.0 {
-                (dot(sub(p, a), ab) / l2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let q = add(a, scale(ab, t));
-            let d2 = dot(sub(p, q), sub(p, q));
-            if d2 < best.0 {
-                best = (d2, i, t);
-            }
-        }
-        let (_, i, t) = best;
+        let (i, t, _) = self.nearest_segment(p);
         let s = self.cum[i] + t * (self.cum[i + 1] - self.cum[i]);
-        let point = add(
-            self.pts[i],
-            scale(sub(self.pts[(i + 1) % n], self.pts[i]), t),
-        );
+        let point = add(self.pts[i], scale(self.seg_dir[i], t));
         let h = dot(sub(p, point), self.up_at(s));
         Foot { s, h }
     }
