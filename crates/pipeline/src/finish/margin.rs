@@ -230,3 +230,66 @@ impl MarginFrame {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A wavy closed margin of `n` points (radius 4–5 mm, ±0.6 mm in height).
+    fn wavy(n: usize) -> Vec<V3> {
+        (0..n)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / n as f64;
+                let r = 4.5 + 0.5 * (3.0 * a).sin();
+                [r * a.cos(), r * a.sin(), 0.6 * (2.0 * a).cos()]
+            })
+            .collect()
+    }
+
+    /// The nearest segment over all of them, by the same per-segment formula.
+    fn brute(pts: &[V3], p: V3) -> (usize, f64, f64) {
+        let n = pts.len();
+        let mut best = (0, 0.0, f64::INFINITY);
+        for i in 0..n {
+            let ab = sub(pts[(i + 1) % n], pts[i]);
+            let ap = sub(p, pts[i]);
+            let l2 = dot(ab, ab);
+            let t = if l2 > 0.0 {
+                (dot(ap, ab) / l2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let d = sub(ap, scale(ab, t));
+            if dot(d, d) < best.2 {
+                best = (i, t, dot(d, d));
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn the_grouped_search_finds_the_nearest_segment_near_and_far_from_the_line() {
+        for n in [5, 37, 102, 1000] {
+            let pts = wavy(n);
+            let frame = MarginFrame::new(&pts, [0.0, 0.0, 1.0]).expect("frame");
+            let mut checked = 0;
+            for i in 0..400 {
+                let t = i as f64;
+                // From on the line out to 12 mm away, around and above it (the axis too,
+                // where every segment is about equally far).
+                let r = 12.0 * ((t * 0.37).sin() * 0.5 + 0.5);
+                let a = t * 0.71;
+                let p = [r * a.cos(), r * a.sin(), 8.0 * (t * 0.13).sin()];
+                let (i_b, t_b, d2_b) = brute(&pts, p);
+                let (i_g, t_g, d2_g) = frame.nearest_segment(p);
+                assert!((d2_g - d2_b).abs() <= 1e-12 * d2_b.max(1.0), "n {n} {p:?}");
+                // Another foot only at a tie (the distances agree, asserted above).
+                if (i_g, t_g) == (i_b, t_b) {
+                    checked += 1;
+                }
+                assert!((frame.distance(p) - d2_b.sqrt()).abs() < 1e-9);
+            }
+            assert!(checked > 380, "n {n}: {checked}");
+        }
+    }
+}
