@@ -55,14 +55,31 @@ pub struct MeshReport {
 }
 
 impl MeshReport {
-    /// Compute the report (O(F) with a hash map of edges).
+    /// Compute the report (O(F log F): the edge uses sorted).
     pub fn of(mesh: &TriMesh) -> MeshReport {
-        let table = edge_table(mesh);
+        // Every edge use as (edge, direction), sorted: the runs are the edges, as in
+        // `edge_table` but without hashing (this runs on every crown, twice).
+        let mut uses: Vec<(u64, i32)> = mesh
+            .faces
+            .iter()
+            .flat_map(|f| {
+                (0..3).map(move |k| {
+                    let (a, b) = (f[k], f[(k + 1) % 3]);
+                    let (lo, hi) = key(a, b);
+                    (
+                        (u64::from(lo) << 32) | u64::from(hi),
+                        if a < b { 1 } else { -1 },
+                    )
+                })
+            })
+            .collect();
+        uses.sort_unstable();
         let mut boundary = 0;
         let mut nonman = 0;
         let mut inconsistent = 0;
-        for &(count, net) in table.values() {
-            match count {
+        for run in uses.chunk_by(|x, y| x.0 == y.0) {
+            let net: i32 = run.iter().map(|u| u.1).sum();
+            match run.len() {
                 1 => boundary += 1,
                 2 if net != 0 => inconsistent += 1,
                 2 => {}
@@ -298,5 +315,19 @@ mod tests {
         let big = largest_component(&two);
         assert_eq!(big.faces.len(), 12);
         assert_eq!(big.positions.len(), 8);
+    }
+
+    #[test]
+    fn a_fin_on_an_edge_is_one_non_manifold_edge_and_two_boundary_edges() {
+        let mut m = cube();
+        let f = m.faces[0];
+        m.positions.push([0.5, 0.5, 3.0]);
+        let fin = (m.positions.len() - 1) as u32;
+        m.faces.push([f[0], f[1], fin]);
+        let r = MeshReport::of(&m);
+        assert_eq!(
+            (r.non_manifold_edges, r.boundary_edges, r.watertight),
+            (1, 2, false)
+        );
     }
 }

@@ -4,8 +4,8 @@
 use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
 use crownsmith_metrics::{
-    DistanceStats, MeshValidity, NearIndex, OcclusalReport, ProximalClass, SurfaceIndex,
-    margin_fit, mesh_validity, min_signed_distance, occlusal_report,
+    DistanceStats, MeshValidity, OcclusalReport, ProximalClass, SurfaceIndex, margin_fit,
+    mesh_validity, min_signed_distance, occlusal_report,
 };
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -280,18 +280,10 @@ pub(crate) fn assess(
     }
     let intaglio_gap = finished.intaglio_surface.as_ref().and_then(|inner| {
         let _g = tracing::info_span!("qa_gap").entered();
-        if die.faces.is_empty() {
-            // A point-cloud die has no side: no signed gap.
-            return None;
-        }
-        // The die from 1 mm below the margin up (`Finished::die_near`) on a grid, which builds
-        // in a fraction of a BVH's time and answers the (short) gap queries exactly; an
-        // intaglio vertex with no die face within 1 mm is measured on the whole die crop.
-        let near = &finished.die_near;
-        let d = {
-            let _g = tracing::info_span!("qa_die_index").entered();
-            NearIndex::new(die, |f| near.get(f).copied().unwrap_or(true))
-        };
+        // The die from 1 mm below the margin up, on a grid (`Finished::die_index`, built by
+        // finishing); an intaglio vertex with no die face within 1 mm of it is measured on the
+        // whole die crop. A point-cloud die has no side: no signed gap.
+        let d = finished.die_index.as_ref()?;
         let signed = |c: crownsmith_metrics::Closest| {
             if c.inside { -c.distance } else { c.distance }
         };

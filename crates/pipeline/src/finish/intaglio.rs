@@ -43,9 +43,6 @@ pub(crate) struct Intaglio {
     pub inherited_crossings: usize,
     /// Crossing triangle pairs left after untangling (0: the intaglio alone is free of them).
     pub crossings_left: usize,
-    /// Per face of the die crop: a vertex at most [`DIE_NEAR_MM`] below the margin (the
-    /// part of the die an intaglio vertex can be nearest to).
-    pub die_near: Vec<bool>,
 }
 
 /// How far below the margin a die face may lie and still count as near the intaglio, mm.
@@ -111,6 +108,18 @@ pub(crate) fn die_heights(die: &TriMesh, frame: &MarginFrame) -> Vec<f64> {
         .collect()
 }
 
+/// Per face of `die`: a vertex at most [`DIE_NEAR_MM`] below the margin (`h`: the vertex
+/// heights from [`die_heights`]) — the part of the die an intaglio vertex can be nearest to.
+pub(crate) fn die_near(die: &TriMesh, h: &[f64]) -> Vec<bool> {
+    die.faces
+        .iter()
+        .map(|f| {
+            f.iter()
+                .any(|&v| h.get(v as usize).is_some_and(|&x| x >= -DIE_NEAR_MM))
+        })
+        .collect()
+}
+
 /// Builds the intaglio from `die` (model-frame mm) above the margin `frame`, remeshed to edges
 /// of about `edge` mm; `h` holds the die's vertex heights ([`die_heights`]).
 pub(crate) fn build(
@@ -125,14 +134,6 @@ pub(crate) fn build(
             "the die has no triangles near the margin (a point cloud cannot carry an intaglio); send the die as a mesh or ask for the outer shell".into(),
         ));
     }
-    let die_near: Vec<bool> = die
-        .faces
-        .iter()
-        .map(|f| {
-            f.iter()
-                .any(|&v| h.get(v as usize).is_some_and(|&x| x >= -DIE_NEAR_MM))
-        })
-        .collect();
     let snap = 0.25 * median_edge(die);
     let (piece, _) = cut_positive(die, h, snap);
     if piece.faces.is_empty() {
@@ -231,7 +232,6 @@ pub(crate) fn build(
         blocked_vertices,
         inherited_crossings,
         crossings_left,
-        die_near,
     })
 }
 

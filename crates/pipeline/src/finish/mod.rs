@@ -172,9 +172,11 @@ pub struct Finished {
     /// adaptation's wall and QA's thickness all measure against it; adaptation moves only the
     /// outer surface). `None` for an outer shell.
     pub intaglio_index: Option<std::sync::Arc<crownsmith_metrics::SurfaceIndex>>,
-    /// Per face of the die crop finishing read: within 1 mm below the margin or above it, the
-    /// part QA's intaglio-to-die gap measures against (empty for an outer shell).
-    pub die_near: Vec<bool>,
+    /// The die crop's faces from 1 mm below the margin up ([`DIE_NEAR_MM`]: what an intaglio
+    /// vertex can be nearest to) on a grid for QA's intaglio-to-die gap; built beside the
+    /// intaglio, on the core the outer trim leaves idle. `None` for an outer shell or a
+    /// point-cloud die.
+    pub die_index: Option<std::sync::Arc<crownsmith_metrics::NearIndex>>,
     /// Validity of [`Finished::mesh`] (`None` for an outer shell).
     pub solid: Option<SolidReport>,
     /// The crossing face pairs of [`Finished::mesh`] counted in [`Finished::solid`] (indices
@@ -225,10 +227,19 @@ pub fn finish(
     } else {
         Vec::new()
     };
-    let (outer, inner) = rayon::join(
+    let ((outer, die_index), inner) = rayon::join(
         || {
-            let _g = tracing::info_span!(parent: &parent, "trim").entered();
-            trim::trim(&crown, edge, &frame, options.emergence_band_mm)
+            let outer = {
+                let _g = tracing::info_span!(parent: &parent, "trim").entered();
+                trim::trim(&crown, edge, &frame, options.emergence_band_mm)
+            };
+            // The trim is the shorter branch: QA's die index fits in after it.
+            let die_index = (!die_h.is_empty()).then(|| {
+                let _g = tracing::info_span!(parent: &parent, "die_index").entered();
+                let near = intaglio::die_near(die, &die_h);
+                std::sync::Arc::new(crownsmith_metrics::NearIndex::new(die, |f| near[f]))
+            });
+            (outer, die_index)
         },
         || {
             solid.then(|| {
@@ -253,7 +264,7 @@ pub fn finish(
             outer_surface: outer.mesh,
             intaglio_surface: None,
             intaglio_index: None,
-            die_near: Vec::new(),
+            die_index: None,
             solid: None,
             crossing_pairs: Vec::new(),
             warnings,
@@ -365,7 +376,7 @@ pub fn finish(
         outer_surface: outer.mesh,
         intaglio_surface: Some(inner.mesh),
         intaglio_index: Some(intaglio_index),
-        die_near: inner.die_near,
+        die_index,
         solid: Some(report),
         crossing_pairs: pairs,
         warnings,
