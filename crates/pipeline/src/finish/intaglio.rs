@@ -261,37 +261,42 @@ fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[b
             .cast_local_ray(&Ray::new(o, dir), 50.0, false)
             .is_some_and(|t| t > 1e-3)
     };
-    let mut moves = Vec::new();
-    for (i, p) in mesh.positions.iter().enumerate() {
-        let n = normals[i];
-        if fixed[i] || dot(n, a) > 0.3 {
-            continue; // faces the pull direction
-        }
-        let q = p.map(f64::from);
-        if !hit(q) {
-            continue;
-        }
-        let h = sub(n, scale(a, dot(n, a)));
-        let l = norm(h);
-        if l < 1e-6 {
-            continue;
-        }
-        let h = scale(h, 1.0 / l);
-        let at = |d: f64| [q[0] + d * h[0], q[1] + d * h[1], q[2] + d * h[2]];
-        if hit(at(2.0)) {
-            continue; // not an undercut this move can clear (e.g. under the occlusal table)
-        }
-        let (mut lo, mut hi) = (0.0, 2.0);
-        while hi - lo > 0.01 {
-            let mid = 0.5 * (lo + hi);
-            if hit(at(mid)) {
-                lo = mid;
-            } else {
-                hi = mid;
+    // Each vertex's move reads only the unmoved surface: found in parallel.
+    let moves: Vec<(usize, V3)> = mesh
+        .positions
+        .par_iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let n = normals[i];
+            if fixed[i] || dot(n, a) > 0.3 {
+                return None; // faces the pull direction
             }
-        }
-        moves.push((i, at(hi)));
-    }
+            let q = p.map(f64::from);
+            if !hit(q) {
+                return None;
+            }
+            let h = sub(n, scale(a, dot(n, a)));
+            let l = norm(h);
+            if l < 1e-6 {
+                return None;
+            }
+            let h = scale(h, 1.0 / l);
+            let at = |d: f64| [q[0] + d * h[0], q[1] + d * h[1], q[2] + d * h[2]];
+            if hit(at(2.0)) {
+                return None; // not an undercut this move can clear (e.g. under the occlusal table)
+            }
+            let (mut lo, mut hi) = (0.0, 2.0);
+            while hi - lo > 0.01 {
+                let mid = 0.5 * (lo + hi);
+                if hit(at(mid)) {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            Some((i, at(hi)))
+        })
+        .collect();
     for (i, p) in &moves {
         mesh.positions[*i] = p.map(|x| x as f32);
     }
