@@ -9,7 +9,8 @@
 //!
 //! `cargo bench -p crownsmith-pipeline --bench finish_qa` (env: `CROWNSMITH_BENCH_N` runs,
 //! default 11; `CROWNSMITH_BENCH_RES` DPSR resolution, default 128; `CROWNSMITH_BENCH_SPANS`
-//! set: one more run printing each span's time; ORT_DYLIB_PATH must point to ONNX Runtime).
+//! set: one more run printing each span's time; `CROWNSMITH_BENCH_CASE` another case folder —
+//! the targets are for the sample case; ORT_DYLIB_PATH must point to ONNX Runtime).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -33,7 +34,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let model = Model::load(&root.join("models/default"), &ModelOptions::default())?;
     let pipeline = Pipeline::new(Arc::new(model));
-    let case = load_case(&root.join("tests/data/sample_case"), &ReadLimits::default())?;
+    let case_dir = std::env::var_os("CROWNSMITH_BENCH_CASE").map_or_else(
+        || root.join("tests/data/sample_case"),
+        std::path::PathBuf::from,
+    );
+    let case = load_case(&case_dir, &ReadLimits::default())?;
     let opts = Options {
         dpsr_resolution: Some(res),
         ..Options::default()
@@ -74,7 +79,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let adapt = median(adapt);
     let total = median(both);
     println!(
-        "sample case, {res}³, {n} runs, {threads} threads, load average {load}: finish {:.1} ms, QA {:.1} ms (medians)",
+        "{}, {res}³, {n} runs, {threads} threads, load average {load}: finish {:.1} ms, QA {:.1} ms (medians)",
+        if std::env::var_os("CROWNSMITH_BENCH_CASE").is_some() {
+            format!("case {}", case_dir.display())
+        } else {
+            "sample case".to_string()
+        },
         median(finish),
         median(qa),
     );

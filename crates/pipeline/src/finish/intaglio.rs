@@ -320,15 +320,30 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
         }
     }
     let (mut first, mut left) = (None, 0);
+    // After the first round only faces with a moved vertex can gain or lose a crossing: those
+    // are searched again, the other pairs carried over (the same pairs as a full search).
+    let mut moved: Option<(Vec<bool>, Vec<(u32, u32)>)> = None;
     for _round in 0..12 {
-        let pairs = super::check::intersecting_pairs(mesh);
+        let pairs = match moved.take() {
+            None => super::check::intersecting_pairs(mesh),
+            Some((marked, old)) => {
+                let mut p = super::check::intersecting_pairs_among(mesh, Some(&marked));
+                p.extend(
+                    old.into_iter()
+                        .filter(|&(a, b)| !marked[a as usize] && !marked[b as usize]),
+                );
+                p.sort_unstable();
+                p
+            }
+        };
         left = pairs.len();
         first.get_or_insert(left);
         if pairs.is_empty() {
             break;
         }
+        let before = mesh.positions.clone();
         let mut active = vec![false; mesh.positions.len()];
-        for (a, b) in pairs {
+        for &(a, b) in &pairs {
             for f in [a, b] {
                 for &v in &mesh.faces[f as usize] {
                     active[v as usize] = true;
@@ -380,6 +395,15 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
                 }
             }
         }
+        let marked = mesh
+            .faces
+            .iter()
+            .map(|f| {
+                f.iter()
+                    .any(|&v| mesh.positions[v as usize] != before[v as usize])
+            })
+            .collect();
+        moved = Some((marked, pairs));
     }
     (first.unwrap_or(0), left)
 }
