@@ -470,7 +470,7 @@ mod tests {
                 for j in 0..12 {
                     let (th, ph) = (
                         0.5 * std::f64::consts::PI * (i as f64 + 0.5) / 3.0,
-                        j as f64 * 0.5236,
+                        j as f64 * std::f64::consts::FRAC_PI_6,
                     );
                     let d = [th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()];
                     for r in [0.05, 0.3] {

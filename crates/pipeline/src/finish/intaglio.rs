@@ -322,14 +322,15 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     let (mut first, mut left) = (None, 0);
     // After the first round only faces with a moved vertex can gain or lose a crossing: those
     // are searched again, the other pairs carried over (the same pairs as a full search).
-    let mut moved: Option<(Vec<bool>, Vec<(u32, u32)>)> = None;
+    let mut moved: Option<Vec<bool>> = None;
+    let mut old: Vec<(u32, u32)> = Vec::new();
     for _round in 0..12 {
         let pairs = match moved.take() {
             None => super::check::intersecting_pairs(mesh),
-            Some((marked, old)) => {
+            Some(marked) => {
                 let mut p = super::check::intersecting_pairs_among(mesh, Some(&marked));
                 p.extend(
-                    old.into_iter()
+                    old.drain(..)
                         .filter(|&(a, b)| !marked[a as usize] && !marked[b as usize]),
                 );
                 p.sort_unstable();
@@ -403,7 +404,8 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
                     .any(|&v| mesh.positions[v as usize] != before[v as usize])
             })
             .collect();
-        moved = Some((marked, pairs));
+        moved = Some(marked);
+        old = pairs;
     }
     (first.unwrap_or(0), left)
 }
