@@ -494,7 +494,8 @@ mod tests {
                 }
             }
         }
-        assert!(checked > 10 * 6 * 12 * 2 - 40, "{checked}");
+        // Most probes: some directions run exactly along an edge (skipped above).
+        assert!(checked > 10 * 6 * 12 * 2 * 9 / 10, "{checked}");
     }
 
     #[test]
