@@ -32,7 +32,8 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
     let long = 4.0 / 3.0 * target;
     let mut pos: Vec<V3> = mesh.positions.iter().map(|p| p.map(f64::from)).collect();
     let mut faces: Vec<Option<[u32; 3]>> = mesh.faces.iter().map(|f| Some(*f)).collect();
-    let mut vf: Vec<Vec<u32>> = vec![Vec::new(); pos.len()];
+    // Room for a typical valence up front (one allocation per vertex, not three).
+    let mut vf: Vec<Vec<u32>> = (0..pos.len()).map(|_| Vec::with_capacity(8)).collect();
     for (fi, f) in mesh.faces.iter().enumerate() {
         for &v in f {
             vf[v as usize].push(fi as u32);
@@ -83,7 +84,8 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
             let (a, b) = ends(k);
             (length(pos, k) - 1e3, a, b)
         }));
-        c.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+        // (length, a, b) is unique per edge: an unstable sort gives the same order.
+        c.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
         c
     };
     let mut edges = candidates(&pos, &mut unique.iter().copied(), &tiny);
