@@ -185,6 +185,22 @@ pub(crate) fn vertex_faces(faces: &[[u32; 3]], nv: usize) -> (Vec<u32>, Vec<u32>
     (start, out)
 }
 
+/// The unit normal of face `f` (indices into `positions`, mm) when it can be indexed for
+/// distance queries: indices in range and distinct, `|ab × ac|` above 1e-12 mm²; else `None`.
+pub(crate) fn usable_face_normal(f: &[u32; 3], positions: &[[f32; 3]]) -> Option<[f64; 3]> {
+    if f.iter().any(|&i| i as usize >= positions.len())
+        || f[0] == f[1]
+        || f[1] == f[2]
+        || f[0] == f[2]
+    {
+        return None;
+    }
+    let t = f.map(|i| positions[i as usize].map(f64::from));
+    let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
+    let l = norm(n);
+    (l > 1e-12).then(|| n.map(|x| x / l))
+}
+
 fn dvec(p: [f64; 3]) -> parry3d_f64::math::Vector {
     parry3d_f64::math::Vector::new(p[0], p[1], p[2])
 }
@@ -195,21 +211,13 @@ impl SurfaceIndex {
     /// A mesh without faces is indexed as a point cloud of its vertices (unsigned distances).
     pub fn new(mesh: &TriMesh, keep: impl Fn(usize) -> bool) -> SurfaceIndex {
         let nv = mesh.positions.len();
-        let mut indices = Vec::new();
-        for (fi, f) in mesh.faces.iter().enumerate() {
-            if !keep(fi) || f.iter().any(|&i| i as usize >= nv) {
-                continue;
-            }
-            if f[0] == f[1] || f[1] == f[2] || f[0] == f[2] {
-                continue;
-            }
-            let t = f.map(|i| mesh.positions[i as usize].map(f64::from));
-            let l = norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
-            if l.is_nan() || l <= 1e-12 {
-                continue;
-            }
-            indices.push(*f);
-        }
+        let indices: Vec<[u32; 3]> = mesh
+            .faces
+            .iter()
+            .enumerate()
+            .filter(|&(fi, f)| keep(fi) && usable_face_normal(f, &mesh.positions).is_some())
+            .map(|(_, f)| *f)
+            .collect();
         if mesh.faces.is_empty() {
             let cloud_points: Vec<[f32; 3]> = mesh
                 .positions

@@ -14,7 +14,9 @@
 use crownsmith_mesh::TriMesh;
 
 use crate::Closest;
-use crate::distance::{At, cross, dot, norm, project_on_triangle, sub, vertex_faces};
+use crate::distance::{
+    At, cross, dot, norm, project_on_triangle, sub, usable_face_normal, vertex_faces,
+};
 
 /// The largest number of grid cells; a larger box gets coarser cells.
 const MAX_CELLS: usize = 1 << 21;
@@ -65,20 +67,13 @@ impl NearIndex {
         let mut faces = Vec::new();
         let mut face_normals = Vec::new();
         for (fi, f) in mesh.faces.iter().enumerate() {
-            if !keep(fi) || f.iter().any(|&i| i as usize >= nv) {
+            if !keep(fi) {
                 continue;
             }
-            if f[0] == f[1] || f[1] == f[2] || f[0] == f[2] {
-                continue;
+            if let Some(n) = usable_face_normal(f, &mesh.positions) {
+                faces.push(*f);
+                face_normals.push(n);
             }
-            let t = f.map(|i| positions[i as usize]);
-            let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
-            let l = norm(n);
-            if l.is_nan() || l <= 1e-12 {
-                continue;
-            }
-            faces.push(*f);
-            face_normals.push(n.map(|x| x / l));
         }
         let mut vertex_normals = vec![[0.0f64; 3]; nv];
         let mut lo = [f64::INFINITY; 3];
