@@ -10,7 +10,20 @@ if [ -f "$lib" ]; then
   echo "onnxruntime ${ORT_VERSION}: $lib (already installed)"
   exit 0
 fi
-python3 -m pip install --quiet --no-deps --target third_party/ort "onnxruntime==${ORT_VERSION}"
+# A dropped registry connection is retried: pip's own retries, then the whole install up to 4 times.
+for attempt in 1 2 3 4; do
+  if python3 -m pip install --quiet --retries 10 --timeout 60 --no-deps --target third_party/ort \
+      --upgrade "onnxruntime==${ORT_VERSION}"; then
+    break
+  fi
+  if [ "$attempt" = 4 ]; then
+    echo "error: could not download onnxruntime ${ORT_VERSION} from PyPI after 4 attempts;" \
+      "check the network and run scripts/setup-ort.sh again" >&2
+    exit 1
+  fi
+  echo "pip install onnxruntime failed (attempt $attempt of 4); retrying in $((attempt * 15)) s" >&2
+  sleep $((attempt * 15))
+done
 if [ ! -f "$lib" ]; then
   echo "error: the onnxruntime ${ORT_VERSION} wheel did not contain $lib" >&2
   exit 1
