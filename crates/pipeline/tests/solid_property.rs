@@ -111,8 +111,12 @@ fn sample_case_with_jittered_margins_gives_valid_solids() {
             let j = rng.random_range(-0.1..0.1);
             *q = [0, 1, 2].map(|k| q[k] + j * r[k] / rl);
         }
+        // Since both rims follow the margin polyline corner by corner and the intaglio rises
+        // above its rim (2026-12-20; 12, 13 and 3 pairs at the margin before), these solids
+        // are free of crossings too.
         match check(&p, &case, &format!("jitter seed {seed}")) {
-            Ok(si) => eprintln!("jitter seed {seed}: valid, {si} crossing pairs"),
+            Ok(0) => eprintln!("jitter seed {seed}: valid, 0 crossing pairs"),
+            Ok(si) => failures.push(format!("jitter seed {seed}: {si} crossing pairs")),
             Err(e) => failures.push(e),
         }
     }
@@ -180,13 +184,15 @@ fn heldout_cases_of_all_tooth_positions_give_valid_solids() {
         failures.len(),
         cases.len()
     );
-    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (18 of 27
-    // clean, 141 pairs; 6 and 1,315 before the outer surface was separated from the intaglio)
-    // must not get much worse.
+    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (21 of 27
+    // clean, 108 pairs, left by folds of the die's top the intaglio inherits and by outer
+    // surfaces folded where separation pushed a sunk crown top out; 18 and 141 before the rims
+    // followed the margin's corners, 6 and 1,315 before the outer surface was separated from
+    // the intaglio) must not get worse.
     if cases.len() == 27 {
         assert!(
-            clean >= 16 && crossing <= 180,
-            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 18, 141)"
+            clean >= 20 && crossing <= 125,
+            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 21, 108)"
         );
     }
 }

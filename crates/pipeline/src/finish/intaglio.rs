@@ -193,11 +193,17 @@ pub(crate) fn build(
     for (&v, t) in loops[0].iter().zip(frame.rim_targets(&rim_pos)) {
         cap.positions[v as usize] = t.map(|x| x as f32);
     }
+    // The line's corners into the rim, as on the outer rim (the two rims then follow the same
+    // polyline, one margin gap apart).
+    super::rim::insert_corners(&mut cap, &mut loops[0], frame);
     let normals = vertex_normals(&cap);
     let mut on_rim = vec![false; cap.positions.len()];
     for &v in &loops[0] {
         on_rim[v as usize] = true;
     }
+    // Heights after the lift keep their order (h + lift(h) increases with h) while
+    // margin_gap / lift_top < 1.
+    let lift_top = (2.0 * gap.margin_gap).max(0.1);
     for (i, p) in cap.positions.iter_mut().enumerate() {
         let q = p.map(f64::from);
         let foot = frame.locate(q);
@@ -205,12 +211,18 @@ pub(crate) fn build(
         // Rim vertices rise along the margin's up direction: the margin face then lies inside
         // the wedge between the outer surface's emergence and the die (a rim moved along the
         // die normal could stand outside a steep emergence profile).
-        let n = if on_rim[i] {
-            frame.up_at(foot.s)
-        } else {
-            normals[i]
-        };
-        *p = [q[0] + g * n[0], q[1] + g * n[1], q[2] + g * n[2]].map(|x| x as f32);
+        let up = frame.up_at(foot.s);
+        if on_rim[i] {
+            *p = [0, 1, 2].map(|k| (q[k] + g * up[k]) as f32);
+            continue;
+        }
+        // Vertices just above the rim also rise, by a share of the margin gap falling to 0 at
+        // `lift_top`: the rim rises by the whole margin gap, and a vertex the cut left a few µm
+        // above the line on a steep wall (moved sideways by its normal) would otherwise end up
+        // below the rim, folding the intaglio under the margin face.
+        let lift = gap.margin_gap * (1.0 - foot.h.max(0.0) / lift_top).max(0.0);
+        let n = normals[i];
+        *p = [0, 1, 2].map(|k| (q[k] + g * n[k] + lift * up[k]) as f32);
     }
     let blocked_vertices = {
         let _g = tracing::info_span!("block_out").entered();
@@ -303,11 +315,14 @@ fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[b
     moves.len()
 }
 
+/// Rounds of [`untangle`].
+const UNTANGLE_ROUNDS: usize = 20;
+
 /// Removes the folds a die scan passes on to the intaglio (scans and synthetic dies often cross
 /// themselves where a wall folds over): the vertices of crossing triangles and their one-ring
-/// are smoothed (uniform Laplacian, factor 0.5, three steps) and the search repeated, at most
-/// 12 rounds. The rim stays. Returns the crossing pairs found first and those left (0 when
-/// untangled).
+/// are smoothed (uniform Laplacian, factor 0.5, three steps; the ring widens to four after a
+/// round without progress) and the search repeated, at most [`UNTANGLE_ROUNDS`] rounds. The rim
+/// stays. Returns the crossing pairs found first and those left (0 when untangled).
 pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
     for f in &mesh.faces {
@@ -324,7 +339,11 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     // are searched again, the other pairs carried over (the same pairs as a full search).
     let mut moved: Option<Vec<bool>> = None;
     let mut old: Vec<(u32, u32)> = Vec::new();
-    for _round in 0..12 {
+    // The smoothed region widens by one ring (up to four) after every round that did not
+    // reduce the crossings: a fold wider than the one-ring needs a wider smoothing.
+    let mut rings = 1usize;
+    let mut prev = usize::MAX;
+    for _round in 0..UNTANGLE_ROUNDS {
         let pairs = match moved.take() {
             None => super::check::intersecting_pairs(mesh),
             Some(marked) => {
@@ -342,15 +361,28 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
         if pairs.is_empty() {
             break;
         }
+        if left >= prev {
+            rings = (rings + 1).min(4);
+        }
+        prev = left;
+        // Faces under 10 µm² may not shrink further, or under 2 µm² once a round got stuck
+        // (a fold of slivers, such as a spike of the scan offset past itself, cannot be smoothed
+        // without shrinking some of them; the solid's check still refuses any under 1 µm²).
+        let sliver = if rings > 1 { 2e-6 } else { 1e-5 };
         let before = mesh.positions.clone();
         let mut active = vec![false; mesh.positions.len()];
         for &(a, b) in &pairs {
             for f in [a, b] {
                 for &v in &mesh.faces[f as usize] {
                     active[v as usize] = true;
-                    for &w in &nbr[v as usize] {
-                        active[w as usize] = true;
-                    }
+                }
+            }
+        }
+        for _ in 0..rings {
+            let ring: Vec<usize> = (0..active.len()).filter(|&v| active[v]).collect();
+            for v in ring {
+                for &w in &nbr[v] {
+                    active[w as usize] = true;
                 }
             }
         }
@@ -375,7 +407,7 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
                 for f in &mesh.faces {
                     let t = f.map(|v| mesh.positions[v as usize].map(f64::from));
                     let a = 0.5 * norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
-                    if a < 1e-5 {
+                    if a < sliver {
                         let t0 = f.map(|v| pos[v as usize]);
                         let a0 = 0.5 * norm(cross(sub(t0[1], t0[0]), sub(t0[2], t0[0])));
                         if a < a0 {

@@ -213,6 +213,29 @@ impl MarginFrame {
             .collect()
     }
 
+    /// Arc-length parameters of the polyline's corners strictly between `lo` and `hi` (any
+    /// reals, `lo < hi`; unwrapped: a corner at `c` appears as `c + k · length` for every `k`
+    /// that puts it in the interval), ascending, mm.
+    pub(crate) fn corners_between(&self, lo: f64, hi: f64) -> Vec<f64> {
+        let n = self.pts.len();
+        let mut out = Vec::new();
+        if lo.is_nan() || hi.is_nan() || lo >= hi || self.length <= 0.0 {
+            return out;
+        }
+        let first = (lo / self.length).floor() as i64;
+        let last = (hi / self.length).floor() as i64;
+        for k in first..=last {
+            let base = k as f64 * self.length;
+            for &c in &self.cum[..n] {
+                let s = base + c;
+                if s > lo && s < hi {
+                    out.push(s);
+                }
+            }
+        }
+        out
+    }
+
     /// The margin point at arc length `s` (any real; taken modulo the length), mm.
     pub(crate) fn at(&self, s: f64) -> V3 {
         let n = self.pts.len();

@@ -37,6 +37,7 @@ mod cut;
 mod intaglio;
 pub(crate) mod margin;
 mod remesh;
+mod rim;
 mod stitch;
 mod trim;
 

@@ -336,3 +336,63 @@ fn crossing_search_restricted_to_a_subset_agrees_with_the_full_one() {
     assert_eq!(check::intersecting_pairs_among(&m, Some(&subset)), want);
     assert_eq!(check::intersecting_pairs_among(&m, None), all);
 }
+
+#[test]
+fn intaglio_stays_above_its_rim_on_a_steep_wall() {
+    // A wall rising straight up from the margin, with a row of vertices 18 µm above the line
+    // (closer than the cut's snap keeps, on a fine scan): moved sideways by the margin gap,
+    // that row would lie below the rim (lifted 0.02 mm along up) and fold the intaglio under
+    // the margin face.
+    let mut profile = vec![(MARGIN_R, -1.0), (MARGIN_R, -0.04), (MARGIN_R, 0.018)];
+    let upper = [
+        (MARGIN_R, 0.018),
+        (4.3, 2.0),
+        (3.6, 3.8),
+        (2.5, 4.6),
+        (0.0, 4.9),
+    ];
+    profile.extend(dense(&upper, 0.04).into_iter().skip(1));
+    let die = revolve(&profile, 720);
+    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
+    let h = intaglio::die_heights(&die, &frame);
+    let gap = intaglio::GapProfile {
+        cement_gap: 0.08,
+        margin_distance: 0.5,
+        margin_gap: 0.02,
+        spacing: 0.0,
+        ramp: 0.2,
+    };
+    let inner = intaglio::build(&die, &h, &frame, &gap, 0.05).expect("intaglio");
+    let mut on_rim = vec![false; inner.mesh.positions.len()];
+    for &v in &inner.rim {
+        on_rim[v as usize] = true;
+    }
+    let heights: Vec<f64> = inner
+        .mesh
+        .positions
+        .iter()
+        .map(|p| frame.locate(p.map(f64::from)).h)
+        .collect();
+    let rim_top = inner
+        .rim
+        .iter()
+        .map(|&v| heights[v as usize])
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!((rim_top - 0.02).abs() < 1e-3, "rim at {rim_top} mm");
+    let inside: Vec<f64> = (0..heights.len())
+        .filter(|&v| !on_rim[v])
+        .map(|v| heights[v])
+        .collect();
+    let lowest = inside.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(
+        lowest > rim_top + 1e-3,
+        "an intaglio vertex at {lowest} mm is below the rim ({rim_top} mm)"
+    );
+    // The near row is there (lifted to about 0.034 mm), so the test sees the case it is for.
+    let near = inside.iter().filter(|&&x| x < 0.04).count();
+    assert!(
+        near > 100,
+        "{near} intaglio vertices within 0.04 mm of the margin"
+    );
+    assert_eq!(inner.crossings_left, 0);
+}

@@ -121,5 +121,7 @@ pub(crate) fn trim(
             let d = d.map(|x| x / wsum);
             *p = [q[0] + w * d[0], q[1] + w * d[1], q[2] + w * d[2]].map(|v| v as f32);
         });
+    let mut rim = rim;
+    super::rim::insert_corners(&mut mesh, &mut rim, frame);
     Ok(Outer { mesh, rim })
 }
