@@ -184,15 +184,14 @@ fn heldout_cases_of_all_tooth_positions_give_valid_solids() {
         failures.len(),
         cases.len()
     );
-    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (21 of 27
-    // clean, 108 pairs, left by folds of the die's top the intaglio inherits and by outer
-    // surfaces folded where separation pushed a sunk crown top out; 18 and 141 before the rims
-    // followed the margin's corners, 6 and 1,315 before the outer surface was separated from
-    // the intaglio) must not get worse.
+    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (24 of 27
+    // clean, 66 pairs, all folds of the die's top the intaglio inherits; 18 and 141 before the
+    // rims followed the margin's corners and the outer surface's own folds were smoothed out,
+    // 6 and 1,315 before the outer surface was separated from the intaglio) must not get worse.
     if cases.len() == 27 {
         assert!(
-            clean >= 20 && crossing <= 125,
-            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 21, 108)"
+            clean >= 23 && crossing <= 80,
+            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 24, 66)"
         );
     }
 }

@@ -316,11 +316,11 @@ fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[b
 }
 
 /// Rounds of [`untangle`].
-const UNTANGLE_ROUNDS: usize = 20;
+const UNTANGLE_ROUNDS: usize = 40;
 
 /// Removes the folds a die scan passes on to the intaglio (scans and synthetic dies often cross
 /// themselves where a wall folds over): the vertices of crossing triangles and their one-ring
-/// are smoothed (uniform Laplacian, factor 0.5, three steps; the ring widens to four after a
+/// are smoothed (uniform Laplacian, factor 0.5, three steps; the ring widens to six after a
 /// round without progress) and the search repeated, at most [`UNTANGLE_ROUNDS`] rounds. The rim
 /// stays. Returns the crossing pairs found first and those left (0 when untangled).
 pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
@@ -339,7 +339,7 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     // are searched again, the other pairs carried over (the same pairs as a full search).
     let mut moved: Option<Vec<bool>> = None;
     let mut old: Vec<(u32, u32)> = Vec::new();
-    // The smoothed region widens by one ring (up to four) after every round that did not
+    // The smoothed region widens by one ring (up to six) after every round that did not
     // reduce the crossings: a fold wider than the one-ring needs a wider smoothing.
     let mut rings = 1usize;
     let mut prev = usize::MAX;
@@ -362,7 +362,7 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
             break;
         }
         if left >= prev {
-            rings = (rings + 1).min(4);
+            rings = (rings + 1).min(6);
         }
         prev = left;
         // Faces under 10 µm² may not shrink further, or under 2 µm² once a round got stuck

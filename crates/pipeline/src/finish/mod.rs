@@ -3,10 +3,13 @@
 //!
 //! 1. **Trim** ([`trim`]): the outer surface is cut exactly along the margin line (its
 //!    intersection with the band swept by the line's outward normals), the occlusal side kept,
-//!    and a band above the rim (default 1 mm) blended so the rim lies on the line.
+//!    and a band above the rim (default 1 mm) blended so the rim lies on the line; the line's
+//!    corners are inserted into the rim ([`rim`]), so no rim edge cuts a corner over the die.
 //! 2. **Intaglio** ([`intaglio`]): the die above the margin, cut the same way, coarsened to
 //!    about the outer surface's edge length, offset along its angle-weighted normals by the gap
-//!    profile (margin gap up to the margin distance, then the cement gap + spacing), undercuts
+//!    profile (margin gap up to the margin distance, then the cement gap + spacing; the rim
+//!    and the vertices within 0.1 mm above it also rise along "up" by a share of the margin
+//!    gap, so none lies below the rim), undercuts
 //!    blocked out along the insertion axis, folds inherited from the die smoothed out
 //!    (`intaglio::untangle`), faces turned toward the die.
 //! 3. **Thicken**: outer vertices nearer than the minimum wall to the intaglio move out, along
@@ -18,7 +21,9 @@
 //!    degenerate triangles, no coincident vertices — otherwise a [`FinishError`], never a
 //!    silent bad solid. Crossing triangles are counted; where outer faces cross the intaglio,
 //!    they are first moved out to the wall (`separate`, also run by adaptation before it
-//!    judges a deformed solid) and the solid checked again; what crossings remain give a
+//!    judges a deformed solid), folds of the outer surface itself are smoothed out
+//!    (`intaglio::untangle` on the outer surface, kept when it removes crossings), and the
+//!    solid checked again; what crossings remain give a
 //!    warning (and the count in QA) rather than an error by default, see
 //!    [`FinishOptions::reject_self_intersections`].
 //!
@@ -325,24 +330,57 @@ pub fn finish(
         let _g = tracing::info_span!("check").entered();
         check::solid_report_and_pairs_among(&mesh, Some(&marked))
     };
-    if pairs.iter().any(|&(a, _)| (a as usize) < lo) && options.min_thickness_mm > 0.0 {
-        // Where the predicted outer surface still runs through the intaglio, move the crossing
-        // outer faces out to the wall (as thickening does, from their own closest intaglio
-        // points) and check again.
-        let _g = tracing::info_span!("separate").entered();
-        let moved = separate(
-            &mut mesh,
-            lo,
-            &outer.rim,
-            &intaglio_index,
-            &frame,
-            options.min_thickness_mm,
-            &pairs,
-        );
-        if moved > 0 {
-            (report, pairs) = check::solid_report_and_pairs_among(&mesh, Some(&marked));
-            let n = outer.mesh.positions.len();
-            outer.mesh.positions.copy_from_slice(&mesh.positions[..n]);
+    // Where the predicted outer surface still runs through the intaglio, the crossing outer
+    // faces move out to the wall (as thickening does, from their own closest intaglio points);
+    // where the outer surface then crosses itself (a fold where a crown top that sank into the
+    // die was pushed out), it is smoothed out as the intaglio's folds are, kept only when the
+    // solid has fewer crossing pairs. Up to [`SEPARATION_PASSES`] passes of both.
+    for _pass in 0..SEPARATION_PASSES {
+        let before = pairs.len();
+        if pairs
+            .iter()
+            .any(|&(a, b)| (a as usize) < lo && (b as usize) >= lo)
+            && options.min_thickness_mm > 0.0
+        {
+            let _g = tracing::info_span!("separate").entered();
+            let moved = separate(
+                &mut mesh,
+                lo,
+                &outer.rim,
+                &intaglio_index,
+                &frame,
+                options.min_thickness_mm,
+                &pairs,
+            );
+            if moved > 0 {
+                (report, pairs) = check::solid_report_and_pairs_among(&mesh, Some(&marked));
+                let n = outer.mesh.positions.len();
+                outer.mesh.positions.copy_from_slice(&mesh.positions[..n]);
+            }
+        }
+        if pairs.iter().any(|&(_, b)| (b as usize) < lo) {
+            let _g = tracing::info_span!("untangle_outer").entered();
+            let mut trial = outer.mesh.clone();
+            let mut fixed = vec![false; trial.positions.len()];
+            for &v in &outer.rim {
+                fixed[v as usize] = true;
+            }
+            intaglio::untangle(&mut trial, &fixed);
+            let mut candidate = mesh.clone();
+            candidate.positions[..trial.positions.len()].copy_from_slice(&trial.positions);
+            let (r, p) = check::solid_report_and_pairs_among(&candidate, Some(&marked));
+            let still_valid = SolidReport {
+                self_intersections: 0,
+                ..r
+            }
+            .is_valid();
+            if still_valid && p.len() < pairs.len() {
+                (mesh, report, pairs) = (candidate, r, p);
+                outer.mesh = trial;
+            }
+        }
+        if pairs.len() >= before || !pairs.iter().any(|&(a, _)| (a as usize) < lo) {
+            break;
         }
     }
     let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
@@ -435,6 +473,8 @@ pub(crate) fn separate_finished(
 const STEP_OUT_MM: f64 = 0.03;
 /// Rounds of [`separate`].
 const SEPARATE_ROUNDS: usize = 30;
+/// Passes of separation and outer untangling in [`finish`].
+const SEPARATION_PASSES: usize = 3;
 /// Rings of neighbours a [`separate`] move tapers over.
 const TAPER_RINGS: usize = 4;
 

@@ -396,3 +396,34 @@ fn intaglio_stays_above_its_rim_on_a_steep_wall() {
     );
     assert_eq!(inner.crossings_left, 0);
 }
+
+#[test]
+fn a_fold_of_the_outer_surface_is_smoothed_out_of_the_solid() {
+    let (mut crown, die, _) = case(false);
+    // One vertex of the crown's wall 2 mm up pulled 0.6 mm sideways, past its neighbours: its
+    // faces now cross theirs (as where a sunk crown top was pushed out of the die).
+    let v = crown
+        .positions
+        .iter()
+        .position(|p| (f64::from(p[2]) - 2.0).abs() < 0.05 && p[1].abs() < 1e-3 && p[0] > 0.0)
+        .expect("a wall vertex at z = 2, angle 0");
+    crown.positions[v][1] += 0.6;
+    assert!(
+        !check::intersecting_pairs(&crown).is_empty(),
+        "the folded crown crosses itself"
+    );
+    let f = finish(&crown, &margin(), &die, &FinishOptions::default()).expect("solid");
+    let solid = f.solid.expect("report");
+    assert!(solid.is_valid(), "{solid:?}");
+    assert!(f.crossing_pairs.is_empty(), "{:?}", f.crossing_pairs);
+    // Only the fold moved: the outer surface elsewhere is where the crown was.
+    let idx = SurfaceIndex::new(&revolve(&dense(&crown_profile(), 0.2), 128), |_| true);
+    let p = crown.positions[v].map(f64::from);
+    for q in &f.outer {
+        let far = crate::linalg::norm(crate::linalg::sub(*q, p)) > 2.0 && q[2] > 1.5;
+        if far {
+            let d = idx.closest(*q).expect("indexed").distance;
+            assert!(d < 0.02, "outer vertex {q:?} is {d} mm off the crown");
+        }
+    }
+}
