@@ -1,6 +1,7 @@
 //! Property test of the finish stage (issue 8): every crown solid is closed, edge- and
 //! vertex-manifold, outward, one component, without degenerate triangles or coincident
-//! vertices, before and after an STL round trip with vertex welding — on the real held-out
+//! vertices, before and after an STL round trip with vertex welding, and free of crossing
+//! triangles — on the real held-out
 //! cases of all 28 tooth positions (when they have been written, see below) and on the sample
 //! case with its margin line jittered radially by up to ±0.1 mm.
 //!
@@ -184,14 +185,13 @@ fn heldout_cases_of_all_tooth_positions_give_valid_solids() {
         failures.len(),
         cases.len()
     );
-    // Not yet every solid is free of crossings (issue 8): the figures of 2026-12-20 (24 of 27
-    // clean, 66 pairs, all folds of the die's top the intaglio inherits; 18 and 141 before the
-    // rims followed the margin's corners and the outer surface's own folds were smoothed out,
-    // 6 and 1,315 before the outer surface was separated from the intaglio) must not get worse.
-    if cases.len() == 27 {
-        assert!(
-            clean >= 23 && crossing <= 80,
-            "{clean} of 27 solids free of crossings, {crossing} crossing pairs (was 24, 66)"
-        );
-    }
+    // Every solid free of crossing triangles (2026-12-20; 18 of 27 with 141 pairs before the
+    // rims followed the margin's corners, the intaglio rose above its rim, the outer surface's
+    // own folds were smoothed out and crumpled poles of the dies collapsed).
+    assert_eq!(
+        crossing,
+        0,
+        "{clean} of {} solids free of crossings, {crossing} crossing pairs",
+        cases.len()
+    );
 }

@@ -228,10 +228,17 @@ pub(crate) fn build(
         let _g = tracing::info_span!("block_out").entered();
         block_out(&mut cap, frame, &normals, &on_rim)
     };
-    let (inherited_crossings, crossings_left) = {
+    let (inherited_crossings, mut crossings_left) = {
         let _g = tracing::info_span!("untangle").entered();
         untangle(&mut cap, &on_rim)
     };
+    if crossings_left > 0 {
+        let _g = tracing::info_span!("collapse_folds").entered();
+        if let Some((collapsed, left)) = collapse_folds(&cap, edge, crossings_left) {
+            cap = collapsed;
+            crossings_left = left;
+        }
+    }
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?
@@ -313,6 +320,42 @@ fn block_out(mesh: &mut TriMesh, frame: &MarginFrame, normals: &[V3], fixed: &[b
         mesh.positions[*i] = p.map(|x| x as f32);
     }
     moves.len()
+}
+
+/// What [`untangle`] leaves is a crumpled cluster (a pole of a scan: hundreds of slivers around
+/// one vertex, offset past each other), which smoothing cannot open: the short edges (under
+/// `0.6 · edge` mm) among the crossing faces' vertices and their one-ring collapse
+/// ([`super::remesh::collapse_within`]), then untangling goes on. Returns the collapsed surface
+/// and its crossing pairs left when that is fewer than `left` (and the surface still has one
+/// boundary loop), else `None`. Indices change; the boundary keeps its positions.
+pub(crate) fn collapse_folds(cap: &TriMesh, edge: f64, left: usize) -> Option<(TriMesh, usize)> {
+    let mut focus = vec![false; cap.positions.len()];
+    for (a, b) in super::check::intersecting_pairs(cap) {
+        for f in [a, b] {
+            for &v in &cap.faces[f as usize] {
+                focus[v as usize] = true;
+            }
+        }
+    }
+    let seeds = focus.clone();
+    for f in &cap.faces {
+        if f.iter().any(|&v| seeds[v as usize]) {
+            for &v in f {
+                focus[v as usize] = true;
+            }
+        }
+    }
+    let mut collapsed = super::remesh::collapse_within(cap, &focus, 0.6 * edge);
+    let loops = boundary_loops_strict(&collapsed).ok()?;
+    if loops.len() != 1 {
+        return None;
+    }
+    let mut fixed = vec![false; collapsed.positions.len()];
+    for &v in &loops[0] {
+        fixed[v as usize] = true;
+    }
+    let (_, now) = untangle(&mut collapsed, &fixed);
+    (now < left).then_some((collapsed, now))
 }
 
 /// Rounds of [`untangle`].

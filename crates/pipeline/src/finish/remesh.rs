@@ -25,9 +25,23 @@ fn ends(k: u64) -> (u32, u32) {
 /// under 10 µm², at their midpoints while the result stays manifold and no face flips; faces
 /// and vertices are compacted afterwards.
 pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
+    collapse(mesh, target, None)
+}
+
+/// Collapses every interior edge shorter than `max_len` mm with both ends in `focus` (shortest
+/// first, at the midpoint) while the result stays manifold (the link condition), without the
+/// flip and length guards of [`remesh`]: for a crumpled cluster of slivers (a scan's pole of
+/// hundreds of faces, offset past itself) that smoothing cannot untangle and whose normals mean
+/// nothing. Faces and vertices are compacted afterwards (indices change; the boundary stays).
+pub(crate) fn collapse_within(mesh: &TriMesh, focus: &[bool], max_len: f64) -> TriMesh {
+    collapse(mesh, max_len / 0.6, Some(focus))
+}
+
+fn collapse(mesh: &TriMesh, target: f64, focus: Option<&[bool]>) -> TriMesh {
     if target.is_nan() || target <= 0.0 || mesh.faces.is_empty() {
         return mesh.clone();
     }
+    let in_focus = |v: usize| focus.is_none_or(|f| f.get(v).copied().unwrap_or(false));
     let short = 0.6 * target;
     let long = 4.0 / 3.0 * target;
     let mut pos: Vec<V3> = mesh.positions.iter().map(|p| p.map(f64::from)).collect();
@@ -98,7 +112,7 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
         let mut any = false;
         for &(_, a, b) in &edges {
             let (a, b) = (a as usize, b as usize);
-            if dead[a] || dead[b] || fixed[a] || fixed[b] {
+            if dead[a] || dead[b] || fixed[a] || fixed[b] || !(in_focus(a) && in_focus(b)) {
                 continue;
             }
             let forced = tiny.binary_search(&key(a as u32, b as u32)).is_ok();
@@ -163,6 +177,13 @@ pub(crate) fn remesh(mesh: &TriMesh, target: f64) -> TriMesh {
                         }
                     });
                     let (n0, n1) = (face_normal(old), face_normal(new));
+                    if focus.is_some() {
+                        // Only no zero-area face (the cluster's normals mean nothing).
+                        if norm(n1) < 1e-12 {
+                            return false;
+                        }
+                        continue;
+                    }
                     // A forced collapse may leave a new sliver (a neighbour of a tiny face
                     // keeps one tiny edge): that one is forced in the next pass.
                     let cos_min = if forced { 0.0 } else { 0.5 };

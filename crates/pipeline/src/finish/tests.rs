@@ -427,3 +427,108 @@ fn a_fold_of_the_outer_surface_is_smoothed_out_of_the_solid() {
         }
     }
 }
+
+/// A disc of radius 2 mm (z = 0, facing +z) whose centre is a pole of 128 slivers (first ring
+/// at 0.03 mm). `crumple`: one first-ring vertex thrown across the pole and 10 µm down, its
+/// neighbours 10 µm up, so its faces cross the pole's faces on the other side.
+fn pole_disc(crumple: bool) -> TriMesh {
+    let n = 128;
+    let mut positions = vec![[0.0f32, 0.0, 0.0]];
+    let rings = [0.03, 0.4, 0.9, 1.4, 2.0];
+    for (j, &r) in rings.iter().enumerate() {
+        for i in 0..n {
+            let mut t = std::f64::consts::TAU * i as f64 / n as f64;
+            let mut z = 0.0;
+            if crumple && j == 0 {
+                match i {
+                    10 => {
+                        t += std::f64::consts::PI - 0.5;
+                        z = -0.01;
+                    }
+                    9 | 11 => z = 0.01,
+                    _ => {}
+                }
+            }
+            positions.push([(r * t.cos()) as f32, (r * t.sin()) as f32, z as f32]);
+        }
+    }
+    let id = |j: usize, i: usize| (1 + j * n + i % n) as u32;
+    let mut faces = Vec::new();
+    for i in 0..n {
+        faces.push([0, id(0, i), id(0, i + 1)]);
+    }
+    for j in 0..rings.len() - 1 {
+        for i in 0..n {
+            faces.push([id(j, i), id(j + 1, i), id(j + 1, i + 1)]);
+            faces.push([id(j, i), id(j + 1, i + 1), id(j, i + 1)]);
+        }
+    }
+    TriMesh { positions, faces }
+}
+
+/// The boundary loop's positions (µm, sorted) of a mesh with one boundary loop.
+fn boundary_points(m: &TriMesh) -> Vec<[i64; 3]> {
+    let loops = crownsmith_mesh::topology::boundary_loops(m);
+    assert_eq!(loops.len(), 1);
+    let mut pts: Vec<[i64; 3]> = loops[0]
+        .iter()
+        .map(|&v| m.positions[v as usize].map(|x| (f64::from(x) * 1e6).round() as i64))
+        .collect();
+    pts.sort_unstable();
+    pts
+}
+
+#[test]
+fn collapsing_a_pole_leaves_a_manifold_disc_with_its_boundary() {
+    let mesh = pole_disc(false);
+    let focus: Vec<bool> = mesh
+        .positions
+        .iter()
+        .map(|p| f64::from(p[0]).hypot(f64::from(p[1])) < 0.1)
+        .collect();
+    let out = remesh::collapse_within(&mesh, &focus, 0.2);
+    // The pole's 129 vertices (1.5 µm edges) are down to a few.
+    let near = out
+        .positions
+        .iter()
+        .filter(|p| f64::from(p[0]).hypot(f64::from(p[1])) < 0.1)
+        .count();
+    assert!(
+        near <= 4,
+        "{near} vertices left within 0.1 mm of the pole (129 before)"
+    );
+    let report = solid_report(&out);
+    assert_eq!(report.non_manifold_edges, 0, "{report:?}");
+    assert_eq!(report.non_manifold_vertices, 0, "{report:?}");
+    assert_eq!(report.degenerate_faces, 0, "{report:?}");
+    assert_eq!(
+        boundary_points(&out),
+        boundary_points(&mesh),
+        "the boundary moved"
+    );
+    // Outside the focus nothing moved: every vertex beyond 0.1 mm is one of the input's.
+    for p in &out.positions {
+        if f64::from(p[0]).hypot(f64::from(p[1])) > 0.1 {
+            assert!(mesh.positions.contains(p), "{p:?} moved");
+        }
+    }
+}
+
+#[test]
+fn a_crumpled_pole_is_collapsed_until_nothing_crosses() {
+    let mesh = pole_disc(true);
+    let before = check::intersecting_pairs(&mesh).len();
+    assert!(before > 0, "the pole's faces cross");
+    let (collapsed, now) = intaglio::collapse_folds(&mesh, 0.34, before).expect("fewer crossings");
+    assert_eq!(now, 0);
+    assert!(check::intersecting_pairs(&collapsed).is_empty());
+    let report = solid_report(&collapsed);
+    assert_eq!(report.non_manifold_edges, 0, "{report:?}");
+    assert_eq!(report.degenerate_faces, 0, "{report:?}");
+    assert_eq!(
+        boundary_points(&collapsed),
+        boundary_points(&mesh),
+        "the boundary moved"
+    );
+    assert!(collapsed.faces.len() < mesh.faces.len());
+}
