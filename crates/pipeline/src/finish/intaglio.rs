@@ -359,13 +359,13 @@ pub(crate) fn collapse_folds(cap: &TriMesh, edge: f64, left: usize) -> Option<(T
 }
 
 /// Rounds of [`untangle`].
-const UNTANGLE_ROUNDS: usize = 40;
+const UNTANGLE_ROUNDS: usize = 12;
 
 /// Removes the folds a die scan passes on to the intaglio (scans and synthetic dies often cross
 /// themselves where a wall folds over): the vertices of crossing triangles and their one-ring
-/// are smoothed (uniform Laplacian, factor 0.5, three steps; the ring widens to six after a
-/// round without progress) and the search repeated, at most [`UNTANGLE_ROUNDS`] rounds. The rim
-/// stays. Returns the crossing pairs found first and those left (0 when untangled).
+/// are smoothed (uniform Laplacian, factor 0.5, three steps) and the search repeated, at most
+/// [`UNTANGLE_ROUNDS`] rounds (wider or longer smoothing opens more folds but pulls the
+/// intaglio into the die: see [`collapse_folds`] for what it leaves). The rim stays. Returns the crossing pairs found first and those left (0 when untangled).
 pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
     for f in &mesh.faces {
@@ -382,10 +382,6 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     // are searched again, the other pairs carried over (the same pairs as a full search).
     let mut moved: Option<Vec<bool>> = None;
     let mut old: Vec<(u32, u32)> = Vec::new();
-    // The smoothed region widens by one ring (up to six) after every round that did not
-    // reduce the crossings: a fold wider than the one-ring needs a wider smoothing.
-    let mut rings = 1usize;
-    let mut prev = usize::MAX;
     for _round in 0..UNTANGLE_ROUNDS {
         let pairs = match moved.take() {
             None => super::check::intersecting_pairs(mesh),
@@ -404,28 +400,15 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
         if pairs.is_empty() {
             break;
         }
-        if left >= prev {
-            rings = (rings + 1).min(6);
-        }
-        prev = left;
-        // Faces under 10 µm² may not shrink further, or under 2 µm² once a round got stuck
-        // (a fold of slivers, such as a spike of the scan offset past itself, cannot be smoothed
-        // without shrinking some of them; the solid's check still refuses any under 1 µm²).
-        let sliver = if rings > 1 { 2e-6 } else { 1e-5 };
         let before = mesh.positions.clone();
         let mut active = vec![false; mesh.positions.len()];
         for &(a, b) in &pairs {
             for f in [a, b] {
                 for &v in &mesh.faces[f as usize] {
                     active[v as usize] = true;
-                }
-            }
-        }
-        for _ in 0..rings {
-            let ring: Vec<usize> = (0..active.len()).filter(|&v| active[v]).collect();
-            for v in ring {
-                for &w in &nbr[v] {
-                    active[w as usize] = true;
+                    for &w in &nbr[v as usize] {
+                        active[w as usize] = true;
+                    }
                 }
             }
         }
@@ -450,7 +433,7 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
                 for f in &mesh.faces {
                     let t = f.map(|v| mesh.positions[v as usize].map(f64::from));
                     let a = 0.5 * norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
-                    if a < sliver {
+                    if a < 1e-5 {
                         let t0 = f.map(|v| pos[v as usize]);
                         let a0 = 0.5 * norm(cross(sub(t0[1], t0[0]), sub(t0[2], t0[0])));
                         if a < a0 {
