@@ -365,7 +365,8 @@ const UNTANGLE_ROUNDS: usize = 12;
 /// themselves where a wall folds over): the vertices of crossing triangles and their one-ring
 /// are smoothed (uniform Laplacian, factor 0.5, three steps) and the search repeated, at most
 /// [`UNTANGLE_ROUNDS`] rounds (wider or longer smoothing opens more folds but pulls the
-/// intaglio into the die: see [`collapse_folds`] for what it leaves). The rim stays. Returns the crossing pairs found first and those left (0 when untangled).
+/// intaglio into the die: see [`collapse_folds`] for what it leaves). The rim stays. Returns
+/// the crossing pairs found first and those left (0 when untangled).
 pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
     let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
     for f in &mesh.faces {

@@ -118,18 +118,25 @@ mod tests {
             .collect()
     }
 
+    /// A fan facing +z from an apex 0.3 mm above the centre to every `step`-th point of `line`
+    /// (the rim: vertices 1…, in the faces' direction).
+    fn fan(line: &[V3], step: usize) -> (TriMesh, Vec<u32>) {
+        let n = line.len().div_ceil(step) as u32;
+        let mesh = TriMesh {
+            positions: std::iter::once([0.0f32, 0.0, 0.3])
+                .chain(line.iter().step_by(step).map(|p| p.map(|x| x as f32)))
+                .collect(),
+            faces: (0..n).map(|k| [0, 1 + k, 1 + (k + 1) % n]).collect(),
+        };
+        (mesh, (1..=n).collect())
+    }
+
     #[test]
     fn coarse_rim_gains_every_corner_of_a_finer_line() {
-        // A 12-gon fan (rim on every 4th corner of a 48-gon margin), facing +z.
+        // A 12-gon fan (rim on every 4th corner of a 48-gon margin).
         let line = circle(48);
         let frame = MarginFrame::new(&line, [0.0, 0.0, 1.0]).expect("frame");
-        let mut mesh = TriMesh {
-            positions: std::iter::once([0.0f32, 0.0, 0.3])
-                .chain(line.iter().step_by(4).map(|p| p.map(|x| x as f32)))
-                .collect(),
-            faces: (0..12u32).map(|k| [0, 1 + k, 1 + (k + 1) % 12]).collect(),
-        };
-        let mut rim: Vec<u32> = (1..=12).collect();
+        let (mut mesh, mut rim) = fan(&line, 4);
         let inserted = insert_corners(&mut mesh, &mut rim, &frame);
         assert_eq!(inserted, 36);
         assert_eq!(rim.len(), 48);
@@ -164,14 +171,8 @@ mod tests {
     fn a_rim_already_on_every_corner_is_left_alone() {
         let line = circle(24);
         let frame = MarginFrame::new(&line, [0.0, 0.0, 1.0]).expect("frame");
-        let mut mesh = TriMesh {
-            positions: std::iter::once([0.0f32, 0.0, 0.3])
-                .chain(line.iter().map(|p| p.map(|x| x as f32)))
-                .collect(),
-            faces: (0..24u32).map(|k| [0, 1 + k, 1 + (k + 1) % 24]).collect(),
-        };
+        let (mut mesh, mut rim) = fan(&line, 1);
         let before = mesh.clone();
-        let mut rim: Vec<u32> = (1..=24).collect();
         assert_eq!(insert_corners(&mut mesh, &mut rim, &frame), 0);
         assert_eq!(mesh.faces, before.faces);
         assert_eq!(rim, (1..=24).collect::<Vec<u32>>());

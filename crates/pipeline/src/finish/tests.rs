@@ -478,6 +478,19 @@ fn boundary_points(m: &TriMesh) -> Vec<[i64; 3]> {
     pts
 }
 
+/// `out` is edge- and vertex-manifold without zero-area faces, and its boundary is `input`'s.
+fn assert_manifold_with_the_boundary_of(out: &TriMesh, input: &TriMesh) {
+    let report = solid_report(out);
+    assert_eq!(report.non_manifold_edges, 0, "{report:?}");
+    assert_eq!(report.non_manifold_vertices, 0, "{report:?}");
+    assert_eq!(report.degenerate_faces, 0, "{report:?}");
+    assert_eq!(
+        boundary_points(out),
+        boundary_points(input),
+        "the boundary moved"
+    );
+}
+
 #[test]
 fn collapsing_a_pole_leaves_a_manifold_disc_with_its_boundary() {
     let mesh = pole_disc(false);
@@ -497,15 +510,7 @@ fn collapsing_a_pole_leaves_a_manifold_disc_with_its_boundary() {
         near <= 4,
         "{near} vertices left within 0.1 mm of the pole (129 before)"
     );
-    let report = solid_report(&out);
-    assert_eq!(report.non_manifold_edges, 0, "{report:?}");
-    assert_eq!(report.non_manifold_vertices, 0, "{report:?}");
-    assert_eq!(report.degenerate_faces, 0, "{report:?}");
-    assert_eq!(
-        boundary_points(&out),
-        boundary_points(&mesh),
-        "the boundary moved"
-    );
+    assert_manifold_with_the_boundary_of(&out, &mesh);
     // Outside the focus nothing moved: every vertex beyond 0.1 mm is one of the input's.
     for p in &out.positions {
         if f64::from(p[0]).hypot(f64::from(p[1])) > 0.1 {
@@ -522,13 +527,6 @@ fn a_crumpled_pole_is_collapsed_until_nothing_crosses() {
     let (collapsed, now) = intaglio::collapse_folds(&mesh, 0.34, before).expect("fewer crossings");
     assert_eq!(now, 0);
     assert!(check::intersecting_pairs(&collapsed).is_empty());
-    let report = solid_report(&collapsed);
-    assert_eq!(report.non_manifold_edges, 0, "{report:?}");
-    assert_eq!(report.degenerate_faces, 0, "{report:?}");
-    assert_eq!(
-        boundary_points(&collapsed),
-        boundary_points(&mesh),
-        "the boundary moved"
-    );
+    assert_manifold_with_the_boundary_of(&collapsed, &mesh);
     assert!(collapsed.faces.len() < mesh.faces.len());
 }
