@@ -133,11 +133,25 @@ mod tests {
 
     #[test]
     fn coarse_rim_gains_every_corner_of_a_finer_line() {
-        // A 12-gon fan (rim on every 4th corner of a 48-gon margin).
+        // A 12-gon fan (rim on every 4th corner of a 48-gon margin), with the line's parameter
+        // running the rim's way and the other way.
         let line = circle(48);
-        let frame = MarginFrame::new(&line, [0.0, 0.0, 1.0]).expect("frame");
-        let (mut mesh, mut rim) = fan(&line, 4);
-        let inserted = insert_corners(&mut mesh, &mut rim, &frame);
+        let reversed: Vec<V3> = line.iter().rev().copied().collect();
+        coarse_rim_on(
+            &line,
+            &MarginFrame::new(&line, [0.0, 0.0, 1.0]).expect("frame"),
+        );
+        coarse_rim_on(
+            &line,
+            &MarginFrame::new(&reversed, [0.0, 0.0, 1.0]).expect("frame"),
+        );
+    }
+
+    /// A fan on every 4th point of `line` (48 points, counter-clockwise) gains the other 36 as
+    /// rim vertices, in order, against the margin `frame` of the same points.
+    fn coarse_rim_on(line: &[V3], frame: &MarginFrame) {
+        let (mut mesh, mut rim) = fan(line, 4);
+        let inserted = insert_corners(&mut mesh, &mut rim, frame);
         assert_eq!(inserted, 36);
         assert_eq!(rim.len(), 48);
         // The rim is the line itself, corner by corner and in order.
