@@ -56,7 +56,7 @@ def heldout_dentition(ssm_dir: str | None = None):
 
 
 def generate_heldout(out: str | Path, fdis: list[int] | None = None, ssm_dir: str | None = None,
-                     crop_mm: float = 16.0, seed: int = 0, quiet: bool = False) -> list[dict[str, Any]]:
+                     crop_mm: float = 0.0, seed: int = 0, quiet: bool = False) -> list[dict[str, Any]]:
     """Write the held-out case folders to ``out``; returns the index rows (also in ``out/index.json``).
 
     A tooth whose preparation fails on 4 draws of the preparation parameters (a degenerate margin on
@@ -160,7 +160,8 @@ def main_data(argv: list[str]) -> int:
     ap.add_argument("--out", required=True, help="output folder (created; do not commit it)")
     ap.add_argument("--fdi", type=parse_fdi, default=None, help="'all' (default) or a list like 36,46")
     ap.add_argument("--ssm-dir", default=None, help="teeth-ssm folder (default: ../shared/data/teeth-ssm)")
-    ap.add_argument("--crop-mm", type=float, default=16.0, help="scan crop radius around the margin (default 16, as training)")
+    ap.add_argument("--crop-mm", type=float, default=0.0,
+                    help="scan crop radius around the margin (default 0: whole arches, as the training data of model 2.1)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bite gap and preparation draws (default 0)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)

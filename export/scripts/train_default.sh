@@ -1,28 +1,33 @@
 #!/usr/bin/env bash
 # Reproduce models/default: generated cases → train → held-out evaluation → ONNX export.
 #
-# VERSION selects the recipe (default 2.0.0):
+# VERSION selects the recipe (default 2.1.0):
 #
-#   2.x  model 2.0, contract crown-completion-v2 (configs/v2.yaml): FDI input, 8,192 oriented
+#   2.x  model 2.x, contract crown-completion-v2 (configs/v2.yaml): FDI input, 8,192 oriented
 #        points, InfoCD + normal + smoothness + DPSR + antagonist + penetration losses, the
 #        intersection loss from 70 % of the steps. Budget: ≤ 2.5 h on 2 shared CPU cores for the
 #        whole script (data ≈ 15 min, training ≤ 125 min, evaluation + export ≈ 5 min). Training
 #        is resumable: rerun the script after an interruption and it continues from
 #        $RUN/checkpoint.pt (written every 100 steps); finished stages are skipped.
+#        2.1.0 and later generate whole arches (CROP_MM=0); 2.0.0 cropped every scan to 16 mm
+#        around the margin, which left the lingual side of the model frame undetermined on a fifth
+#        of the training cases (the upper premolars and molars, whose frame came out mirrored), and
+#        is kept reproducible with VERSION=2.0.0 (CROP_MM=16, DATA generated/v2-anatomical).
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
 # same trajectory up to floating-point non-determinism of CPU kernels.
 #
-# Usage (from anywhere):  export/scripts/train_default.sh            # model 2.0
+# Usage (from anywhere):  export/scripts/train_default.sh            # model 2.1.0
 #                         VERSION=1.1.0 export/scripts/train_default.sh
-# Environment overrides (2.x): SOURCE (ssm) SHAPE_SOURCE (anatomical) N_TRAIN (300) N_TEST (40)
+# Environment overrides (2.x): SOURCE (ssm) SHAPE_SOURCE (anatomical) CROP_MM (0; 16 for 2.0.0)
+#                               N_TRAIN (300) N_TEST (40)
 #                               STEPS (3000) MINUTES (125) DATA RUN OUT PY EVAL_DATA
 # Environment overrides (1.x): N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (2905) DATA RUN OUT PY
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PY="${PY:-$ROOT/.venv/bin/python}"
-VERSION="${VERSION:-2.0.0}"
+VERSION="${VERSION:-2.1.0}"
 CLI=("$PY" -m crownsmith_train.cli)
 cd "$ROOT"
 
@@ -30,8 +35,12 @@ if [[ "$VERSION" != 1.* ]]; then
     # ---- model 2.x: crown-completion-v2 ------------------------------------------------------
     SOURCE="${SOURCE:-ssm}"          # generate-data --source of the training shapes
     SHAPE_SOURCE="${SHAPE_SOURCE:-anatomical}"  # crowns: real ref-0 meshes varied by the SSM (export/README.md)
-    DATA="${DATA:-$ROOT/generated/v2-$SHAPE_SOURCE}"
-    RUN="${RUN:-$ROOT/export/runs/v2}"
+    if [ "$VERSION" = 2.0.0 ]; then
+        CROP_MM="${CROP_MM:-16}"; DATA="${DATA:-$ROOT/generated/v2-$SHAPE_SOURCE}"
+    else
+        CROP_MM="${CROP_MM:-0}"; DATA="${DATA:-$ROOT/generated/v2-full}"
+    fi
+    RUN="${RUN:-$ROOT/export/runs/v$VERSION}"
     OUT="${OUT:-$ROOT/models/default}"
     N_TRAIN="${N_TRAIN:-300}"
     N_TEST="${N_TEST:-40}"
@@ -40,11 +49,11 @@ if [[ "$VERSION" != 1.* ]]; then
     EVAL_DATA="${EVAL_DATA:-$DATA/heldout}"
     echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out $SOURCE cases under $DATA"
     [ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TRAIN" \
-        --seed 1000 --fdi all --crop-mm 16 --out "$DATA/train" --quiet
+        --seed 1000 --fdi all --crop-mm "$CROP_MM" --out "$DATA/train" --jobs 2 --quiet
     [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TEST" \
-        --seed 900000 --fdi all --crop-mm 16 --out "$DATA/heldout" --quiet
+        --seed 900000 --fdi all --crop-mm "$CROP_MM" --out "$DATA/heldout" --jobs 2 --quiet
     # The real held-out set: reference dentition 1 (never in training), one case per tooth, ~40 s.
-    [ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" --crop-mm 16 --quiet
+    [ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" --crop-mm "$CROP_MM" --quiet
     echo "== 2/4 train → $RUN (configs/v2.yaml, stop at step $STEPS; resumes from $RUN/checkpoint.pt)"
     nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$DATA/train" \
         --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"

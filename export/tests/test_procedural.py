@@ -167,6 +167,23 @@ def test_generate_data_command(tmp_path: Path):
         assert read_case(out / cid).crown_gt is not None
 
 
+def test_generate_data_jobs_do_not_change_the_cases(tmp_path: Path):
+    from crownsmith_train.data.generate import main
+
+    outs = []
+    for jobs in (1, 2):
+        out = tmp_path / f"jobs{jobs}"
+        assert main(["--source", "procedural", "--n", "3", "--seed", "7", "--fdi", "36,11,24", "--out", str(out),
+                     "--augment", "1", "--jobs", str(jobs), "--quiet"]) == 0
+        outs.append(out)
+    assert (outs[0] / "index.json").read_text() == (outs[1] / "index.json").read_text()
+    files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
+    assert len(files) > 6
+    for f in files:
+        assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes(), f
+    assert main(["--source", "procedural", "--n", "1", "--out", str(tmp_path / "x"), "--jobs", "0"]) == 2
+
+
 def test_generate_data_rejects_bad_fdi_and_missing_ssm(tmp_path: Path, capsys):
     from crownsmith_train.data.generate import main
 

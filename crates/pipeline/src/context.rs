@@ -214,6 +214,34 @@ pub fn crop_indices(points: &[V3], centre: V3, radius: f64) -> Vec<usize> {
         .collect()
 }
 
+/// Below this many mm between the margin centroid and the master arch's centroid along the
+/// frame's lingual axis the scan is taken for a crop (a whole arch puts the centroid 10–25 mm
+/// lingual of every tooth), and the lingual side may have come out mirrored.
+pub const CROPPED_ARCH_WARN_MM: f64 = 5.0;
+
+/// How far (mm) the whole master arch's vertex centroid lies on the lingual side (`+y`) of the
+/// frame's origin, in the occlusal plane: the evidence the frame's lingual axis rests on. Negative
+/// when the fallback rule chose the other side.
+pub fn lingual_evidence_mm(case: &Case, frame: &Frame) -> f64 {
+    let master = vertices_f64(&case.master.positions);
+    if master.is_empty() {
+        return 0.0;
+    }
+    dot(sub(mean(&master), frame.origin), frame.rotation[1])
+}
+
+/// The warning for a master arch whose centroid does not tell the lingual side
+/// ([`lingual_evidence_mm`] below [`CROPPED_ARCH_WARN_MM`]), if any.
+pub fn cropped_arch_warning(case: &Case, frame: &Frame) -> Option<String> {
+    let e = lingual_evidence_mm(case, frame);
+    (e < CROPPED_ARCH_WARN_MM).then(|| {
+        format!(
+            "master arch: its centroid lies only {e:.1} mm lingual of the margin (a whole arch puts it 10 mm or more away); \
+             the scan looks cropped, so the crown's buccal and lingual sides may be swapped: send the whole master arch"
+        )
+    })
+}
+
 /// §1: the model frame and the resampled, oriented margin (mm, scanner frame).
 ///
 /// # Errors

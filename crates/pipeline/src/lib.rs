@@ -253,6 +253,7 @@ impl Pipeline {
         })?;
         (t.dpsr, t.mesh) = (surf.dpsr, surf.mc);
         let mut warnings = plausibility;
+        warnings.extend(context::cropped_arch_warning(case, &ctx.frame));
         warnings.extend(surf.warnings.iter().cloned());
         let local = Local::of(case, &ctx, manifest);
         let (mut finished, axis) = stage!("finish", options, t.finish, {

@@ -195,3 +195,32 @@ fn a_manifest_without_lingual_reference_is_master_all() {
         crownsmith_model::LingualReference::MasterAll
     );
 }
+
+/// A whole master arch tells the lingual side (no warning, the frame's `+y` on the centroid's
+/// side by ≥ 10 mm); the same scan cropped to 16 mm around the margin does not, and says so.
+#[test]
+fn a_cropped_master_arch_is_reported() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let manifest =
+        Manifest::from_file(&root.join("models/default/manifest.json")).expect("manifest");
+    let case =
+        load_case(&root.join("tests/data/sample_case"), &ReadLimits::default()).expect("case");
+    let (frame, _) = context::compute_frame(&case, &manifest).expect("frame");
+    let evidence = context::lingual_evidence_mm(&case, &frame);
+    assert!(evidence >= 10.0, "whole arch: {evidence} mm");
+    assert_eq!(context::cropped_arch_warning(&case, &frame), None);
+
+    let mut cropped = case.clone();
+    let c = frame.origin;
+    let keep = |p: &[f32; 3]| {
+        let d: Vec<f64> = (0..3).map(|k| f64::from(p[k]) - c[k]).collect();
+        d.iter().map(|x| x * x).sum::<f64>() <= 16.0 * 16.0
+    };
+    cropped.master.positions.retain(keep);
+    cropped.master.faces.clear(); // the frame reads vertices only
+    let (frame, _) = context::compute_frame(&cropped, &manifest).expect("frame of the crop");
+    let e = context::lingual_evidence_mm(&cropped, &frame);
+    assert!(e < context::CROPPED_ARCH_WARN_MM, "crop: {e} mm");
+    let w = context::cropped_arch_warning(&cropped, &frame).expect("a warning");
+    assert!(w.contains("send the whole master arch"), "{w}");
+}

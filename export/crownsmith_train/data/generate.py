@@ -23,6 +23,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 # generation is single-threaded numpy; multi-threaded BLAS only spins on the small products here
@@ -57,6 +58,59 @@ def parse_fdi(text: str) -> list[int]:
     return out
 
 
+@dataclass(frozen=True)
+class _Job:
+    """One base case to write (and its augmented copies): everything a worker process needs."""
+
+    source: str
+    shape_source: str
+    ssm_dir: str | None
+    crop_mm: float
+    augment: int
+    out: str
+    fdi: int
+    seed: int
+
+
+def _make_case(job: _Job) -> Case:
+    if job.source == "ssm":
+        if job.shape_source == "anatomical":
+            from crownsmith_train.data import anatomical
+
+            return anatomical.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm)
+        from crownsmith_train.data import ssm
+
+        return ssm.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm)
+    from crownsmith_train.data import procedural
+
+    return procedural.generate_case(job.fdi, job.seed, crop_mm=job.crop_mm)
+
+
+def _run_job(job: _Job) -> tuple[list[dict[str, object]], str | None]:
+    """Write one case and its augmented copies; ``(index rows, None)``, or ``([], why)`` when the
+    random dentition was degenerate (``ValueError``)."""
+    from crownsmith_train.data.augment import augment_case
+
+    # "ssm" keeps the index of model 1.1.0's data unchanged; the anatomical data says so
+    source_name = "ssm-anatomical" if job.source == "ssm" and job.shape_source == "anatomical" else job.source
+    try:
+        case = _make_case(job)
+    except ValueError as exc:
+        return [], str(exc)
+    out = Path(job.out)
+    write_case(case, out / case.case_id)
+    rows: list[dict[str, object]] = [{"case_id": case.case_id, "tooth_fdi": job.fdi, "source": source_name,
+                                      "seed": job.seed, "augment": None}]
+    for k in range(job.augment):
+        aseed = job.seed * 1000 + k
+        aug = augment_case(case, seed=aseed)
+        aug.case_id = f"{case.case_id}-aug{k}"
+        write_case(aug, out / aug.case_id)
+        rows.append({"case_id": aug.case_id, "tooth_fdi": job.fdi, "source": source_name, "seed": job.seed,
+                     "augment": {"seed": aseed, **aug.extra.get("augmentation", {})}})
+    return rows, None
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="crownsmith-train generate-data",
@@ -79,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also write K augmented copies of each case (translation ±0.2 mm, scale 0.8–1.2, rotation ±0.35 rad)")
     ap.add_argument("--crop-mm", type=float, default=0.0,
                     help="keep only the scan within this radius of the margin centroid (0 = whole arches, default)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="cases generated in parallel processes (default 1); the cases and the index do not depend on it")
     ap.add_argument("--quiet", action="store_true", help="no per-case progress lines")
     return ap
 
@@ -90,6 +146,9 @@ def main(argv: list[str]) -> int:
         return 2
     if args.augment < 0:
         print("error: --augment must be >= 0", file=sys.stderr)
+        return 2
+    if args.jobs < 1:
+        print("error: --jobs must be >= 1", file=sys.stderr)
         return 2
     if args.source == "ssm":
         from crownsmith_train.data import ssm
@@ -110,48 +169,36 @@ def main(argv: list[str]) -> int:
                 print(f"error: {exc}", file=sys.stderr)
                 return 1
 
-            def make(fdi: int, seed: int) -> Case:
-                return anatomical.generate_case(fdi, seed, ssm_dir=args.ssm_dir, crop_mm=args.crop_mm)
-        else:
-            def make(fdi: int, seed: int) -> Case:
-                return ssm.generate_case(fdi, seed, ssm_dir=args.ssm_dir, crop_mm=args.crop_mm)
-    else:
-        from crownsmith_train.data import procedural
-
-        def make(fdi: int, seed: int) -> Case:
-            return procedural.generate_case(fdi, seed, crop_mm=args.crop_mm)
-
-    from crownsmith_train.data.augment import augment_case
-
-    # "ssm" keeps the index of model 1.1.0's data unchanged; the anatomical data says so
-    source_name = "ssm-anatomical" if args.source == "ssm" and args.shape_source == "anatomical" else args.source
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    index = []
+    jobs = [_Job(args.source, args.shape_source, args.ssm_dir, args.crop_mm, args.augment, str(out),
+                 args.fdi[i % len(args.fdi)], args.seed + i) for i in range(args.n)]
+    index: list[dict[str, object]] = []
     t0 = time.time()
     failures = 0
-    for i in range(args.n):
-        fdi = args.fdi[i % len(args.fdi)]
-        seed = args.seed + i
-        try:
-            case = make(fdi, seed)
-        except ValueError as exc:  # a degenerate random dentition: report and go on
-            failures += 1
-            print(f"[{i + 1}/{args.n}] tooth {fdi} seed {seed}: skipped ({exc})", file=sys.stderr)
-            continue
-        write_case(case, out / case.case_id)
-        index.append({"case_id": case.case_id, "tooth_fdi": fdi, "source": source_name, "seed": seed, "augment": None})
-        for k in range(args.augment):
-            aseed = seed * 1000 + k
-            aug = augment_case(case, seed=aseed)
-            aug.case_id = f"{case.case_id}-aug{k}"
-            write_case(aug, out / aug.case_id)
-            index.append({"case_id": aug.case_id, "tooth_fdi": fdi, "source": source_name, "seed": seed,
-                          "augment": {"seed": aseed, **aug.extra.get("augmentation", {})}})
-        if not args.quiet:
-            el = time.time() - t0
-            print(f"[{i + 1}/{args.n}] {case.case_id}  ({el / (i + 1):.2f} s/case, {el:.0f} s)", flush=True)
+    pool = None
+    if args.jobs > 1:
+        import multiprocessing
+
+        pool = multiprocessing.get_context("fork").Pool(args.jobs)
+        results = pool.imap(_run_job, jobs)  # in case order: the index does not depend on --jobs
+    else:
+        results = map(_run_job, jobs)
+    try:
+        for i, (job, (rows, error)) in enumerate(zip(jobs, results)):
+            if error is not None:  # a degenerate random dentition: report and go on
+                failures += 1
+                print(f"[{i + 1}/{args.n}] tooth {job.fdi} seed {job.seed}: skipped ({error})", file=sys.stderr)
+                continue
+            index.extend(rows)
+            if not args.quiet:
+                el = time.time() - t0
+                print(f"[{i + 1}/{args.n}] {rows[0]['case_id']}  ({el / (i + 1):.2f} s/case, {el:.0f} s)", flush=True)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    source_name = "ssm-anatomical" if args.source == "ssm" and args.shape_source == "anatomical" else args.source
     (out / "index.json").write_text(json.dumps({"source": source_name, "cases": index}, indent=1) + "\n")
     print(f"wrote {len(index)} cases to {out} in {time.time() - t0:.1f} s" + (f" ({failures} skipped)" if failures else ""))
     return 0 if index else 1
