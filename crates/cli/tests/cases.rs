@@ -178,6 +178,8 @@ fn batch_killed_and_restarted_produces_every_case_exactly_once() {
 
 #[test]
 fn eval_and_model_info_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let json = dir.path().join("eval.json");
     let out = bin()
         .args([
             "eval",
@@ -188,6 +190,8 @@ fn eval_and_model_info_run() {
             "--model",
             &fixture_model(),
         ])
+        .arg("--json")
+        .arg(&json)
         .output()
         .expect("run");
     assert!(
@@ -197,6 +201,17 @@ fn eval_and_model_info_run() {
     );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("CD-L1") && text.contains("mean"), "{text}");
+    // The sample case is a first molar: one group line, the same means as the overall line.
+    assert!(
+        text.contains("  molars") && !text.contains("incisors"),
+        "{text}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("eval.json")).expect("json");
+    let groups = report["mean"]["groups"].as_object().expect("groups");
+    assert_eq!(groups.keys().collect::<Vec<_>>(), ["molars"]);
+    assert_eq!(groups["molars"]["cases"], 1);
+    assert_eq!(groups["molars"]["cd_l1_mm"], report["mean"]["cd_l1_mm"]);
     let out = bin()
         .args(["model", "info", "--model", &fixture_model()])
         .output()

@@ -275,14 +275,47 @@ fn table(ok: &[Row]) -> (String, serde_json::Value) {
             r.total_ms
         );
     }
-    let n = ok.len() as f64;
-    let mean = |f: &dyn Fn(&Row) -> f64| ok.iter().map(f).sum::<f64>() / n;
+    let means = means_of(ok.iter());
+    mean_line(&mut out, "mean", &means, ok.len());
+    let mut groups = serde_json::Map::new();
+    for g in GROUPS {
+        let sel: Vec<&Row> = ok.iter().filter(|r| fdi_group(r.fdi) == Some(g)).collect();
+        if !sel.is_empty() {
+            let m = means_of(sel.iter().copied());
+            mean_line(&mut out, &format!("  {g}"), &m, sel.len());
+            groups.insert(g.to_string(), m);
+        }
+    }
+    let mut means = means;
+    means["groups"] = serde_json::Value::Object(groups);
+    (out, means)
+}
+
+/// Tooth groups of the per-group means, in print order.
+const GROUPS: [&str; 4] = ["incisors", "canines", "premolars", "molars"];
+
+/// The group of an FDI number by its position digit (1–2 incisors, 3 canines, 4–5 premolars,
+/// 6–8 molars); `None` for a position outside 1–8.
+fn fdi_group(fdi: u32) -> Option<&'static str> {
+    match fdi % 10 {
+        1 | 2 => Some(GROUPS[0]),
+        3 => Some(GROUPS[1]),
+        4 | 5 => Some(GROUPS[2]),
+        6..=8 => Some(GROUPS[3]),
+        _ => None,
+    }
+}
+
+/// The means over `rows` (mm; shares in 0–1) as JSON, `null` where no row has the value.
+fn means_of<'a>(rows: impl Iterator<Item = &'a Row> + Clone) -> serde_json::Value {
+    let n = rows.clone().count() as f64;
+    let mean = |f: &dyn Fn(&Row) -> f64| rows.clone().map(f).sum::<f64>() / n;
     let mean_opt = |f: &dyn Fn(&Row) -> Option<f64>| {
-        let v: Vec<f64> = ok.iter().filter_map(f).collect();
+        let v: Vec<f64> = rows.clone().filter_map(f).collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
-    let means = serde_json::json!({
-        "cases": ok.len(),
+    serde_json::json!({
+        "cases": rows.clone().count(),
         "cd_l1_mm": mean(&|r| r.cd_l1_mm),
         "cd_l2_mm2": mean(&|r| r.cd_l2_mm2),
         "f_score_0_1": mean(&|r| r.f_score_0_1),
@@ -298,7 +331,11 @@ fn table(ok: &[Row]) -> (String, serde_json::Value) {
         "penetration_share": mean_opt(&|r| r.penetration.map(|p| f64::from(u8::from(p)))),
         "penetration_depth_mm": mean_opt(&|r| r.penetration_depth_mm),
         "watertight_share": mean(&|r| f64::from(u8::from(r.watertight))),
-    });
+    })
+}
+
+/// One line of means under the per-case columns.
+fn mean_line(out: &mut String, label: &str, means: &serde_json::Value, cases: usize) {
     let f = |k: &str| {
         means[k]
             .as_f64()
@@ -307,7 +344,7 @@ fn table(ok: &[Row]) -> (String, serde_json::Value) {
     outln!(
         out,
         "{:<22} {:>3} {:>8} {:>9} {:>6} {:>6} {:>7} {:>7} {:>6} {:>6} {:>6} {:>11} {:>8} {:>6}   ({} cases; Δ columns: mean |Δ|)",
-        "mean",
+        label,
         "",
         f("cd_l1_mm"),
         f("cd_l2_mm2"),
@@ -321,7 +358,34 @@ fn table(ok: &[Row]) -> (String, serde_json::Value) {
         format!("{}/{}", f("relief_rms_mm"), f("gt_relief_rms_mm")),
         "",
         f("penetration_depth_mm"),
-        ok.len()
+        cases
     );
-    (out, means)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fdi_group;
+
+    #[test]
+    fn groups_follow_the_position_digit() {
+        let got: Vec<Option<&str>> = [11, 22, 13, 34, 45, 16, 27, 38, 19, 40]
+            .into_iter()
+            .map(fdi_group)
+            .collect();
+        assert_eq!(
+            got,
+            [
+                Some("incisors"),
+                Some("incisors"),
+                Some("canines"),
+                Some("premolars"),
+                Some("premolars"),
+                Some("molars"),
+                Some("molars"),
+                Some("molars"),
+                None,
+                None
+            ]
+        );
+    }
 }
