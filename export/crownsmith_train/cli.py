@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sheet": ("crownsmith_train.data.sheet", "PNG sheets of anatomical training crowns per FDI"),
     "heldout-data": ("crownsmith_train.heldout:main_data", "write the real held-out set (reference dentition 1)"),
     "heldout-eval": ("crownsmith_train.heldout:main_eval", "template baseline (and a model) per tooth group on it"),
+    "compare": ("crownsmith_train.data.compare", "PNG of generated crowns next to the real ones"),
 }
 
 
