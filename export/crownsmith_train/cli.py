@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "heldout-data": ("crownsmith_train.heldout:main_data", "write the real held-out set (reference dentition 1)"),
     "heldout-eval": ("crownsmith_train.heldout:main_eval", "template baseline (and a model) per tooth group on it"),
     "compare": ("crownsmith_train.data.compare", "PNG of generated crowns next to the real ones"),
+    "record-heldout": ("crownsmith_train.heldout:main_record", "record the real held-out results and targets in a manifest"),
 }
 
 

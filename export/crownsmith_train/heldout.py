@@ -198,3 +198,90 @@ def main_eval(argv: list[str]) -> int:
         args.out.write_text(json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.out}")
     return 0
+
+
+TARGETS = {
+    "cd_l1_mm_max": 0.5,
+    "cd_l1_vs_template_max": 0.7,
+    "fscore_0.3mm_min": 0.5,
+    "abs_d_width_height_mm_max": 0.5,
+    "relief_ratio_min": 0.8,
+}
+"""Issue 7's targets on the real held-out set (mm; shares and ratios unitless)."""
+
+
+def heldout_record(python_report: dict[str, Any], pipeline_report: dict[str, Any] | None) -> dict[str, Any]:
+    """The manifest's ``heldout_real`` entry: per group the model's and the template's predicted points
+    (``heldout-eval``, Python metrics), the finished crowns (``crownsmith eval --json``, metrics-v1) when
+    given, and every target of issue 7 with its value and whether it is met (``None``: not measurable
+    without the pipeline report)."""
+    groups = python_report["groups"]
+    keep = ("n_cases",) + TABLE_KEYS + ("cd_l2_mm2", "fscore_0.1mm", "abs_d_md_width_mm", "abs_d_bl_width_mm",
+                                        "abs_d_occlusal_height_mm")
+    points = {g: {who: {k: by[who][k] for k in keep if k in by[who]} for who in by} for g, by in groups.items()}
+    out: dict[str, Any] = {"data": python_report.get("data"), "points": points}
+    tpl = groups["all"]["baseline"]["cd_l1_mm"]
+    worse = sorted(g for g, by in groups.items() if g != "all" and "model" in by
+                   and by["model"]["cd_l1_mm"] > by["baseline"]["cd_l1_mm"])
+    targets: dict[str, Any] = {
+        "points_cd_l1_vs_template": {"value": groups["all"]["model"]["cd_l1_mm"] / tpl,
+                                     "max": TARGETS["cd_l1_vs_template_max"]},
+        "groups_worse_than_template": {"value": worse, "max": []},
+    }
+    if pipeline_report is not None:
+        mean = pipeline_report["mean"]
+        out["pipeline"] = {"spec": pipeline_report.get("spec"), "mean": mean}
+        w = TARGETS["abs_d_width_height_mm_max"]
+        targets.update({
+            "cd_l1_mm": {"value": mean["cd_l1_mm"], "max": TARGETS["cd_l1_mm_max"]},
+            "cd_l1_vs_template": {"value": mean["cd_l1_mm"] / tpl, "max": TARGETS["cd_l1_vs_template_max"]},
+            "fscore_0.3mm": {"value": mean["f_score_0_3"], "min": TARGETS["fscore_0.3mm_min"]},
+            "abs_d_md_mm": {"value": mean["abs_d_md_mm"], "max": w},
+            "abs_d_bl_mm": {"value": mean["abs_d_bl_mm"], "max": w},
+            "abs_d_height_mm": {"value": mean["abs_d_height_mm"], "max": w},
+            "relief_ratio": {"value": mean["relief_ratio"], "min": TARGETS["relief_ratio_min"]},
+        })
+    for t in targets.values():
+        v = t["value"]
+        if isinstance(v, list):
+            t["met"] = not v
+        elif v is None:
+            t["met"] = None
+        else:
+            t["met"] = bool(v <= t["max"]) if "max" in t else bool(v >= t["min"])
+    out["targets"] = targets
+    return out
+
+
+def main_record(argv: list[str]) -> int:
+    from crownsmith_train.manifest import validate_manifest, write_manifest
+
+    ap = argparse.ArgumentParser(prog="crownsmith-train record-heldout",
+                                 description="Record the real held-out results and issue 7's targets in a model manifest.",
+                                 epilog="example: crownsmith-train record-heldout --manifest models/default/manifest.json "
+                                        "--python-report export/runs/v2.1.0/eval_heldout_real.json --pipeline-report eval.json")
+    ap.add_argument("--manifest", type=Path, required=True, help="manifest.json to update (next to its ONNX file)")
+    ap.add_argument("--python-report", type=Path, required=True, help="JSON written by `heldout-eval --model ... --out`")
+    ap.add_argument("--pipeline-report", type=Path, default=None,
+                    help="JSON written by `crownsmith eval --cases <heldout-real> --json` (the finished crowns)")
+    args = ap.parse_args(argv)
+    try:
+        manifest = json.loads(args.manifest.read_text())
+        python_report = json.loads(args.python_report.read_text())
+        pipeline = json.loads(args.pipeline_report.read_text()) if args.pipeline_report else None
+        if "model" not in python_report["groups"].get("all", {}):
+            raise ValueError(f"{args.python_report}: no model rows (run heldout-eval with --model)")
+        record = heldout_record(python_report, pipeline)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    manifest["heldout_real"] = record
+    problems = validate_manifest(manifest, args.manifest.parent / manifest["onnx"]["file"])
+    if problems:
+        print("error: manifest invalid:\n  " + "\n  ".join(problems), file=sys.stderr)
+        return 2
+    write_manifest(manifest, args.manifest)
+    for name, t in record["targets"].items():
+        print(f"{name:<28} {t['value']!s:<24} {'met' if t['met'] else 'NOT met' if t['met'] is False else '-'}")
+    print(f"wrote {args.manifest}")
+    return 0

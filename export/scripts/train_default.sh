@@ -67,6 +67,9 @@ if [[ "$VERSION" != 1.* ]]; then
     echo "== 4/4 export → $OUT (contract crown-completion-v2)"
     nice -n 10 "${CLI[@]}" export --checkpoint "$CKPT" --out "$OUT" --eval-data "$EVAL_DATA" \
         --train-data "$DATA/train" --version "$VERSION"
+    # the real held-out results and issue 7's targets into the manifest; the finished crowns'
+    # figures join with --pipeline-report (crownsmith eval --cases $DATA/heldout-real --json FILE)
+    "${CLI[@]}" record-heldout --manifest "$OUT/manifest.json" --python-report "$RUN/eval_heldout_real.json"
     exit 0
 fi
 
