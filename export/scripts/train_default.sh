@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce models/default: generated cases → train → held-out evaluation → ONNX export.
 #
-# VERSION selects the recipe (default 2.1.0):
+# VERSION selects the recipe (default 2.0.0, the model in models/default):
 #
 #   2.x  model 2.x, contract crown-completion-v2 (configs/v2.yaml): FDI input, 8,192 oriented
 #        points, InfoCD + normal + smoothness + DPSR + antagonist + penetration losses, the
@@ -9,16 +9,19 @@
 #        whole script (data ≈ 15 min, training ≤ 125 min, evaluation + export ≈ 5 min). Training
 #        is resumable: rerun the script after an interruption and it continues from
 #        $RUN/checkpoint.pt (written every 100 steps); finished stages are skipped.
-#        2.1.0 and later generate whole arches (CROP_MM=0); 2.0.0 cropped every scan to 16 mm
-#        around the margin, which left the lingual side of the model frame undetermined on a fifth
-#        of the training cases (the upper premolars and molars, whose frame came out mirrored), and
-#        is kept reproducible with VERSION=2.0.0 (CROP_MM=16, DATA generated/v2-anatomical).
+#        2.0.0 (the default) crops every scan to 16 mm around the margin (CROP_MM=16, DATA
+#        generated/v2-anatomical), which leaves the lingual side of the model frame undetermined
+#        on a fifth of the training cases (most upper premolars and molars: mirrored frames).
+#        VERSION=2.1.0 generates whole arches instead (CROP_MM=0, DATA generated/v2-full; 65 min
+#        of training on the idle machine): trained and measured, not shipped yet — 3 of the 27
+#        real held-out solids then keep crossing triangles (export/README.md).
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
 # same trajectory up to floating-point non-determinism of CPU kernels.
 #
-# Usage (from anywhere):  export/scripts/train_default.sh            # model 2.1.0
+# Usage (from anywhere):  export/scripts/train_default.sh            # model 2.0.0
+#                         VERSION=2.1.0 export/scripts/train_default.sh
 #                         VERSION=1.1.0 export/scripts/train_default.sh
 # Environment overrides (2.x): SOURCE (ssm) SHAPE_SOURCE (anatomical) CROP_MM (0; 16 for 2.0.0)
 #                               N_TRAIN (300) N_TEST (40)
@@ -27,7 +30,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PY="${PY:-$ROOT/.venv/bin/python}"
-VERSION="${VERSION:-2.1.0}"
+VERSION="${VERSION:-2.0.0}"
 CLI=("$PY" -m crownsmith_train.cli)
 cd "$ROOT"
 
