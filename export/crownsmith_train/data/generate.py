@@ -72,6 +72,12 @@ class _Job:
     seed: int
 
 
+def _source_name(source: str, shape_source: str) -> str:
+    """The index's ``source``: "ssm" keeps the index of model 1.1.0's data unchanged; the anatomical
+    data says so."""
+    return "ssm-anatomical" if source == "ssm" and shape_source == "anatomical" else source
+
+
 def _make_case(job: _Job) -> Case:
     if job.source == "ssm":
         if job.shape_source == "anatomical":
@@ -91,8 +97,7 @@ def _run_job(job: _Job) -> tuple[list[dict[str, object]], str | None]:
     random dentition was degenerate (``ValueError``)."""
     from crownsmith_train.data.augment import augment_case
 
-    # "ssm" keeps the index of model 1.1.0's data unchanged; the anatomical data says so
-    source_name = "ssm-anatomical" if job.source == "ssm" and job.shape_source == "anatomical" else job.source
+    source_name = _source_name(job.source, job.shape_source)
     try:
         case = _make_case(job)
     except ValueError as exc:
@@ -198,7 +203,7 @@ def main(argv: list[str]) -> int:
         if pool is not None:
             pool.close()
             pool.join()
-    source_name = "ssm-anatomical" if args.source == "ssm" and args.shape_source == "anatomical" else args.source
+    source_name = _source_name(args.source, args.shape_source)
     (out / "index.json").write_text(json.dumps({"source": source_name, "cases": index}, indent=1) + "\n")
     print(f"wrote {len(index)} cases to {out} in {time.time() - t0:.1f} s" + (f" ({failures} skipped)" if failures else ""))
     return 0 if index else 1
