@@ -34,6 +34,7 @@ __all__ = [
     "dpsr_mse",
     "antagonist_loss",
     "penetration_loss",
+    "extent_loss",
     "soft_intersection_measures",
     "intersection_loss",
 ]
@@ -310,6 +311,34 @@ def penetration_loss(
     sd = (diff * n).sum(-1)  # [B, N]
     near = ((diff * diff).sum(-1) < far * far).to(pred.dtype)
     return (torch.relu(clearance - sd) * near).mean()
+
+
+def _soft_ends(x: torch.Tensor, k: int) -> torch.Tensor:
+    """``[B, N, 3]`` → ``[B, 5]``: mean of the ``k`` largest and of the ``k`` smallest x and y, and of the
+    ``k`` largest z (the crown's mesial/distal, lingual/buccal and occlusal ends in the model frame)."""
+    top = torch.topk(x, k, dim=1).values.mean(1)  # [B, 3]
+    low = -torch.topk(-x[..., :2], k, dim=1).values.mean(1)  # [B, 2]
+    return torch.cat([top, low], dim=-1)
+
+
+def extent_loss(pred: torch.Tensor, gt: torch.Tensor, fraction: float = 0.01) -> torch.Tensor:
+    """Extent loss: batch mean of the mean absolute difference between the soft ends of the predicted
+    and the ground-truth crown along the model frame's axes — ±x (mesio-distal), ±y (bucco-lingual)
+    and +z (occlusal top); each end is the mean coordinate of the ``fraction`` most extreme points
+    (at least one). Chamfer terms reward the conditional mean shape, whose extremes regress inwards
+    (crowns too narrow and too low); this term holds the widths and the height (metrics spec §6) to
+    the ground truth's. Zero at ``pred == gt``; model units.
+
+    Args:
+        pred: ``[B, N, 3]``; gt: ``[B, M, 3]`` (both in the model frame).
+        fraction: share of points averaged per end, in (0, 0.5].
+    """
+    _check_pair(pred, gt, "pred", "gt")
+    if not 0.0 < fraction <= 0.5:
+        raise ValueError(f"fraction must be in (0, 0.5], got {fraction}")
+    kp = max(1, int(round(fraction * pred.shape[1])))
+    kg = max(1, int(round(fraction * gt.shape[1])))
+    return (_soft_ends(pred, kp) - _soft_ends(gt, kg)).abs().mean()
 
 
 def _grid_nodes(res: int, device: torch.device) -> torch.Tensor:

@@ -56,17 +56,33 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 def load_config(path: str | Path | None = None) -> dict[str, Any]:
     """``configs/default.yaml`` with the YAML at ``path`` layered over it.
 
-    A bare name such as ``tiny.yaml`` is also looked up in the package's ``configs/``.
+    A bare name such as ``tiny.yaml`` is also looked up in the package's ``configs/``. A config with
+    ``extends: OTHER.yaml`` is layered over that config (looked up the same way, relative to its own
+    folder first) instead of over the default; chains are followed, cycles are an error.
     """
     base = yaml.safe_load(DEFAULT_CONFIG.read_text())
     if path is None:
         return base
-    p = Path(path)
-    if not p.exists() and (CONFIG_DIR / p.name).exists():
-        p = CONFIG_DIR / p.name
-    if p.resolve() == DEFAULT_CONFIG.resolve():
-        return base
-    return deep_merge(base, yaml.safe_load(p.read_text()) or {})
+    chain: list[dict[str, Any]] = []
+    seen: set[Path] = set()
+    p: Path | None = Path(path)
+    while p is not None:
+        if not p.exists() and (CONFIG_DIR / p.name).exists():
+            p = CONFIG_DIR / p.name
+        if not p.exists():
+            raise FileNotFoundError(f"config {p}: no such file (nor in {CONFIG_DIR})")
+        if p.resolve() == DEFAULT_CONFIG.resolve():
+            break
+        if p.resolve() in seen:
+            raise ValueError(f"config {p}: 'extends' forms a cycle")
+        seen.add(p.resolve())
+        over = yaml.safe_load(p.read_text()) or {}
+        parent = over.pop("extends", None)
+        chain.append(over)
+        p = None if parent is None else (p.parent / str(parent) if (p.parent / str(parent)).exists() else Path(str(parent)))
+    for over in reversed(chain):
+        base = deep_merge(base, over)
+    return base
 
 
 def seed_everything(seed: int) -> None:
@@ -116,6 +132,8 @@ def compute_losses(
     if w.get("penetration", 0) and "ant_dense" in batch:
         terms["penetration"] = w["penetration"] * L.penetration_loss(
             pred, batch["ant_dense"], batch["ant_dense_n"], float(w.get("penetration_clearance", 0.0)))
+    if w.get("extent", 0):
+        terms["extent"] = w["extent"] * L.extent_loss(pred, gt, float(w.get("extent_fraction", 0.01)))
     if w.get("antagonist", 0):
         terms["antagonist"] = w["antagonist"] * L.antagonist_loss(pred, gt, batch["antagonist"])
     start = float(w.get("intersection_start_fraction", 1.0)) * cfg["train"]["max_steps"]

@@ -15,16 +15,22 @@
 #        VERSION=2.1.0 generates whole arches instead (CROP_MM=0, DATA generated/v2-full; 65 min
 #        of training on the idle machine): trained and measured, not shipped yet — 3 of the 27
 #        real held-out solids then keep crossing triangles (export/README.md).
+#        VERSION=2.2.0: the 2.1.0 run to its best validation (step 2000, $RUN/phase1), resumed
+#        with configs/v2_ft.yaml (+ the extent loss) to step 3000 (27 min more): measured, not
+#        shipped (3 held-out solids with crossings, one crown 0.11 mm in the antagonist).
+#        VERSION=2.3.0: as 2.2.0 on data whose teeth take the SSM's full pose variation
+#        (POSE_SCALE=1.0, DATA generated/v2-pose1; 0.35 before, which left every training
+#        crown at nearly the mean inclination over its margin).
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
 # same trajectory up to floating-point non-determinism of CPU kernels.
 #
 # Usage (from anywhere):  export/scripts/train_default.sh            # model 2.0.0
-#                         VERSION=2.1.0 export/scripts/train_default.sh
+#                         VERSION=2.1.0 export/scripts/train_default.sh   (2.2.0, 2.3.0 likewise)
 #                         VERSION=1.1.0 export/scripts/train_default.sh
 # Environment overrides (2.x): SOURCE (ssm) SHAPE_SOURCE (anatomical) CROP_MM (0; 16 for 2.0.0)
-#                               N_TRAIN (300) N_TEST (40)
+#                               POSE_SCALE (0.35; 1.0 from 2.3.0) STOP1 (2000, 2.2+) N_TRAIN (300) N_TEST (40)
 #                               STEPS (3000) MINUTES (125) DATA RUN OUT PY EVAL_DATA
 # Environment overrides (1.x): N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (2905) DATA RUN OUT PY
 set -euo pipefail
@@ -40,9 +46,13 @@ if [[ "$VERSION" != 1.* ]]; then
     SHAPE_SOURCE="${SHAPE_SOURCE:-anatomical}"  # crowns: real ref-0 meshes varied by the SSM (export/README.md)
     if [ "$VERSION" = 2.0.0 ]; then
         CROP_MM="${CROP_MM:-16}"; DATA="${DATA:-$ROOT/generated/v2-$SHAPE_SOURCE}"
-    else
+    elif [[ "$VERSION" == 2.1.* || "$VERSION" == 2.2.* ]]; then
         CROP_MM="${CROP_MM:-0}"; DATA="${DATA:-$ROOT/generated/v2-full}"
+    else
+        # 2.3+: each tooth's pose drawn from the SSM's full pose covariance (natural inclinations)
+        CROP_MM="${CROP_MM:-0}"; POSE_SCALE="${POSE_SCALE:-1.0}"; DATA="${DATA:-$ROOT/generated/v2-pose1}"
     fi
+    POSE_SCALE="${POSE_SCALE:-0.35}"
     RUN="${RUN:-$ROOT/export/runs/v$VERSION}"
     OUT="${OUT:-$ROOT/models/default}"
     N_TRAIN="${N_TRAIN:-300}"
@@ -52,14 +62,28 @@ if [[ "$VERSION" != 1.* ]]; then
     EVAL_DATA="${EVAL_DATA:-$DATA/heldout}"
     echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out $SOURCE cases under $DATA"
     [ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TRAIN" \
-        --seed 1000 --fdi all --crop-mm "$CROP_MM" --out "$DATA/train" --jobs 2 --quiet
+        --seed 1000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --out "$DATA/train" --jobs 2 --quiet
     [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TEST" \
-        --seed 900000 --fdi all --crop-mm "$CROP_MM" --out "$DATA/heldout" --jobs 2 --quiet
+        --seed 900000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --out "$DATA/heldout" --jobs 2 --quiet
     # The real held-out set: reference dentition 1 (never in training), one case per tooth, ~40 s.
     [ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" --crop-mm "$CROP_MM" --quiet
-    echo "== 2/4 train → $RUN (configs/v2.yaml, stop at step $STEPS; resumes from $RUN/checkpoint.pt)"
-    nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$DATA/train" \
-        --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
+    if [[ "$VERSION" == 2.0.* || "$VERSION" == 2.1.* ]]; then
+        echo "== 2/4 train → $RUN (configs/v2.yaml, stop at step $STEPS; resumes from $RUN/checkpoint.pt)"
+        nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$DATA/train" \
+            --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
+    else
+        # 2.2+: phase 1 is the 2.1 run up to its best validation (step STOP1 = 2000), phase 2
+        # resumes it with configs/v2_ft.yaml (+ the extent loss) for the rest of the schedule.
+        STOP1="${STOP1:-2000}"
+        echo "== 2/4 train → $RUN/phase1 (configs/v2.yaml to step $STOP1), then $RUN (v2_ft.yaml to step $STEPS)"
+        [ -f "$RUN/phase1/checkpoint.pt" ] && [ -f "$RUN/phase1/done" ] || {
+            nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$DATA/train" \
+                --out "$RUN/phase1" --resume --max-minutes "$MINUTES" --stop-step "$STOP1"
+            touch "$RUN/phase1/done"; }
+        [ -f "$RUN/checkpoint.pt" ] || cp "$RUN/phase1/checkpoint.pt" "$RUN/checkpoint.pt"
+        nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2_ft.yaml --data "$DATA/train" \
+            --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
+    fi
     CKPT="$RUN/best.pt"
     [ -f "$CKPT" ] || CKPT="$RUN/checkpoint.pt"
     echo "== 3/4 evaluate $CKPT on $EVAL_DATA (model vs template baseline)"

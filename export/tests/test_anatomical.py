@@ -145,3 +145,29 @@ def test_sheet_is_written(tmp_path):
     out = render_fdi_sheet(11, sample_teeth(11, 1, 0, with_v1=True), tmp_path / "fdi_11.png")
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_pose_scale_option_defaults_to_the_2x_data_and_rejects_out_of_range(tmp_path, capsys):
+    from crownsmith_train.data.generate import DEFAULT_POSE_SCALE, build_parser, main
+
+    args = build_parser().parse_args(["--source", "ssm", "--n", "1", "--out", "x"])
+    assert args.pose_scale == DEFAULT_POSE_SCALE == 0.35
+    assert main(["--source", "ssm", "--n", "1", "--pose-scale", "3", "--out", str(tmp_path)]) == 2
+    assert "--pose-scale" in capsys.readouterr().err
+
+
+@needs_ssm
+def test_pose_scale_tilts_the_teeth_and_zero_keeps_the_mean_pose():
+    """Tooth axes over many draws: their spread grows with the pose scale; 0 gives the mean pose."""
+    data = ssm.load_ssm(None)
+
+    def axes(scale: float, seeds: range) -> np.ndarray:
+        out = []
+        for seed in seeds:
+            _, _, rot = A.sample_tooth_mesh(data, 16, np.random.default_rng(seed), 0.0, pose_scale=scale)
+            out.append(rot @ UP)
+        return np.asarray(out)
+
+    assert np.allclose(axes(0.0, range(2)), UP)
+    tilt = {s: np.degrees(np.arccos(np.clip(axes(s, range(12)) @ UP, -1, 1))).mean() for s in (0.35, 1.0)}
+    assert tilt[1.0] > 2.0 * tilt[0.35] > 0.0, tilt

@@ -244,3 +244,25 @@ def test_local_smoothness_flat_is_zero_lumps_and_bad_normals_are_not() -> None:
     assert p.grad is not None and float(p.grad.abs().sum()) > 0 and n.grad is not None
     with pytest.raises(ValueError, match="k must"):
         local_smoothness(flat, up, k=2000)
+
+
+def test_extent_loss_matches_naive_ends_and_vanishes_at_gt() -> None:
+    pred = cloud(2, 200, 11).requires_grad_(True)
+    gt = cloud(2, 100, 12) * torch.tensor([1.2, 0.8, 1.1], dtype=torch.float64)
+    got = L.extent_loss(pred, gt, fraction=0.05)
+
+    def ends(x: torch.Tensor, k: int) -> torch.Tensor:  # [N, 3] → [5] by sorting each axis
+        s = [torch.sort(x[:, a]).values for a in range(3)]
+        return torch.stack([s[0][-k:].mean(), s[1][-k:].mean(), s[2][-k:].mean(), s[0][:k].mean(), s[1][:k].mean()])
+
+    ref = torch.stack([(ends(p, 10) - ends(q, 5)).abs().mean() for p, q in zip(pred, gt)]).mean()
+    assert got.item() == pytest.approx(ref.item(), rel=1e-12)
+    (g,) = torch.autograd.grad(got, pred)
+    assert int((g.abs().sum(-1) > 0).sum()) <= 2 * 5 * 10  # only the extreme points get a gradient
+    assert L.extent_loss(gt, gt).item() == 0.0
+    # a crown scaled down by 10 % in x and y has ends 10 % nearer the centre: a positive loss
+    centred = gt - gt.mean(1, keepdim=True)
+    shrunk = centred * torch.tensor([0.9, 0.9, 1.0], dtype=torch.float64)
+    assert L.extent_loss(shrunk, centred).item() > 0.01
+    with pytest.raises(ValueError, match="fraction"):
+        L.extent_loss(pred, gt, fraction=0.0)

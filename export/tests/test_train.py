@@ -35,6 +35,22 @@ def test_config_layering() -> None:
     assert tiny["model"]["params"]["trans_dim"] == 64
     assert tiny["model"]["params"]["knn_k"] == base["model"]["params"]["knn_k"]  # inherited
     assert deep_merge({"a": {"b": 1, "c": 2}}, {"a": {"b": 3}}) == {"a": {"b": 3, "c": 2}}
+    # `extends:` layers a config over another one (v2_ft.yaml over v2.yaml over default.yaml)
+    v2, ft = load_config("v2.yaml"), load_config("v2_ft.yaml")
+    assert "extends" not in ft
+    assert ft["model"] == v2["model"] and ft["train"] == v2["train"]
+    assert ft["losses"]["extent"] > 0 and "extent" not in v2["losses"]
+    assert ft["losses"]["penetration"] == v2["losses"]["penetration"]
+
+
+def test_config_extends_cycle_and_missing_file(tmp_path: Path) -> None:
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\n")
+    with pytest.raises(ValueError, match="cycle"):
+        load_config(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("extends: nowhere.yaml\n")
+    with pytest.raises(FileNotFoundError, match="nowhere.yaml"):
+        load_config(tmp_path / "c.yaml")
 
 
 def test_train_resume_and_seed(cases: Path, tmp_path: Path) -> None:

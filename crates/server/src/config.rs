@@ -87,6 +87,9 @@ pub struct AdaptConfig {
     pub policy: ConflictPolicy,
     /// Largest move of the anatomy, mm (default 1.0); deeper overlaps are reported.
     pub max_move_mm: f64,
+    /// An open occlusal contact at most this far beyond the band is raised into contact, mm
+    /// (default 1.5, range 0–2; 0 = never raise); wider gaps are reported.
+    pub occlusal_reach_mm: f64,
     /// Scale the height of a crown deeper in the antagonist than `max_move_mm` to fit the bite
     /// (default true).
     pub fit_height: bool,
@@ -103,6 +106,7 @@ impl Default for AdaptConfig {
             proximal_target_mm: [d.proximal_min_mm, d.proximal_max_mm],
             policy: ConflictPolicy::default(),
             max_move_mm: d.max_move_mm,
+            occlusal_reach_mm: d.occlusal_reach_mm,
             fit_height: d.fit_height,
         }
     }
@@ -119,6 +123,7 @@ impl AdaptConfig {
             proximal_max_mm: self.proximal_target_mm[1],
             policy: self.policy,
             max_move_mm: self.max_move_mm,
+            occlusal_reach_mm: self.occlusal_reach_mm,
             fit_height: self.fit_height,
             ..AdaptOptions::default()
         }

@@ -58,6 +58,10 @@ def parse_fdi(text: str) -> list[int]:
     return out
 
 
+#: Factor on the SSM's pose covariance of the training dentitions (models 1.1–2.2 were trained with it).
+DEFAULT_POSE_SCALE = 0.35
+
+
 @dataclass(frozen=True)
 class _Job:
     """One base case to write (and its augmented copies): everything a worker process needs."""
@@ -70,6 +74,7 @@ class _Job:
     out: str
     fdi: int
     seed: int
+    pose_scale: float = DEFAULT_POSE_SCALE
 
 
 def _source_name(source: str, shape_source: str) -> str:
@@ -83,10 +88,12 @@ def _make_case(job: _Job) -> Case:
         if job.shape_source == "anatomical":
             from crownsmith_train.data import anatomical
 
-            return anatomical.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm)
+            return anatomical.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm,
+                                            pose_scale=job.pose_scale)
         from crownsmith_train.data import ssm
 
-        return ssm.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm)
+        return ssm.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm,
+                                 pose_scale=job.pose_scale)
     from crownsmith_train.data import procedural
 
     return procedural.generate_case(job.fdi, job.seed, crop_mm=job.crop_mm)
@@ -138,6 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also write K augmented copies of each case (translation ±0.2 mm, scale 0.8–1.2, rotation ±0.35 rad)")
     ap.add_argument("--crop-mm", type=float, default=0.0,
                     help="keep only the scan within this radius of the margin centroid (0 = whole arches, default)")
+    ap.add_argument("--pose-scale", type=float, default=DEFAULT_POSE_SCALE,
+                    help="with --source ssm: each tooth's pose (position and inclination) is drawn from the SSM's "
+                         "pose covariance times this factor (default 0.35, the data of models 1.1–2.2; 1 = the "
+                         "natural variation of the SSM's dentitions)")
     ap.add_argument("--jobs", type=int, default=1,
                     help="cases generated in parallel processes (default 1); the cases and the index do not depend on it")
     ap.add_argument("--quiet", action="store_true", help="no per-case progress lines")
@@ -154,6 +165,10 @@ def main(argv: list[str]) -> int:
         return 2
     if args.jobs < 1:
         print("error: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    if not 0.0 <= args.pose_scale <= 2.0:
+        print(f"error: --pose-scale {args.pose_scale}: expected 0–2 (1 = the SSM's natural pose variation)",
+              file=sys.stderr)
         return 2
     if args.source == "ssm":
         from crownsmith_train.data import ssm
@@ -177,7 +192,7 @@ def main(argv: list[str]) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [_Job(args.source, args.shape_source, args.ssm_dir, args.crop_mm, args.augment, str(out),
-                 args.fdi[i % len(args.fdi)], args.seed + i) for i in range(args.n)]
+                 args.fdi[i % len(args.fdi)], args.seed + i, args.pose_scale) for i in range(args.n)]
     index: list[dict[str, object]] = []
     t0 = time.time()
     failures = 0

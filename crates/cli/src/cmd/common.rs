@@ -139,6 +139,10 @@ pub struct FinishArgs {
     /// Largest move of the anatomy by adaptation, mm; deeper overlaps are reported instead.
     #[arg(long, default_value_t = 1.0, value_name = "MM")]
     pub adapt_max_move: f64,
+    /// An open occlusal contact at most this far beyond the target band is raised into contact
+    /// (the crown's height scaled up), mm (0–2; 0 = never raise); wider gaps are reported.
+    #[arg(long, default_value_t = AdaptOptions::default().occlusal_reach_mm, value_name = "MM")]
+    pub occlusal_reach: f64,
 }
 
 fn parse_band(s: &str) -> Result<[f64; 2], String> {
@@ -207,6 +211,7 @@ impl FinishArgs {
                 proximal_max_mm: self.proximal_target[1],
                 policy: self.conflict_policy,
                 max_move_mm: self.adapt_max_move,
+                occlusal_reach_mm: self.occlusal_reach,
                 fit_height: !self.no_height_fit,
                 ..AdaptOptions::default()
             },

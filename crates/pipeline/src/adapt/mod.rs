@@ -157,7 +157,9 @@ pub struct AdaptOptions {
     pub proximal_max_mm: f64,
     /// An open occlusal contact at most this far beyond the band is raised into contact (the
     /// crown's height scaled up, see `height`; a bump where `fit_height` is off), mm (default
-    /// 1.0; 0 = never raise).
+    /// 1.5, as the proximal reach: model 2.x crowns come out 0.5–1 mm low on its own synthetic
+    /// held-out set, and one left a millimetre out of occlusion is of no use to a lab; 0 = never
+    /// raise).
     pub occlusal_reach_mm: f64,
     /// An open proximal contact at most this far beyond the band is closed, mm (default 1.5).
     pub proximal_reach_mm: f64,
@@ -179,7 +181,7 @@ impl Default for AdaptOptions {
             occlusal_max_mm: 0.02,
             proximal_min_mm: -0.02,
             proximal_max_mm: 0.0,
-            occlusal_reach_mm: 1.0,
+            occlusal_reach_mm: 1.5,
             proximal_reach_mm: 1.5,
             max_move_mm: 1.0,
             policy: ConflictPolicy::KeepThickness,

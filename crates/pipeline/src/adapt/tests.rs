@@ -193,14 +193,16 @@ fn an_open_contact_within_reach_is_closed_and_a_far_one_is_reported() {
     let r = run(&mut f, &s, 0.5, &AdaptOptions::default().cautious());
     let o = r.occlusal.expect("occlusal");
     assert!(o.met && r.height_scale.is_none(), "a bump instead: {o:?}");
+    // A gap wider than the reach (beyond the band) stays as it is, reported.
+    let far = AdaptOptions::default().occlusal_reach_mm + 0.3;
     let mut f = solid();
     let s = Surroundings {
-        antagonist: Some(index(&plane_facing_down(TIP[2] + 1.3))),
+        antagonist: Some(index(&plane_facing_down(TIP[2] + far))),
         neighbours: Vec::new(),
     };
     let r = run(&mut f, &s, 0.5, &AdaptOptions::default());
     let o = r.occlusal.expect("occlusal");
-    assert!(!o.met && (o.after_mm - 1.3).abs() < 0.01, "{o:?}");
+    assert!(!o.met && (o.after_mm - far).abs() < 0.01, "{o:?}");
     assert!(r.conflicts.iter().any(|c| c.contains("reach")), "{r:?}");
     assert_eq!(r.max_displacement_mm, 0.0);
 }
