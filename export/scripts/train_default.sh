@@ -51,6 +51,7 @@ if [[ "$VERSION" != 1.* ]]; then
     else
         # 2.3+: each tooth's pose drawn from the SSM's full pose covariance (natural inclinations)
         CROP_MM="${CROP_MM:-0}"; POSE_SCALE="${POSE_SCALE:-1.0}"; DATA="${DATA:-$ROOT/generated/v2-pose1}"
+        BASE_DATA="${BASE_DATA:-$ROOT/generated/v2-full}"; STEPS="${STEPS:-3500}"; MINUTES="${MINUTES:-170}"
     fi
     POSE_SCALE="${POSE_SCALE:-0.35}"
     RUN="${RUN:-$ROOT/export/runs/v$VERSION}"
@@ -74,15 +75,35 @@ if [[ "$VERSION" != 1.* ]]; then
     else
         # 2.2+: phase 1 is the 2.1 run up to its best validation (step STOP1 = 2000), phase 2
         # resumes it with configs/v2_ft.yaml (+ the extent loss) for the rest of the schedule.
+        # 2.3+: phase 2 stops at its best validation (step STOP2 = 2500), and phase 3 resumes it
+        # on the full-pose data ($DATA) with configs/v2_pose.yaml (schedule of 4,000 steps) to
+        # step STEPS (3500); phases 1–2 train on the 0.35-pose data ($BASE_DATA).
         STOP1="${STOP1:-2000}"
-        echo "== 2/4 train → $RUN/phase1 (configs/v2.yaml to step $STOP1), then $RUN (v2_ft.yaml to step $STEPS)"
+        BASE="$DATA"; P2="$RUN"; STOP2="$STEPS"
+        if [[ "$VERSION" != 2.2.* ]]; then
+            BASE="$BASE_DATA"; P2="$RUN/phase2"; STOP2="${STOP2_23:-2500}"
+            [ -f "$BASE/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" \
+                --shape-source "$SHAPE_SOURCE" --n "$N_TRAIN" --seed 1000 --fdi all --crop-mm "$CROP_MM" \
+                --out "$BASE/train" --jobs 2 --quiet
+        fi
+        echo "== 2/4 train → $RUN/phase1 (configs/v2.yaml to step $STOP1), then $P2 (v2_ft.yaml to step $STOP2)"
         [ -f "$RUN/phase1/checkpoint.pt" ] && [ -f "$RUN/phase1/done" ] || {
-            nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$DATA/train" \
+            nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$BASE/train" \
                 --out "$RUN/phase1" --resume --max-minutes "$MINUTES" --stop-step "$STOP1"
             touch "$RUN/phase1/done"; }
-        [ -f "$RUN/checkpoint.pt" ] || cp "$RUN/phase1/checkpoint.pt" "$RUN/checkpoint.pt"
-        nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2_ft.yaml --data "$DATA/train" \
-            --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
+        mkdir -p "$P2"
+        [ -f "$P2/checkpoint.pt" ] || cp "$RUN/phase1/checkpoint.pt" "$P2/checkpoint.pt"
+        [ -f "$P2/done" ] || {
+            nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2_ft.yaml --data "$BASE/train" \
+                --out "$P2" --resume --max-minutes "$MINUTES" --stop-step "$STOP2"
+            [ "$P2" = "$RUN" ] || touch "$P2/done"; }
+        if [ "$P2" != "$RUN" ]; then
+            echo "== 2/4 phase 3 → $RUN (v2_pose.yaml on $DATA/train to step $STEPS)"
+            [ -f "$RUN/checkpoint.pt" ] || cp "$P2/checkpoint.pt" "$RUN/checkpoint.pt"
+            nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2_pose.yaml --data "$DATA/train" \
+                --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
+            rm -f "$RUN/best.pt"  # its validation split is new data: the last state is the model
+        fi
     fi
     CKPT="$RUN/best.pt"
     [ -f "$CKPT" ] || CKPT="$RUN/checkpoint.pt"

@@ -41,6 +41,9 @@ def test_config_layering() -> None:
     assert ft["model"] == v2["model"] and ft["train"] == v2["train"]
     assert ft["losses"]["extent"] > 0 and "extent" not in v2["losses"]
     assert ft["losses"]["penetration"] == v2["losses"]["penetration"]
+    pose = load_config("v2_pose.yaml")  # a chain of two: v2_pose → v2_ft → v2
+    assert pose["train"]["max_steps"] == 4000 > ft["train"]["max_steps"]
+    assert pose["losses"] == ft["losses"] and pose["model"] == v2["model"]
 
 
 def test_config_extends_cycle_and_missing_file(tmp_path: Path) -> None:
