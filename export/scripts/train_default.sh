@@ -18,9 +18,10 @@
 #        VERSION=2.2.0: the 2.1.0 run to its best validation (step 2000, $RUN/phase1), resumed
 #        with configs/v2_ft.yaml (+ the extent loss) to step 3000 (27 min more): measured, not
 #        shipped (3 held-out solids with crossings, one crown 0.11 mm in the antagonist).
-#        VERSION=2.3.0: as 2.2.0 on data whose teeth take the SSM's full pose variation
-#        (POSE_SCALE=1.0, DATA generated/v2-pose1; 0.35 before, which left every training
-#        crown at nearly the mean inclination over its margin).
+#        VERSION=2.3.0: 2.2.0's phases to step 2500 (on generated/v2-full), then phase 3 on data
+#        whose teeth take the SSM's full pose variation (POSE_SCALE=1.0, DATA generated/v2-pose1;
+#        0.35 before, which kept every training crown near the mean inclination over its margin)
+#        with configs/v2_pose.yaml to step 3500 (STEPS).
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
