@@ -21,7 +21,7 @@
 #        VERSION=2.3.0: 2.2.0's phases to step 2500 (on generated/v2-full), then phase 3 on data
 #        whose teeth take the SSM's full pose variation (POSE_SCALE=1.0, DATA generated/v2-pose1;
 #        0.35 before, which kept every training crown near the mean inclination over its margin)
-#        with configs/v2_pose.yaml to step 3500 (STEPS).
+#        with configs/v2_pose.yaml to step 3500 (STEPS): measured, not shipped (export/README.md).
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
