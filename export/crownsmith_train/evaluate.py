@@ -144,9 +144,27 @@ Predictor = Callable[..., tuple[np.ndarray, np.ndarray]]
 
 def predictor_from_path(path: str | Path, threads: int = 2) -> tuple[Predictor, str]:
     """Batch predictor ``(context [B,2048,6], margin [B,128,3], fdi [B] | None) → (points, normals)``
-    of a ``.onnx`` file (onnxruntime) or a training checkpoint (torch). ``fdi`` (the case's FDI,
-    0 = unknown) reaches models of contract v2; v1 models ignore it."""
+    of a ``.onnx`` file (onnxruntime), a model folder (its ``manifest.json`` names the ONNX file, as
+    ``models/default``) or a training checkpoint (torch). ``fdi`` (the case's FDI, 0 = unknown)
+    reaches models of contract v2; v1 models ignore it.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist, or is a folder without a manifest naming an
+            existing ONNX file.
+    """
     path = Path(path)
+    if path.is_dir():
+        manifest = path / "manifest.json"
+        if not manifest.is_file():
+            raise FileNotFoundError(f"model {path}: a folder without manifest.json; pass a model folder "
+                                    "(models/default), its .onnx file or a training checkpoint (.pt)")
+        onnx_file = json.loads(manifest.read_text()).get("onnx", {}).get("file")
+        if not onnx_file or not (path / str(onnx_file)).is_file():
+            raise FileNotFoundError(f"model {path}: manifest.json names the ONNX file {onnx_file!r}, which is "
+                                    "not in the folder")
+        path = path / str(onnx_file)
+    elif not path.exists():
+        raise FileNotFoundError(f"model {path}: no such file or folder")
     if path.suffix == ".onnx":
         from .export import onnx_session
 
@@ -189,13 +207,13 @@ def torch_predictor(model: Any) -> Predictor:
 
 
 def spec_for_model(model: Any) -> ContextSpec | None:
-    """The context spec a model was trained with: from ``manifest.json`` beside a ``.onnx`` file, or the
-    ``context_spec`` a checkpoint records (older checkpoints: the legacy ``master_all`` frame); ``None``
-    for anything else (the caller must say)."""
+    """The context spec a model was trained with: from ``manifest.json`` beside a ``.onnx`` file or in a
+    model folder, or the ``context_spec`` a checkpoint records (older checkpoints: the legacy
+    ``master_all`` frame); ``None`` for anything else (the caller must say)."""
     if isinstance(model, (str, Path)):
         path = Path(model)
-        if path.suffix == ".onnx":
-            man = path.with_name("manifest.json")
+        if path.is_dir() or path.suffix == ".onnx":
+            man = path / "manifest.json" if path.is_dir() else path.with_name("manifest.json")
             if man.is_file():
                 return ContextSpec.from_manifest(json.loads(man.read_text()))
             return None

@@ -180,7 +180,7 @@ def main_eval(argv: list[str]) -> int:
                                  description="Template baseline (and optionally a model) per FDI group on the real held-out set.",
                                  epilog="example: crownsmith-train heldout-eval --data generated/heldout-real --out eval.json")
     ap.add_argument("--data", type=Path, required=True, help="folder written by heldout-data")
-    ap.add_argument("--model", type=Path, default=None, help="checkpoint (.pt) or model.onnx (optional)")
+    ap.add_argument("--model", type=Path, default=None, help="checkpoint (.pt), model.onnx or a model folder such as models/default (optional)")
     ap.add_argument("--out", type=Path, default=None, help="write the JSON report here")
     args = ap.parse_args(argv)
     if not (args.data / "index.json").is_file():

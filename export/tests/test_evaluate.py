@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -62,3 +64,23 @@ def test_aggregate_rates() -> None:
     rows = [{"cd_l1_mm": 1.0, "penetration": 1.0}, {"cd_l1_mm": 3.0, "penetration": 0.0}]
     a = aggregate(rows)
     assert a["cd_l1_mm"] == 2.0 and a["penetration_rate"] == 0.5 and a["n_cases"] == 2
+
+
+def test_predictor_from_a_model_folder_and_clear_errors(tmp_path: Path) -> None:
+    from crownsmith_train.evaluate import predictor_from_path
+
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        predictor_from_path(tmp_path / "nope.onnx")
+    with pytest.raises(FileNotFoundError, match="without manifest.json"):
+        predictor_from_path(tmp_path)
+    (tmp_path / "manifest.json").write_text('{"onnx": {"file": "model.onnx"}}')
+    with pytest.raises(FileNotFoundError, match="not in the folder"):
+        predictor_from_path(tmp_path)
+    default = Path(__file__).resolve().parents[2] / "models" / "default"
+    if not (default / "manifest.json").is_file():
+        pytest.skip("models/default is not in this checkout")
+    _, desc = predictor_from_path(default)
+    assert desc.endswith("model.onnx")
+    from crownsmith_train.evaluate import spec_for_model
+
+    assert spec_for_model(default) == spec_for_model(default / "model.onnx") is not None
