@@ -80,6 +80,31 @@ fn generate_refuses_a_missing_case_with_the_file_named() {
 }
 
 #[test]
+fn generate_refuses_an_occlusal_reach_out_of_range_with_the_field_named() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = bin()
+        .args([
+            "generate",
+            "--case",
+            "tests/data/sample_case",
+            "--occlusal-reach",
+            "3",
+            "-o",
+        ])
+        .arg(dir.path().join("crown.stl"))
+        .args(["--model", &fixture_model()])
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("occlusal_reach_mm") && err.contains("0–2"),
+        "{err}"
+    );
+    assert!(!dir.path().join("crown.stl").exists());
+}
+
+#[test]
 fn batch_killed_and_restarted_produces_every_case_exactly_once() {
     let dir = tempfile::tempdir().expect("tempdir");
     let cases = dir.path().join("cases");

@@ -275,6 +275,8 @@ impl ServerConfig {
                 key: match field {
                     "occlusal_min_mm" | "occlusal_max_mm" => "adapt.occlusal_target_mm",
                     "proximal_min_mm" | "proximal_max_mm" => "adapt.proximal_target_mm",
+                    "occlusal_reach_mm" => "adapt.occlusal_reach_mm",
+                    "max_move_mm" => "adapt.max_move_mm",
                     _ => "adapt",
                 },
                 reason,
@@ -358,6 +360,19 @@ mod tests {
             ServerConfig::from_file(&p).expect("example parses"),
             ServerConfig::default()
         );
+    }
+
+    #[test]
+    fn an_occlusal_reach_out_of_range_names_its_key() {
+        let c = ServerConfig {
+            adapt: AdaptConfig {
+                occlusal_reach_mm: 2.5,
+                ..AdaptConfig::default()
+            },
+            ..ServerConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("adapt.occlusal_reach_mm"), "{e}");
     }
 
     #[test]
