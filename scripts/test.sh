@@ -18,7 +18,7 @@ cargo clippy --workspace --all-targets --quiet -- -D warnings
 # adaptation property test; without the data that test skips with a message.
 if [ ! -f generated/heldout-real/index.json ] && [ -d ../shared/data/teeth-ssm ]; then
     echo "== generated/heldout-real (crownsmith-train heldout-data, ~1 min)"
-    PYTHONPATH="$PWD/export" .venv/bin/python -m crownsmith_train.cli heldout-data --out generated/heldout-real --crop-mm 0 --quiet
+    PYTHONPATH="$PWD/export" .venv/bin/python -m crownsmith_train.cli heldout-data --out generated/heldout-real --crop-mm 0 --version 1 --quiet
 fi
 echo "== cargo test"
 cargo test --workspace

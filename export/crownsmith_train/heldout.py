@@ -46,23 +46,110 @@ def fdi_group(fdi: int) -> str:
     raise ValueError(f"FDI {fdi}: no tooth group (position {pos} is not 1–8)")
 
 
-def heldout_dentition(ssm_dir: str | None = None):
-    """Upper (lifted 8 mm, as the generator) and lower jaw of dentition 1 as :class:`Tooth` lists."""
+def heldout_dentition(ssm_dir: str | None = None, keep_cap: bool = False):
+    """Upper (lifted 8 mm, as the generator) and lower jaw of dentition 1 as :class:`Tooth` lists
+    (``keep_cap``: the crowns keep their cervical caps, as in held-out set v1)."""
     from crownsmith_train.data.anatomical import HELDOUT_SOURCE, real_jaw
 
-    upper = real_jaw(HELDOUT_SOURCE, True, ssm_dir, lift=8.0)
-    lower = real_jaw(HELDOUT_SOURCE, False, ssm_dir)
+    upper = real_jaw(HELDOUT_SOURCE, True, ssm_dir, lift=8.0, keep_cap=keep_cap)
+    lower = real_jaw(HELDOUT_SOURCE, False, ssm_dir, keep_cap=keep_cap)
     return upper, lower
 
 
+#: versions of the held-out construction: 1 keeps the reference crowns' cervical caps (the margin
+#: of an oblique cap lands on it, under a lingual shelf of up to 4 mm), 2 drops them
+HELDOUT_VERSIONS = (1, 2)
+DEFAULT_HELDOUT_VERSION = 2
+
+
+#: :func:`die_opening_problem`'s bound on a second opening, as a fraction of the margin's: the
+#: pipeline refuses above 0.25 of its own (remeshed, cut) loops, which run shorter than these
+DIE_HOLE_FRACTION = 0.1
+
+
+def die_opening_problem(case, hole_fraction: float = DIE_HOLE_FRACTION) -> str | None:
+    """Why the pipeline's finishing would refuse ``case``'s die, or ``None``.
+
+    Mirrors the intaglio construction of ``crates/pipeline/src/finish/intaglio.rs``: in the model
+    frame, the die's faces whose three vertices lie above the margin (height along the margin's up,
+    the model z made orthogonal to the line's tangent at the nearest margin point) form pieces; the
+    largest by area must have no opening besides the margin longer than ``hole_fraction`` of the
+    longest one (the pipeline closes shorter ones as scan holes; this bound is stricter than its
+    0.25 because these loops follow the faces' edges rather than a cut). A synthetic preparation of a
+    crown whose wall leans in over a high margin can leave a die that dips to the margin's height
+    inside it; such a die is redrawn, not kept.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from crownsmith_train.context import compute_frame
+    from crownsmith_train.geometry import resample_closed_polyline
+
+    frame, _ = compute_frame(case)
+    m = resample_closed_polyline(frame.to_model(case.margin) / frame.scale, 400)
+    d = frame.to_model(case.die.vertices) / frame.scale
+    seg = np.roll(m, -1, axis=0) - m
+    l2 = np.maximum((seg * seg).sum(axis=1), 1e-18)
+    best = np.full(d.shape[0], np.inf)
+    h = np.zeros(d.shape[0])
+    z = np.array([0.0, 0.0, 1.0])
+    for k in range(m.shape[0]):
+        t = np.clip(((d - m[k]) @ seg[k]) / l2[k], 0.0, 1.0)
+        foot = m[k] + t[:, None] * seg[k]
+        dist = np.linalg.norm(d - foot, axis=1)
+        tan = seg[k] / np.sqrt(l2[k])
+        up = z - float(z @ tan) * tan
+        up /= np.linalg.norm(up)
+        closer = dist < best
+        best[closer] = dist[closer]
+        h[closer] = ((d[closer] - foot[closer]) @ up)
+    faces = case.die.faces[(h[case.die.faces] > 0).all(axis=1)]
+    if faces.shape[0] == 0:
+        return "no part of the die lies above the margin"
+    nf = faces.shape[0]
+    # faces sharing an edge are one piece
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(nf), 3)
+    key = e[:, 0] * (int(e.max()) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    ks, os_ = key[order], owner[order]
+    same = ks[1:] == ks[:-1]
+    g = coo_matrix((np.ones(int(same.sum())), (os_[:-1][same], os_[1:][same])), shape=(nf, nf))
+    _, comp = connected_components(g, directed=False)
+    tri = d[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    piece = faces[comp == np.bincount(comp, weights=area).argmax()]
+    # boundary edges of the piece, chained into loops by connectivity
+    pe = np.sort(np.concatenate([piece[:, [0, 1]], piece[:, [1, 2]], piece[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(pe, axis=0, return_counts=True)
+    boundary = uniq[count == 1]
+    if boundary.shape[0] == 0:
+        return "the die above the margin has no opening at the margin"
+    verts, inv = np.unique(boundary.ravel(), return_inverse=True)
+    inv = inv.reshape(-1, 2)
+    gb = coo_matrix((np.ones(inv.shape[0]), (inv[:, 0], inv[:, 1])), shape=(verts.size, verts.size))
+    _, loop_of = connected_components(gb, directed=False)
+    lengths = np.bincount(loop_of[inv[:, 0]], weights=np.linalg.norm(d[boundary[:, 0]] - d[boundary[:, 1]], axis=1))
+    lengths = np.sort(lengths)[::-1]
+    if lengths.size > 1 and lengths[1] > hole_fraction * lengths[0]:
+        return (f"the prepared die dips to the margin's height inside it (a {lengths[1]:.1f} mm opening besides "
+                f"the {lengths[0]:.1f} mm margin)")
+    return None
+
+
 def generate_heldout(out: str | Path, fdis: list[int] | None = None, ssm_dir: str | None = None,
-                     crop_mm: float = 0.0, seed: int = 0, quiet: bool = False) -> list[dict[str, Any]]:
+                     crop_mm: float = 0.0, seed: int = 0, quiet: bool = False,
+                     version: int = DEFAULT_HELDOUT_VERSION) -> list[dict[str, Any]]:
     """Write the held-out case folders to ``out``; returns the index rows (also in ``out/index.json``).
+
+    ``version`` (:data:`HELDOUT_VERSIONS`) selects the construction: 2 (default) drops the cervical
+    caps of the reference crowns (``anatomical.drop_cervical_cap``), 1 keeps them (the set of models
+    2.0–2.3's records).
 
     A tooth whose preparation fails on 4 draws of the preparation parameters (a degenerate margin on
     an unusual real crown) is skipped and listed under ``skipped`` in ``index.json`` with the reason.
     """
-    from crownsmith_train.data.anatomical import HELDOUT_SOURCE, PREP_GRID, TOOTH_GRID
+    from crownsmith_train.data.anatomical import HELDOUT_SOURCE, PREP_GRID, PREP_MIN_RISE_MM, TOOTH_GRID
     from crownsmith_train.data.case_io import write_case
     from crownsmith_train.data.dentition import ALL_FDI
     from crownsmith_train.data.synth import assemble_case
@@ -70,21 +157,28 @@ def generate_heldout(out: str | Path, fdis: list[int] | None = None, ssm_dir: st
     fdis = list(ALL_FDI) if fdis is None else fdis
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    upper, lower = heldout_dentition(ssm_dir)
+    if version not in HELDOUT_VERSIONS:
+        raise ValueError(f"held-out set version {version}: expected one of {HELDOUT_VERSIONS}")
+    upper, lower = heldout_dentition(ssm_dir, keep_cap=version == 1)
     rows: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
     t0 = time.time()
     for i, fdi in enumerate(fdis):
         cid = f"real-ref{HELDOUT_SOURCE}-{fdi}"
-        prov = (f"crownsmith real held-out set v1: real crown meshes of teeth-ssm reference dentition "
-                f"{HELDOUT_SOURCE} (CHEN Yizhou 2023, MIT) in their own arches, tooth {fdi}; constructed "
-                f"bite, synthetic gingiva and preparation (seed {seed})")
+        caps = "cervical caps kept" if version == 1 else "cervical caps removed"
+        prov = (f"crownsmith real held-out set v{version}: real crown meshes of teeth-ssm reference dentition "
+                f"{HELDOUT_SOURCE} (CHEN Yizhou 2023, MIT; {caps}) in their own arches, tooth {fdi}; "
+                f"constructed bite, synthetic gingiva and preparation (seed {seed})")
         last: ValueError | None = None
         for attempt in range(4):  # the preparation parameters are redrawn if a margin is degenerate
             rng = np.random.default_rng([seed, fdi, 3, attempt])
             try:
                 case = assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=TOOTH_GRID,
-                                     prep_grid=PREP_GRID, close=False)
+                                     prep_grid=PREP_GRID, close=False,
+                                     min_rise_mm=0.0 if version == 1 else PREP_MIN_RISE_MM)
+                why = None if version == 1 else die_opening_problem(case)
+                if why is not None:
+                    raise ValueError(f"tooth {fdi}: {why}")
                 break
             except ValueError as exc:
                 last = exc
@@ -93,14 +187,15 @@ def generate_heldout(out: str | Path, fdis: list[int] | None = None, ssm_dir: st
             print(f"[{i + 1}/{len(fdis)}] {cid}: skipped ({last})", file=sys.stderr, flush=True)
             continue
         case.extra["generator"].update({"shape_source": "real", "real_source": f"ref{HELDOUT_SOURCE}",
-                                        "split": "heldout"})
+                                        "split": "heldout", "heldout_version": version})
         write_case(case, out / cid)
         rows.append({"case_id": cid, "tooth_fdi": fdi, "source": f"real-ref{HELDOUT_SOURCE}", "seed": seed,
                      "group": fdi_group(fdi), "augment": None})
         if not quiet:
             print(f"[{i + 1}/{len(fdis)}] {cid}  ({time.time() - t0:.0f} s)", flush=True)
     (out / "index.json").write_text(json.dumps({"source": f"real-ref{HELDOUT_SOURCE}", "split": "heldout",
-                                                "cases": rows, "skipped": skipped}, indent=1) + "\n")
+                                                "version": version, "cases": rows, "skipped": skipped},
+                                               indent=1) + "\n")
     return rows
 
 
@@ -163,11 +258,15 @@ def main_data(argv: list[str]) -> int:
     ap.add_argument("--crop-mm", type=float, default=0.0,
                     help="scan crop radius around the margin (default 0: whole arches, as the training data of model 2.1)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bite gap and preparation draws (default 0)")
+    ap.add_argument("--version", type=int, choices=HELDOUT_VERSIONS, default=DEFAULT_HELDOUT_VERSION,
+                    help="construction: 2 (default) removes the reference crowns' cervical caps, so the margin "
+                         "lies on the crown's wall; 1 keeps them (the set models 2.0–2.3 were measured on)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     try:
         t0 = time.time()
-        rows = generate_heldout(args.out, args.fdi, args.ssm_dir, args.crop_mm, args.seed, args.quiet)
+        rows = generate_heldout(args.out, args.fdi, args.ssm_dir, args.crop_mm, args.seed, args.quiet,
+                                version=args.version)
     except SsmMissing as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -22,6 +22,10 @@
 #        whose teeth take the SSM's full pose variation (POSE_SCALE=1.0, DATA generated/v2-pose1;
 #        0.35 before, which kept every training crown near the mean inclination over its margin)
 #        with configs/v2_pose.yaml to step 3500 (STEPS): measured, not shipped (export/README.md).
+#        VERSION=2.4.0: as 2.3.0, but phase 3 (configs/v2_mix.yaml) trains on data without the
+#        reference crowns' cervical caps (the margin on the crown's wall, not under a shelf) whose
+#        upper jaws are drawn half from the labelled upper-arch scan real-arch-example
+#        (SOURCES=0,2, POSE_SCALE 0.35, DATA generated/v2-open), measured on held-out set v2.
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
@@ -31,7 +35,8 @@
 #                         VERSION=2.1.0 export/scripts/train_default.sh   (2.2.0, 2.3.0 likewise)
 #                         VERSION=1.1.0 export/scripts/train_default.sh
 # Environment overrides (2.x): SOURCE (ssm) SHAPE_SOURCE (anatomical) CROP_MM (0; 16 for 2.0.0)
-#                               POSE_SCALE (0.35; 1.0 from 2.3.0) STOP1 (2000, 2.2+) N_TRAIN (300) N_TEST (40)
+#                               POSE_SCALE (0.35; 1.0 for 2.3.0) SOURCES (0; 0,2 for 2.4.0)
+#                               STOP1 (2000, 2.2+) N_TRAIN (300) N_TEST (40)
 #                               STEPS (3000) MINUTES (125) DATA RUN OUT PY EVAL_DATA
 # Environment overrides (1.x): N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (2905) DATA RUN OUT PY
 set -euo pipefail
@@ -49,12 +54,23 @@ if [[ "$VERSION" != 1.* ]]; then
         CROP_MM="${CROP_MM:-16}"; DATA="${DATA:-$ROOT/generated/v2-$SHAPE_SOURCE}"
     elif [[ "$VERSION" == 2.1.* || "$VERSION" == 2.2.* ]]; then
         CROP_MM="${CROP_MM:-0}"; DATA="${DATA:-$ROOT/generated/v2-full}"
-    else
-        # 2.3+: each tooth's pose drawn from the SSM's full pose covariance (natural inclinations)
+    elif [[ "$VERSION" == 2.3.* ]]; then
+        # 2.3: each tooth's pose drawn from the SSM's full pose covariance (natural inclinations)
         CROP_MM="${CROP_MM:-0}"; POSE_SCALE="${POSE_SCALE:-1.0}"; DATA="${DATA:-$ROOT/generated/v2-pose1}"
         BASE_DATA="${BASE_DATA:-$ROOT/generated/v2-full}"; STEPS="${STEPS:-3500}"; MINUTES="${MINUTES:-170}"
+        PHASE3_CONFIG=v2_pose.yaml
+    else
+        # 2.4+: phase 3's crowns without the reference meshes' cervical caps (the margin on the
+        # crown's wall), the upper jaws drawn from dentition 0 and the real-arch-example scan
+        CROP_MM="${CROP_MM:-0}"; SOURCES="${SOURCES:-0,2}"; DATA="${DATA:-$ROOT/generated/v2-open}"
+        BASE_DATA="${BASE_DATA:-$ROOT/generated/v2-full}"; STEPS="${STEPS:-3500}"; MINUTES="${MINUTES:-170}"
+        PHASE3_CONFIG=v2_mix.yaml; CAPS=(); HELDOUT_VERSION=2
     fi
+    # the data of 2.0–2.3 (and of every recipe's phases 1–2) kept the cervical caps, and their
+    # real held-out set was version 1
+    [ "${CAPS+set}" = set ] || { CAPS=(--keep-cervical-caps); HELDOUT_VERSION="${HELDOUT_VERSION:-1}"; }
     POSE_SCALE="${POSE_SCALE:-0.35}"
+    SOURCES="${SOURCES:-0}"
     RUN="${RUN:-$ROOT/export/runs/v$VERSION}"
     OUT="${OUT:-$ROOT/models/default}"
     N_TRAIN="${N_TRAIN:-300}"
@@ -64,11 +80,12 @@ if [[ "$VERSION" != 1.* ]]; then
     EVAL_DATA="${EVAL_DATA:-$DATA/heldout}"
     echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out $SOURCE cases under $DATA"
     [ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TRAIN" \
-        --seed 1000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --out "$DATA/train" --jobs 2 --quiet
+        --seed 1000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --sources "$SOURCES" "${CAPS[@]}" --out "$DATA/train" --jobs 2 --quiet
     [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TEST" \
-        --seed 900000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --out "$DATA/heldout" --jobs 2 --quiet
+        --seed 900000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --sources "$SOURCES" "${CAPS[@]}" --out "$DATA/heldout" --jobs 2 --quiet
     # The real held-out set: reference dentition 1 (never in training), one case per tooth, ~40 s.
-    [ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" --crop-mm "$CROP_MM" --quiet
+    [ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" \
+        --crop-mm "$CROP_MM" --version "$HELDOUT_VERSION" --quiet
     if [[ "$VERSION" == 2.0.* || "$VERSION" == 2.1.* ]]; then
         echo "== 2/4 train → $RUN (configs/v2.yaml, stop at step $STEPS; resumes from $RUN/checkpoint.pt)"
         nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2.yaml --data "$DATA/train" \
@@ -85,7 +102,7 @@ if [[ "$VERSION" != 1.* ]]; then
             BASE="$BASE_DATA"; P2="$RUN/phase2"; STOP2="${STOP2_23:-2500}"
             [ -f "$BASE/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" \
                 --shape-source "$SHAPE_SOURCE" --n "$N_TRAIN" --seed 1000 --fdi all --crop-mm "$CROP_MM" \
-                --out "$BASE/train" --jobs 2 --quiet
+                --keep-cervical-caps --out "$BASE/train" --jobs 2 --quiet
         fi
         echo "== 2/4 train → $RUN/phase1 (configs/v2.yaml to step $STOP1), then $P2 (v2_ft.yaml to step $STOP2)"
         [ -f "$RUN/phase1/checkpoint.pt" ] && [ -f "$RUN/phase1/done" ] || {
@@ -99,9 +116,9 @@ if [[ "$VERSION" != 1.* ]]; then
                 --out "$P2" --resume --max-minutes "$MINUTES" --stop-step "$STOP2"
             [ "$P2" = "$RUN" ] || touch "$P2/done"; }
         if [ "$P2" != "$RUN" ]; then
-            echo "== 2/4 phase 3 → $RUN (v2_pose.yaml on $DATA/train to step $STEPS)"
+            echo "== 2/4 phase 3 → $RUN ($PHASE3_CONFIG on $DATA/train to step $STEPS)"
             [ -f "$RUN/checkpoint.pt" ] || cp "$P2/checkpoint.pt" "$RUN/checkpoint.pt"
-            nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2_pose.yaml --data "$DATA/train" \
+            nice -n 10 "${CLI[@]}" train --config "export/crownsmith_train/configs/$PHASE3_CONFIG" --data "$DATA/train" \
                 --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
             rm -f "$RUN/best.pt"  # its validation split is new data: the last state is the model
         fi
@@ -147,7 +164,7 @@ fi
 [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source ssm --shape-source "$SHAPE_SOURCE" \
     --n "$N_TEST" --seed 900000 --fdi all --crop-mm 16 --out "$DATA/heldout" --quiet
 # The real held-out set: reference dentition 1 (never in training), one case per tooth, ~40 s.
-[ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" --crop-mm 16 --quiet
+[ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" --crop-mm 16 --version 1 --quiet
 
 echo "== 2/4 train → $RUN (phase 1: default.yaml; phase 2: default_ft.yaml, resumed)"
 # Phase 1: 30 min on the reference machine = 1534 steps of the 1800-step cosine schedule.

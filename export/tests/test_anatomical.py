@@ -116,7 +116,8 @@ def test_heldout_set_is_dentition_one_only(tmp_path):
     case = read_case(tmp_path / "ho" / "real-ref1-36")
     assert case.extra["generator"]["real_source"] == "ref1" and case.extra["generator"]["split"] == "heldout"
     index = json.loads((tmp_path / "ho" / "index.json").read_text())
-    assert index["source"] == "real-ref1"
+    assert index["source"] == "real-ref1" and index["version"] == 2
+    assert "cervical caps removed" in case.provenance
     # the held-out crown is the real crown of dentition 1, not dentition 0's: its GT lies on ref 1's mesh
     from scipy.spatial import cKDTree
 
@@ -171,3 +172,119 @@ def test_pose_scale_tilts_the_teeth_and_zero_keeps_the_mean_pose():
     assert np.allclose(axes(0.0, range(2)), UP)
     tilt = {s: np.degrees(np.arccos(np.clip(axes(s, range(12)) @ UP, -1, 1))).mean() for s in (0.35, 1.0)}
     assert tilt[1.0] > 2.0 * tilt[0.35] > 0.0, tilt
+
+
+try:
+    HAVE_ARCH_EXAMPLE = HAVE_SSM and (A.arch_example_dir() / "Example_01_face_label_fdi.npy").is_file()
+except ssm.SsmMissing:  # pragma: no cover - depends on the machine
+    HAVE_ARCH_EXAMPLE = False
+
+needs_arch_example = pytest.mark.skipif(
+    not HAVE_ARCH_EXAMPLE,
+    reason="../shared/data/real-arch-example (labelled upper-arch scan, read-only, never committed) not found")
+
+
+def test_sources_option_accepts_training_sources_only():
+    import argparse
+
+    from crownsmith_train.data.generate import build_parser, parse_sources
+
+    assert parse_sources("0") == (0,)
+    assert parse_sources("0,2,0") == (0, A.ARCH_EXAMPLE_SOURCE)
+    with pytest.raises(argparse.ArgumentTypeError, match="held-out"):
+        parse_sources("0,1")
+    with pytest.raises(argparse.ArgumentTypeError, match="comma list"):
+        parse_sources("zero")
+    args = build_parser().parse_args(["--source", "ssm", "--n", "1", "--out", "x"])
+    assert args.sources == A.DEFAULT_SOURCES == (0,)
+
+
+@needs_arch_example
+def test_arch_example_crowns_sit_on_the_ssm_arch_and_register_closely():
+    data = ssm.load_ssm()
+    for fdi in (11, 16, 23):
+        crown = A.real_crown(A.ARCH_EXAMPLE_SOURCE, fdi, allowed=A.TRAIN_SOURCES)
+        assert crown.source == A.ARCH_EXAMPLE_SOURCE and crown.faces.shape[0] > 1500
+        # the rigid arch fit puts each tooth near its SSM mean (the scan's arch is ~15 % larger than
+        # the mean's: molars ~5 mm out, incisors ~3 mm; the registration then fits each tooth itself)
+        assert np.linalg.norm(crown.vertices.mean(0) - data.teeth[fdi].mean.mean(0)) < 6.0
+        reg = A.registration(A.ARCH_EXAMPLE_SOURCE, fdi)
+        assert reg.residual_mean_mm < 0.1 and reg.residual_p95_mm < 0.3, (fdi, reg.residual_mean_mm)
+        # the occlusal side points down (an upper tooth): the registration did not flip it
+        assert reg.similarity[1][1, 1] > 0.8
+    with pytest.raises(A.CaseError, match="upper teeth only"):
+        A.real_crown(A.ARCH_EXAMPLE_SOURCE, 36)
+
+
+@needs_arch_example
+def test_arch_example_cases_use_the_scan_upstairs_and_dentition_zero_downstairs(tmp_path):
+    up = A.generate_case(14, seed=5, sources=(A.ARCH_EXAMPLE_SOURCE,))
+    assert up.extra["generator"]["real_source"] == "arch-example"
+    assert "real-arch-example" in up.provenance
+    back = read_case(write_case(up, tmp_path / up.case_id))
+    assert back.crown_gt is not None and back.crown_gt.faces.shape[0] > 0
+    # its ground truth is the scan's tooth 14 (varied by the SSM), not dentition 0's
+    upper, _ = A.make_dentition(5, source=A.ARCH_EXAMPLE_SOURCE)
+    assert {t.meta["source"] for t in upper} == {"arch-example"}
+    # a lower tooth asked of the upper-only source comes from dentition 0
+    low = A.generate_case(36, seed=5, sources=(A.ARCH_EXAMPLE_SOURCE,))
+    assert low.extra["generator"]["real_source"] == "ref0"
+
+
+def _revolved_die(dip_sector: bool):
+    """A die as a surface of revolution about z with its margin at z = 0, r = 3 (mm); with
+    ``dip_sector`` its chamfer dips to z = −0.3 over a quarter turn (a moat inside a raised lip)."""
+    from crownsmith_train.data.case_io import Case, Mesh
+    from crownsmith_train.data.dentition import grid_to_mesh
+
+    th = np.arange(96) * (2 * np.pi / 96)
+    low = (th < 0.5 * np.pi) if dip_sector else np.zeros_like(th, dtype=bool)
+    d = np.where(low, -0.3, 0.3)
+    profile = [(3.2, -1.0), (3.0, 0.0), (2.9, 0.15), (2.8, 0.2), (2.6, d), (2.2, d), (2.0, 1.0), (1.5, 3.0)]
+    rows = np.stack([np.stack([r * np.cos(th), r * np.sin(th), np.broadcast_to(z, th.shape)], axis=1)
+                     for r, z in profile])
+    rows = rows[::-1]  # top first, as grid_to_mesh expects rows from the occlusal pole down
+    die = grid_to_mesh(rows, top=np.array([0.0, 0.0, 3.2]))
+    margin = np.stack([3.0 * np.cos(th), 3.0 * np.sin(th), np.zeros_like(th)], axis=1)
+    master = Mesh(np.array([[0.0, 10.0, 0.0], [1.0, 11.0, 0.0], [-1.0, 11.0, 0.0]]))
+    antagonist = Mesh(np.array([[0.0, 0.0, 10.0], [1.0, 0.0, 10.0], [0.0, 1.0, 10.0]]))
+    return Case("die-test", 36, master, antagonist, die, margin)
+
+
+def test_die_opening_check_finds_a_moat_and_passes_a_plain_chamfer():
+    from crownsmith_train.heldout import die_opening_problem
+
+    assert die_opening_problem(_revolved_die(False)) is None
+    why = die_opening_problem(_revolved_die(True))
+    assert why is not None and "dips to the margin's height" in why, why
+
+
+@needs_ssm
+def test_cervical_cap_is_dropped_unless_kept():
+    kept = A.registration(0, 11, keep_cap=True)
+    dropped = A.registration(0, 11)
+    assert dropped.faces.shape[0] < 0.9 * kept.faces.shape[0]
+    # what is left is the crown: no face in its lowest part faces the root any more
+    e3 = -UP  # upper tooth, mean frame
+    tri = dropped.vertices[dropped.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    hk = kept.vertices @ e3  # the height range of the closed crown, as the cap test measured it
+    low = tri.mean(axis=1) @ e3 < hk.min() + A.CAP_LEVEL * np.ptp(hk)
+    assert not np.any(low & (n @ e3 < A.CAP_COS_MAX))
+    # and it is open: the cap's rim is now a boundary (edges used by one face)
+    e = np.sort(np.concatenate([dropped.faces[:, [0, 1]], dropped.faces[:, [1, 2]], dropped.faces[:, [2, 0]]]), axis=1)
+    _, count = np.unique(e, axis=0, return_counts=True)
+    assert np.sum(count == 1) > 50
+
+
+@needs_ssm
+def test_heldout_version_one_keeps_the_caps(tmp_path):
+    from crownsmith_train.heldout import generate_heldout
+
+    generate_heldout(tmp_path / "v1", fdis=[36], quiet=True, version=1)
+    case = read_case(tmp_path / "v1" / "real-ref1-36")
+    assert "held-out set v1" in case.provenance and "cervical caps kept" in case.provenance
+    assert json.loads((tmp_path / "v1" / "index.json").read_text())["version"] == 1
+    with pytest.raises(ValueError, match="version 3"):
+        generate_heldout(tmp_path / "v3", fdis=[36], quiet=True, version=3)

@@ -1,12 +1,19 @@
 """Anatomical crowns: the real, detailed crown meshes varied with the SSM without losing their detail.
 
-Sources (read at run time from ``../shared/data/teeth-ssm``, never copied): the closed crown meshes
-``ref_mesh/<k>/byFDI/Ref_Mesh_Tag=<k>_FDI=<fdi>.obj`` of the two reference dentitions ``k = 0, 1``
-(~3,000 vertices, 0.3–0.4 mm edges: cusps, marginal ridges and fissures are resolved).
+Sources (read at run time from ``../shared/data``, never copied):
 
-**Training draws only from dentition 0** (:data:`TRAIN_SOURCES`); dentition 1 is the real held-out
-set (``heldout.py``). :func:`real_crown` refuses a dentition outside the allowed set it is given, so
-the generator cannot leak the held-out teeth.
+- ``0`` and ``1``: the closed crown meshes ``teeth-ssm/ref_mesh/<k>/byFDI/Ref_Mesh_Tag=<k>_FDI=<fdi>.obj``
+  of the two reference dentitions (~3,000 vertices, 0.3–0.4 mm edges: cusps, marginal ridges and
+  fissures are resolved);
+- ``2`` (:data:`ARCH_EXAMPLE_SOURCE`): the 14 upper teeth of the labelled intraoral scan
+  ``real-arch-example`` (Mesh_Labeler, MIT; per-face FDI labels), open crowns ending at the real
+  gingiva, ~2,000–2,800 vertices each (:func:`arch_example_crown`). Upper teeth only: a dentition
+  drawn from it takes its lower jaw from dentition 0.
+
+**Training draws from dentition 0 and the arch scan only** (:data:`TRAIN_SOURCES`; by default from
+dentition 0 alone, :data:`DEFAULT_SOURCES`, the data of models 2.0–2.3); dentition 1 is the real
+held-out set (``heldout.py``). :func:`real_crown` refuses a source outside the allowed set it is
+given, so the generator cannot leak the held-out teeth.
 
 Per crown, once (:func:`register_crown`, cached per process):
 
@@ -65,15 +72,27 @@ from crownsmith_train.geometry import apply_linear, rotation_matrix
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-#: reference dentitions the training generator may draw from (dentition 1 is the real held-out set)
-TRAIN_SOURCES: tuple[int, ...] = (0,)
+#: the upper teeth of the real intraoral scan ``real-arch-example`` (see :func:`arch_example_crown`)
+ARCH_EXAMPLE_SOURCE = 2
+#: sources the training generator may draw from (dentition 1 is the real held-out set)
+TRAIN_SOURCES: tuple[int, ...] = (0, ARCH_EXAMPLE_SOURCE)
+#: sources drawn when none are asked for: dentition 0 only (the data of models 2.0–2.3)
+DEFAULT_SOURCES: tuple[int, ...] = (0,)
 #: the dentition kept out of training entirely
 HELDOUT_SOURCE = 1
+#: the source of the lower jaw when a source has upper teeth only
+LOWER_FALLBACK_SOURCE = 0
 #: fine radial grid of the anatomical teeth (n_theta, n_phi) and its smoothing (bins)
 RADIAL_GRID = (180, 120)
 RADIAL_SIGMA = 0.35
 #: minimum smoothing arc along theta near the poles (mm), see ``ssm.radial_function``
 POLE_ARC_MM = 0.12
+#: cervical cap of a closed reference crown (:func:`drop_cervical_cap`): faces whose normal has
+#: ``n · e3`` below this, in the lowest ``CAP_LEVEL`` of the crown's height
+CAP_COS_MAX = -0.5
+CAP_LEVEL = 0.4
+#: ``PrepParams.min_rise_mm`` of the dies of crowns without their caps (with the caps: 0, as before)
+PREP_MIN_RISE_MM = 0.02
 
 
 class LeakageError(CaseError):
@@ -95,18 +114,29 @@ def crown_path(ssm_dir: Path, source: int, fdi: int) -> Path:
     return ssm_dir / "ref_mesh" / str(source) / "byFDI" / f"Ref_Mesh_Tag={source}_FDI={fdi}.obj"
 
 
+def source_name(source: int) -> str:
+    """The provenance name of a source: ``ref0``/``ref1`` (teeth-ssm dentitions), ``arch-example``."""
+    return "arch-example" if source == ARCH_EXAMPLE_SOURCE else f"ref{source}"
+
+
 def real_crown(source: int, fdi: int, ssm_dir: str | Path | None = None,
                allowed: tuple[int, ...] | None = None) -> RealCrown:
-    """Read one reference crown; ``allowed`` (when given) lists the dentitions this caller may use.
+    """Read one real crown; ``allowed`` (when given) lists the sources this caller may use.
+
+    Sources 0 and 1 are the teeth-ssm reference dentitions, :data:`ARCH_EXAMPLE_SOURCE` the upper
+    teeth of ``real-arch-example`` (read from the folder beside ``teeth-ssm``).
 
     Raises:
         LeakageError: ``source`` not in ``allowed`` (e.g. the held-out dentition asked by training).
-        CaseError: file missing or unreadable.
+        CaseError: file missing or unreadable, or a lower tooth asked of the upper-only scan.
     """
     if allowed is not None and source not in allowed:
-        raise LeakageError(f"reference dentition {source} is not allowed here (allowed: {allowed}); "
+        raise LeakageError(f"real crown source {source} is not allowed here (allowed: {allowed}); "
                            f"dentition {HELDOUT_SOURCE} is the real held-out set and never enters training")
-    return _read_crown(str(resolve_ssm_dir(ssm_dir)), source, fdi)
+    root = resolve_ssm_dir(ssm_dir)
+    if source == ARCH_EXAMPLE_SOURCE:
+        return arch_example_crown(fdi, root)
+    return _read_crown(str(root), source, fdi)
 
 
 @lru_cache(maxsize=64)
@@ -118,6 +148,83 @@ def _read_crown(ssm_dir: str, source: int, fdi: int) -> RealCrown:
         raise CaseError(f"{p}: reference crown not found; check --ssm-dir (teeth-ssm with ref_mesh/)")
     m = trimesh.load(p, process=False, force="mesh")
     return RealCrown(source, fdi, np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64), p)
+
+
+def arch_example_dir(ssm_dir: str | Path | None = None) -> Path:
+    """``real-arch-example`` beside the teeth-ssm folder (both under ``../shared/data``)."""
+    return resolve_ssm_dir(ssm_dir).parent / "real-arch-example"
+
+
+@lru_cache(maxsize=2)
+def _arch_example(ssm_dir: str) -> tuple[F64, I64, NDArray[np.int16], Path]:
+    """The labelled upper-arch scan moved rigidly onto the SSM's mean arch: ``(V, F, face_fdi, path)``.
+
+    The rigid transform is the least-squares fit (:func:`~crownsmith_train.baseline.umeyama`, no
+    scale: the scan keeps its own size) of the 14 labelled teeth's vertex centroids onto the
+    centroids of the SSM means of the same FDIs.
+    """
+    import trimesh
+
+    folder = Path(ssm_dir).parent / "real-arch-example"
+    mesh_path, label_path = folder / "Example_01.ply", folder / "Example_01_face_label_fdi.npy"
+    for p in (mesh_path, label_path):
+        if not p.is_file():
+            raise CaseError(f"{p}: not found; the arch-example source needs ../shared/data/real-arch-example "
+                            "beside teeth-ssm (or leave source 2 out of --sources)")
+    m = trimesh.load(mesh_path, process=False, force="mesh")
+    v = np.asarray(m.vertices, np.float64)
+    f = np.asarray(m.faces, np.int64)
+    labels = np.load(label_path)
+    if labels.shape != (f.shape[0],):
+        raise CaseError(f"{label_path}: {labels.shape[0]} labels for {f.shape[0]} faces of {mesh_path.name}; "
+                        "expected one FDI label per face")
+    data = load_ssm(ssm_dir)
+    fdis = [t for t in arch_order(True) if np.any(labels == t)]
+    if len(fdis) < 4:
+        raise CaseError(f"{label_path}: only {len(fdis)} labelled upper teeth; at least 4 are needed to place "
+                        "the scan on the SSM's arch")
+    src = np.stack([v[np.unique(f[labels == t])].mean(axis=0) for t in fdis])
+    dst = np.stack([data.teeth[t].mean.mean(axis=0) for t in fdis])
+    _, rot, t = umeyama(src, dst, with_scale=False)
+    return apply_linear(v, rot) + t, f, labels, mesh_path
+
+
+def arch_example_crown(fdi: int, ssm_dir: str | Path | None = None) -> RealCrown:
+    """Upper tooth ``fdi`` of ``real-arch-example`` (open: the crown above the real gingiva), mm, in
+    the SSM frame; the largest connected piece of the faces labelled ``fdi``.
+
+    Raises:
+        CaseError: a lower tooth, a tooth without labelled faces, or the scan missing.
+    """
+    if not is_upper(fdi):
+        raise CaseError(f"tooth {fdi}: the arch-example source has upper teeth only (11–17, 21–27)")
+    v, f, labels, path = _arch_example(str(resolve_ssm_dir(ssm_dir)))
+    faces = f[labels == fdi]
+    if faces.shape[0] == 0:
+        raise CaseError(f"{path}: no face is labelled {fdi}")
+    faces = _largest_component(faces)
+    used = np.unique(faces)
+    remap = np.full(v.shape[0], -1, np.int64)
+    remap[used] = np.arange(used.size)
+    return RealCrown(ARCH_EXAMPLE_SOURCE, fdi, v[used], remap[faces], path)
+
+
+def _largest_component(faces: I64) -> I64:
+    """The faces of the largest edge-connected component (stray labelled islands dropped)."""
+    from scipy.sparse.csgraph import connected_components
+
+    n = faces.shape[0]
+    # faces sharing a vertex are joined (enough for a labelled scan: islands share nothing)
+    vert = faces.ravel()
+    owner = np.repeat(np.arange(n), 3)
+    order = np.argsort(vert, kind="stable")
+    vs, os_ = vert[order], owner[order]
+    same = vs[1:] == vs[:-1]
+    g = sparse.coo_matrix((np.ones(int(same.sum())), (os_[:-1][same], os_[1:][same])), shape=(n, n))
+    k, comp = connected_components(g, directed=False)
+    if k == 1:
+        return faces
+    return faces[comp == np.bincount(comp).argmax()]
 
 
 # ------------------------------------------------------------------------------------------ registration
@@ -187,7 +294,7 @@ def interpolation_weights(targets: F64, centres: F64, k: int = 16, sigma_mm: flo
 
 
 def register_crown(model: ToothModel, crown: RealCrown, ssm_dir: str | Path | None = None, fit_modes: int = 40,
-                   lam: float = 5.0, cap_mm: float = 0.8) -> Registration:
+                   lam: float = 5.0, cap_mm: float = 0.8, drop_cap: bool = True) -> Registration:
     """Register ``crown`` to ``model`` (see the module docstring). Deterministic."""
     mean = model.mean
     # similarity on vertices + face centroids (enough for a rigid fit, 7x fewer than the dense samples)
@@ -219,10 +326,12 @@ def register_crown(model: ToothModel, crown: RealCrown, ssm_dir: str | Path | No
         x = x + disp
     dist, j = tree.query(x)
     corr = samples[j]
-    # cervical cap: faces far from every registered point
+    # faces far from every registered point
     cent = verts[crown.faces].mean(axis=1)
     dcap, _ = cKDTree(x).query(cent)
     faces = crown.faces[dcap <= cap_mm]
+    if drop_cap and crown.source != ARCH_EXAMPLE_SOURCE:  # the closed reference meshes
+        faces = drop_cervical_cap(verts, faces, -UP if is_upper(model.fdi) else UP)
     used = np.unique(faces)
     remap = np.full(verts.shape[0], -1, np.int64)
     remap[used] = np.arange(used.size)
@@ -239,6 +348,25 @@ def register_crown(model: ToothModel, crown: RealCrown, ssm_dir: str | Path | No
     )
 
 
+def drop_cervical_cap(verts: F64, faces: I64, e3: F64, level: float = CAP_LEVEL,
+                      cos_max: float = CAP_COS_MAX) -> I64:
+    """The faces of a closed crown mesh without its cervical cap (mean frame, ``e3`` occlusal).
+
+    The cap is the flat cut that closes a reference crown where the gum was: faces facing away from
+    the occlusal side (``n · e3 < cos_max``) in the lowest ``level`` of the crown's height. It is
+    oblique on most teeth (up to ~30° on incisors: the cingulum side is cut higher than the labial
+    side); kept, the radial function takes it for the crown wall and the margin of a lower gingiva
+    lands on it, inside the crown, under a lingual shelf of up to 4 mm.
+    """
+    tri = verts[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    h = verts[np.unique(faces)] @ e3
+    hc = tri.mean(axis=1) @ e3
+    cap = (n @ e3 < cos_max) & (hc < h.min() + level * np.ptp(h))
+    return faces[~cap]
+
+
 @lru_cache(maxsize=64)
 def _modes(ssm_dir: str, fdi: int, k: int) -> F64:
     ev = Path(ssm_dir) / "ssm" / "eigValVec"
@@ -253,10 +381,15 @@ def _stds(ssm_dir: str, fdi: int, k: int) -> F64:
 
 @lru_cache(maxsize=64)
 def registration(source: int, fdi: int, ssm_dir: str | None = None,
-                 allowed: tuple[int, ...] | None = TRAIN_SOURCES) -> Registration:
-    """The cached :func:`register_crown` of reference crown ``(source, fdi)`` (leakage-checked)."""
+                 allowed: tuple[int, ...] | None = TRAIN_SOURCES, keep_cap: bool = False) -> Registration:
+    """The cached :func:`register_crown` of real crown ``(source, fdi)`` (leakage-checked).
+
+    ``keep_cap`` keeps the cervical cap of a closed reference crown (the data of models 2.0–2.3 and
+    of held-out set v1); by default it is dropped (:func:`drop_cervical_cap`).
+    """
     data = load_ssm(ssm_dir)
-    return register_crown(data.teeth[fdi], real_crown(source, fdi, ssm_dir, allowed), ssm_dir)
+    return register_crown(data.teeth[fdi], real_crown(source, fdi, ssm_dir, allowed), ssm_dir,
+                          drop_cap=not keep_cap)
 
 
 # ------------------------------------------------------------------------------------------ sampling
@@ -298,10 +431,11 @@ def tooth_from_mesh(fdi: int, verts: F64, faces: I64, e3: F64, e1: F64, meta: di
 
 def sample_tooth_mesh(data: SsmData, fdi: int, rng: np.random.Generator, scale_eps: float,
                       pose_scale: float = 0.35, shape_scale: float = 1.0, source: int = 0,
-                      allowed: tuple[int, ...] = TRAIN_SOURCES, ssm_dir: str | None = None) -> tuple[F64, I64, F64]:
+                      allowed: tuple[int, ...] = TRAIN_SOURCES, ssm_dir: str | None = None,
+                      keep_cap: bool = False) -> tuple[F64, I64, F64]:
     """One sampled detailed crown in the mean arch: ``(vertices, faces, rotation)`` (mm, SSM frame)."""
     m = data.teeth[fdi]
-    reg = registration(source, fdi, ssm_dir, allowed)
+    reg = registration(source, fdi, ssm_dir, allowed, keep_cap)
     v = deform(reg, m, rng, shape_scale=shape_scale)
     c = v.mean(axis=0)
     pose = rng.multivariate_normal(np.zeros(6), m.pose_cov, method="eigh") * pose_scale
@@ -312,33 +446,43 @@ def sample_tooth_mesh(data: SsmData, fdi: int, rng: np.random.Generator, scale_e
 
 def sample_jaw(data: SsmData, upper: bool, rng: np.random.Generator, pose_scale: float = 0.35,
                shape_scale: float = 1.0, lift: float = 0.0, source: int = 0,
-               allowed: tuple[int, ...] = TRAIN_SOURCES, ssm_dir: str | None = None) -> list[Tooth]:
+               allowed: tuple[int, ...] = TRAIN_SOURCES, ssm_dir: str | None = None,
+               keep_cap: bool = False) -> list[Tooth]:
     """All 14 teeth of one jaw: detailed crowns of ``source`` varied by the SSM (scanner = SSM frame)."""
     scale_eps = rng.multivariate_normal(np.zeros(len(ALL_FDI)), data.scale_cov, method="eigh")
     sign = -1.0 if upper else 1.0
     teeth = []
     for f in arch_order(upper):
         s_eps = float(scale_eps[ALL_FDI.index(f)])
-        v, faces, rot = sample_tooth_mesh(data, f, rng, s_eps, pose_scale, shape_scale, source, allowed, ssm_dir)
+        v, faces, rot = sample_tooth_mesh(data, f, rng, s_eps, pose_scale, shape_scale, source, allowed, ssm_dir,
+                                          keep_cap)
         v = v + np.array([0.0, lift, 0.0])
         teeth.append(tooth_from_mesh(f, v, faces, rot @ (sign * UP), rot @ data.teeth[f].tangent,
-                                     meta={"scale": 1.0 + s_eps, "source": f"ref{source}"}))
+                                     meta={"scale": 1.0 + s_eps, "source": source_name(source)}))
     return teeth
 
 
 def make_dentition(seed: int, ssm_dir: str | Path | None = None, pose_scale: float = 0.35,
-                   source: int = 0, allowed: tuple[int, ...] = TRAIN_SOURCES) -> tuple[list[Tooth], list[Tooth]]:
-    """Upper and lower anatomical jaws (upper lifted 8 mm, as ``ssm.make_dentition``)."""
+                   source: int = 0, allowed: tuple[int, ...] = TRAIN_SOURCES,
+                   keep_cap: bool = False) -> tuple[list[Tooth], list[Tooth]]:
+    """Upper and lower anatomical jaws (upper lifted 8 mm, as ``ssm.make_dentition``).
+
+    The arch-example source has upper teeth only: its lower jaw comes from
+    :data:`LOWER_FALLBACK_SOURCE` (dentition 0).
+    """
     sd = None if ssm_dir is None else str(ssm_dir)
     data = load_ssm(sd)
     rng = np.random.default_rng(seed)
-    upper = sample_jaw(data, True, rng, pose_scale, lift=8.0, source=source, allowed=allowed, ssm_dir=sd)
-    lower = sample_jaw(data, False, rng, pose_scale, source=source, allowed=allowed, ssm_dir=sd)
+    lower_source = LOWER_FALLBACK_SOURCE if source == ARCH_EXAMPLE_SOURCE else source
+    upper = sample_jaw(data, True, rng, pose_scale, lift=8.0, source=source, allowed=allowed, ssm_dir=sd,
+                       keep_cap=keep_cap)
+    lower = sample_jaw(data, False, rng, pose_scale, source=lower_source, allowed=allowed, ssm_dir=sd,
+                       keep_cap=keep_cap)
     return upper, lower
 
 
 def real_jaw(source: int, upper: bool, ssm_dir: str | None = None, lift: float = 0.0,
-             allowed: tuple[int, ...] = (HELDOUT_SOURCE,)) -> list[Tooth]:
+             allowed: tuple[int, ...] = (HELDOUT_SOURCE,), keep_cap: bool = False) -> list[Tooth]:
     """The 14 real crowns of one jaw of dentition ``source`` as they are (own positions, own sizes).
 
     The tooth frame comes from the registration's rotation (the mean's occlusal axis and arch
@@ -349,11 +493,11 @@ def real_jaw(source: int, upper: bool, ssm_dir: str | None = None, lift: float =
     teeth = []
     for f in arch_order(upper):
         crown = real_crown(source, f, ssm_dir, allowed)
-        reg = registration(source, f, ssm_dir, allowed)
+        reg = registration(source, f, ssm_dir, allowed, keep_cap)
         s, rot, t = reg.similarity
         verts = s * apply_linear(reg.vertices, rot) + t + np.array([0.0, lift, 0.0])  # own frame, cap removed
         teeth.append(tooth_from_mesh(f, verts, reg.faces, rot @ (sign * UP), rot @ data.teeth[f].tangent,
-                                     meta={"source": f"ref{source}", "path": crown.path.name}))
+                                     meta={"source": source_name(source), "path": crown.path.name}))
     return teeth
 
 
@@ -410,11 +554,13 @@ PREP_GRID = (256, 72)
 
 def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_id: str | None = None,
                   crop_mm: float = 0.0, pose_scale: float = 0.35,
-                  sources: tuple[int, ...] = TRAIN_SOURCES) -> Case:
+                  sources: tuple[int, ...] = DEFAULT_SOURCES, keep_cap: bool = False) -> Case:
     """A complete training case with anatomical crowns and tooth ``fdi`` prepared (deterministic in ``seed``).
 
     The dentition is drawn from one of ``sources`` (default: dentition 0 only); any source outside
-    :data:`TRAIN_SOURCES` raises :class:`LeakageError`.
+    :data:`TRAIN_SOURCES` raises :class:`LeakageError`. The arch-example source (upper teeth only)
+    is drawn only for an upper ``fdi``: a lower tooth's own crown would come from dentition 0 anyway.
+    ``keep_cap`` keeps the reference crowns' cervical caps (the data of models 2.0–2.3).
     """
     if fdi not in ALL_FDI:
         raise ValueError(f"FDI {fdi} is not in the SSM (11–17, 21–27, 31–37, 41–47)")
@@ -426,17 +572,21 @@ def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_i
     last_error: ValueError | None = None
     for attempt in range(4):  # a rare degenerate draw is redrawn, deterministically
         rng = np.random.default_rng([seed, fdi, 2, attempt])
-        source = sources[int(rng.integers(len(sources)))]
+        usable = tuple(s for s in sources if is_upper(fdi) or s != ARCH_EXAMPLE_SOURCE) or (LOWER_FALLBACK_SOURCE,)
+        source = usable[int(rng.integers(len(usable)))]
+        what = ("the upper teeth of the labelled intraoral scan real-arch-example (Mesh_Labeler, MIT) and the "
+                "lower teeth of teeth-ssm reference dentition 0 (CHEN Yizhou 2023, MIT)"
+                if source == ARCH_EXAMPLE_SOURCE else
+                f"teeth-ssm reference dentition {source} (CHEN Yizhou 2023, MIT)")
         prov = (f"crownsmith anatomical generator v1 (seed {seed}, tooth {fdi}, attempt {attempt}): real crown "
-                f"meshes of teeth-ssm reference dentition {source} varied by the SSM (CHEN Yizhou 2023, MIT); "
-                "synthetic bite, gingiva and preparation")
+                f"meshes of {what} varied by the SSM; synthetic bite, gingiva and preparation")
         try:
             upper, lower = make_dentition(seed if attempt == 0 else seed * 7919 + attempt, ssm_dir, pose_scale,
-                                          source=source, allowed=TRAIN_SOURCES)
+                                          source=source, allowed=TRAIN_SOURCES, keep_cap=keep_cap)
             case = assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=TOOTH_GRID,
-                                 prep_grid=PREP_GRID)
+                                 prep_grid=PREP_GRID, min_rise_mm=0.0 if keep_cap else PREP_MIN_RISE_MM)
             case.extra["generator"]["shape_source"] = "anatomical"
-            case.extra["generator"]["real_source"] = f"ref{source}"
+            case.extra["generator"]["real_source"] = source_name(source)
             return case
         except ValueError as exc:
             if isinstance(exc, CaseError):

@@ -11,9 +11,10 @@ Examples:
     crownsmith-train generate-data --source ssm --n 200 --seed 1000 --fdi 36,46 --out generated/ssm --augment 2
     crownsmith-train generate-data --source ssm --shape-source ssm --n 300 --seed 1000 --out generated/v1  # model 1.1.0's data
 
-``--source ssm`` builds crowns by ``--shape-source``: ``anatomical`` (default) carries the real crown
-meshes of reference dentition 0 through SSM deformations (``anatomical.py``; dentition 1 is the real
-held-out set, never used here); ``ssm`` rebuilds crowns from the SSM's 1,500 points (model 1.1.0).
+``--source ssm`` builds crowns by ``--shape-source``: ``anatomical`` (default) carries real crown
+meshes through SSM deformations (``anatomical.py``): those of reference dentition 0, and with
+``--sources 0,2`` also the upper teeth of the labelled scan real-arch-example (dentition 1 is the
+real held-out set, never used here); ``ssm`` rebuilds crowns from the SSM's 1,500 points (model 1.1.0).
 """
 
 from __future__ import annotations
@@ -75,6 +76,27 @@ class _Job:
     fdi: int
     seed: int
     pose_scale: float = DEFAULT_POSE_SCALE
+    sources: tuple[int, ...] = (0,)
+    keep_cap: bool = False
+
+
+def parse_sources(text: str) -> tuple[int, ...]:
+    """``--sources``: a comma list of real crown sources, e.g. ``0`` or ``0,2`` (argparse type)."""
+    from crownsmith_train.data.anatomical import HELDOUT_SOURCE, TRAIN_SOURCES
+
+    try:
+        out = tuple(dict.fromkeys(int(t) for t in text.split(",") if t.strip()))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a comma list of sources like 0,2") from None
+    if not out:
+        raise argparse.ArgumentTypeError("expected at least one source")
+    bad = [s for s in out if s not in TRAIN_SOURCES]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"source {bad[0]}: training may draw from {', '.join(map(str, TRAIN_SOURCES))} only "
+            f"(0 = teeth-ssm dentition 0, 2 = the upper teeth of real-arch-example; "
+            f"{HELDOUT_SOURCE} is the real held-out set)")
+    return out
 
 
 def _source_name(source: str, shape_source: str) -> str:
@@ -89,7 +111,8 @@ def _make_case(job: _Job) -> Case:
             from crownsmith_train.data import anatomical
 
             return anatomical.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm,
-                                            pose_scale=job.pose_scale)
+                                            pose_scale=job.pose_scale, sources=job.sources,
+                                            keep_cap=job.keep_cap)
         from crownsmith_train.data import ssm
 
         return ssm.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm,
@@ -149,6 +172,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --source ssm: each tooth's pose (position and inclination) is drawn from the SSM's "
                          "pose covariance times this factor (default 0.35, the data of models 1.1–2.2; 1 = the "
                          "natural variation of the SSM's dentitions)")
+    ap.add_argument("--sources", type=parse_sources, default=(0,), metavar="LIST",
+                    help="with --shape-source anatomical: the real crowns each case's dentition is drawn from, "
+                         "one per case at random: 0 = teeth-ssm reference dentition 0 (default, the data of "
+                         "models 2.0–2.3), 2 = the upper teeth of ../shared/data/real-arch-example (upper "
+                         "teeth only; their lower jaw comes from 0); e.g. 0,2")
+    ap.add_argument("--keep-cervical-caps", action="store_true",
+                    help="with --shape-source anatomical: keep the cervical caps that close the reference crowns "
+                         "(the data of models 2.0–2.3; the margin of an oblique cap then lands on it, inside the "
+                         "crown). Default: caps removed, the margin lies on the crown's wall")
     ap.add_argument("--jobs", type=int, default=1,
                     help="cases generated in parallel processes (default 1); the cases and the index do not depend on it")
     ap.add_argument("--quiet", action="store_true", help="no per-case progress lines")
@@ -183,8 +215,10 @@ def main(argv: list[str]) -> int:
             from crownsmith_train.data import anatomical
             from crownsmith_train.data.case_io import CaseError
 
-            try:  # the reference crowns must be there (else every case would be skipped one by one)
-                anatomical.real_crown(anatomical.TRAIN_SOURCES[0], args.fdi[0], args.ssm_dir)
+            try:  # the real crowns must be there (else every case would be skipped one by one)
+                for src in args.sources:
+                    fdi = 11 if src == anatomical.ARCH_EXAMPLE_SOURCE else args.fdi[0]
+                    anatomical.real_crown(src, fdi, args.ssm_dir)
             except CaseError as exc:
                 print(f"error: {exc}", file=sys.stderr)
                 return 1
@@ -192,7 +226,8 @@ def main(argv: list[str]) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [_Job(args.source, args.shape_source, args.ssm_dir, args.crop_mm, args.augment, str(out),
-                 args.fdi[i % len(args.fdi)], args.seed + i, args.pose_scale) for i in range(args.n)]
+                 args.fdi[i % len(args.fdi)], args.seed + i, args.pose_scale, args.sources,
+                 args.keep_cervical_caps) for i in range(args.n)]
     index: list[dict[str, object]] = []
     t0 = time.time()
     failures = 0

@@ -39,6 +39,9 @@ class PrepParams:
     n_theta: int = 128
     n_rows: int = 40
     margin_spacing_mm: float = 0.3
+    #: every die row above the margin at least this much higher (along the tooth axis) than the row
+    #: below it, mm; 0 = off (the dies of the data of models 2.0–2.3 and held-out set v1)
+    min_rise_mm: float = 0.0
 
     @staticmethod
     def sample(rng: np.random.Generator) -> "PrepParams":
@@ -132,6 +135,11 @@ def prepare(tooth: Tooth, curve: ArchCurve, params: PrepParams = PrepParams()) -
     tan_t = np.tan(np.radians(params.taper_deg))
     start = nr - 1
     for i in range(start - 1, -1, -1):
+        if params.min_rise_mm > 0:
+            # reduced along rays that point up, the chamfer of a crown whose wall leans in over a
+            # high (scalloped) margin would dip below the margin: a moat inside a raised lip, which
+            # a die cut along the margin splits off (the real held-out teeth 24, 27, 31, 33)
+            z[i] = np.maximum(z[i], z[i + 1] + params.min_rise_mm)
         dz = np.maximum(z[i] - z[i + 1], 0.0)
         lim = rho[i + 1] - tan_t * dz * w[i]
         rho[i] = np.minimum(rho[i], np.maximum(lim, 0.0))

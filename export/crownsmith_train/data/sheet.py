@@ -83,25 +83,26 @@ VIEWS = {
 
 
 def sample_teeth(fdi: int, n: int, seed: int, ssm_dir: str | None = None,
-                 with_v1: bool = False) -> list[tuple[str, Tooth]]:
-    """The real source crown of ``fdi`` (dentition 0), optionally the SSM mean as model 1.1.0's generator
-    built it, and ``n`` anatomical variations of the real crown."""
+                 with_v1: bool = False, source: int = 0) -> list[tuple[str, Tooth]]:
+    """The real source crown of ``fdi`` (of training source ``source``: 0 = dentition 0, 2 = the
+    upper teeth of real-arch-example), optionally the SSM mean as model 1.1.0's generator built it, and
+    ``n`` anatomical variations of the real crown."""
     from crownsmith_train.data import anatomical as A
     from crownsmith_train.data.dentition import ALL_FDI
     from crownsmith_train.data.ssm import load_ssm
 
     data = load_ssm(ssm_dir)
     m = data.teeth[fdi]
-    reg = A.registration(0, fdi, ssm_dir)
+    reg = A.registration(source, fdi, ssm_dir)
     sign = -1.0 if is_upper(fdi) else 1.0
     e3, e1 = sign * UP, m.tangent
-    out = [("real ref0", A.tooth_from_mesh(fdi, reg.vertices, reg.faces, e3, e1, meta={"raw": (reg.vertices, reg.faces)}))]
+    out = [(f"real {A.source_name(source)}", A.tooth_from_mesh(fdi, reg.vertices, reg.faces, e3, e1, meta={"raw": (reg.vertices, reg.faces)}))]
     if with_v1:
         out.append(("v1 SSM mean (1.1.0)", A.v1_tooth(m, e3, e1)))
     for k in range(n):
         rng = np.random.default_rng([seed, fdi, k])
         s_eps = float(rng.multivariate_normal(np.zeros(len(ALL_FDI)), data.scale_cov, method="eigh")[ALL_FDI.index(fdi)])
-        v, faces, rot = A.sample_tooth_mesh(data, fdi, rng, s_eps, ssm_dir=ssm_dir)
+        v, faces, rot = A.sample_tooth_mesh(data, fdi, rng, s_eps, source=source, ssm_dir=ssm_dir)
         out.append((f"sample {k + 1} (s {1 + s_eps:.2f})", A.tooth_from_mesh(fdi, v, faces, rot @ e3, rot @ e1)))
     return out
 
@@ -139,7 +140,7 @@ def render_fdi_sheet(fdi: int, teeth: list[tuple[str, Tooth]], out: str | Path, 
         axes[0][c].set_title(f"{label}\nrelief {relief:.2f} mm", fontsize=8)
     axes[0][0].set_ylabel("occlusal", fontsize=8)
     axes[1][0].set_ylabel("side", fontsize=8)
-    fig.suptitle(f"FDI {fdi}: anatomical training crowns (real crown of reference dentition 0 varied by the SSM)",
+    fig.suptitle(f"FDI {fdi}: anatomical training crowns (the real crown varied by the SSM)",
                  fontsize=9)
     fig.tight_layout()
     out = Path(out)
@@ -175,7 +176,7 @@ def render_overview(rows: dict[int, list[tuple[str, Tooth]]], out: str | Path, d
                 half = 0.6 * np.ptp(v[:, :2], axis=0).max() + 0.3
                 draw_mesh(ax, v - v.mean(axis=0), f, view, up, light, half)
                 ax.set_title(f"{10 * q + pos} {label}", fontsize=7)
-    fig.suptitle("anatomical training crowns, occlusal view (real crown of reference dentition 0, then SSM variations)",
+    fig.suptitle("anatomical training crowns, occlusal view (the real crown, then SSM variations)",
                  fontsize=9)
     fig.tight_layout()
     out = Path(out)
@@ -185,6 +186,7 @@ def render_overview(rows: dict[int, list[tuple[str, Tooth]]], out: str | Path, d
 
 
 def main(argv: list[str]) -> int:
+    from crownsmith_train.data.case_io import CaseError
     from crownsmith_train.data.generate import parse_fdi
     from crownsmith_train.data.ssm import SsmMissing, load_ssm
 
@@ -195,6 +197,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--n", type=int, default=5, help="variations per tooth (default 5)")
     ap.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     ap.add_argument("--ssm-dir", default=None, help="teeth-ssm folder (default: ../shared/data/teeth-ssm)")
+    ap.add_argument("--source", type=int, choices=(0, 2), default=0,
+                    help="real crowns: 0 = teeth-ssm dentition 0 (default), 2 = the upper teeth of real-arch-example")
     ap.add_argument("--no-overview", action="store_true", help="skip overview.png")
     args = ap.parse_args(argv)
     if args.n < 0:
@@ -208,12 +212,22 @@ def main(argv: list[str]) -> int:
     from crownsmith_train.data.dentition import ALL_FDI
 
     fdis = args.fdi or list(ALL_FDI)
+    if args.source == 2:
+        lower = [f for f in fdis if not is_upper(f)]
+        if args.fdi and lower:
+            print(f"error: --source 2 has upper teeth only (11–17, 21–27); not {lower[0]}", file=sys.stderr)
+            return 2
+        fdis = [f for f in fdis if is_upper(f)]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     overview = {}
     for fdi in fdis:
-        teeth = sample_teeth(fdi, args.n, args.seed, args.ssm_dir, with_v1=True)
+        try:
+            teeth = sample_teeth(fdi, args.n, args.seed, args.ssm_dir, with_v1=True, source=args.source)
+        except CaseError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
         p = render_fdi_sheet(fdi, teeth, out / f"fdi_{fdi}.png")
         overview[fdi] = [teeth[0]] + teeth[2:3]
         print(f"wrote {p}", flush=True)

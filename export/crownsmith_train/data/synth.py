@@ -51,6 +51,7 @@ def assemble_case(
     scan_noise_mm: float = 0.01,
     prep_grid: tuple[int, int] | None = None,
     close: bool = True,
+    min_rise_mm: float = 0.0,
 ) -> Case:
     """Build a :class:`Case` with the tooth ``fdi`` prepared.
 
@@ -66,6 +67,7 @@ def assemble_case(
         prep_grid: (n_theta, n_rows) of the ground-truth crown grid (default: ``PrepParams``' 128 × 40;
             the anatomical crowns use a finer grid so that fissures survive the resampling).
         close: close the proximal contacts along each arch (``False`` keeps a real arrangement).
+        min_rise_mm: ``PrepParams.min_rise_mm`` of the die (0 = off, the data of models 2.0–2.3).
     """
     gap = float(rng.uniform(0.05, 0.1)) if gap_mm is None else gap_mm
     if close:
@@ -85,6 +87,7 @@ def assemble_case(
     params = PrepParams.sample(rng)
     if prep_grid is not None:
         params = replace(params, n_theta=prep_grid[0], n_rows=prep_grid[1])
+    params = replace(params, min_rise_mm=min_rise_mm)
     prep = prepare(tooth, master_curve, params)
     band_m, teeth_m = arch_surface_mesh(master_teeth, master_curve, *tooth_grid, skip_fdi=fdi)
     band_a, teeth_a = arch_surface_mesh(antag_teeth, antag_curve, *tooth_grid)
