@@ -497,7 +497,22 @@ fn adapt_stage(
     let warnings = vec![format!(
         "adaptation undone: the deformed crown was not a valid solid ({why}); the crown is returned as designed, check its contacts"
     )];
-    report.conflicts.push(format!("undone: {why}"));
+    // The report describes the crown returned, as designed: its contacts are where they were
+    // before, and the failed attempt's conflicts (about a shape not returned) are dropped.
+    let as_designed = |c: &mut adapt::ContactChange| {
+        c.after_mm = c.before_mm;
+        c.penetration_after_mm = (-c.before_mm).max(0.0);
+        c.met = c.before_mm >= c.target_mm[0] && c.before_mm <= c.target_mm[1];
+    };
+    if let Some(o) = report.occlusal.as_mut() {
+        as_designed(o);
+        report.occlusal_class = Some(crownsmith_metrics::OcclusalClass::of(o.after_mm));
+    }
+    for p in &mut report.proximal {
+        as_designed(&mut p.contact);
+        p.class = crownsmith_metrics::ProximalClass::of(p.contact.after_mm);
+    }
+    report.conflicts = vec![format!("undone: {why}")];
     report.max_displacement_mm = 0.0;
     report.moved_area_mm2 = 0.0;
     report.height_scale = None;

@@ -102,7 +102,18 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
                     .iter()
                     .map(|p| (format!("{:?}", p.side), p.contact)),
             );
+        if undone {
+            // the crown comes back as designed: the report says so (one conflict, nothing moved)
+            assert_eq!(a.conflicts.len(), 1, "{name}: {:?}", a.conflicts);
+            assert_eq!(a.max_displacement_mm, 0.0, "{name}");
+        }
         for (what, c) in contacts {
+            if undone {
+                assert_eq!(
+                    c.after_mm, c.before_mm,
+                    "{name}: {what} of the undone crown: {c:?}"
+                );
+            }
             if c.before_mm < c.target_mm[0] {
                 assert!(
                     c.after_mm >= c.before_mm - 1e-3,
