@@ -25,7 +25,8 @@
 #        VERSION=2.4.0: as 2.3.0, but phase 3 (configs/v2_mix.yaml) trains on data without the
 #        reference crowns' cervical caps (the margin on the crown's wall, not under a shelf) whose
 #        upper jaws are drawn half from the labelled upper-arch scan real-arch-example
-#        (SOURCES=0,2, POSE_SCALE 0.35, DATA generated/v2-open) to step 3500 ($RUN/phase3), then
+#        (SOURCES=0,2, POSE_SCALE 0.35, margins 0.3–1.5 mm above the gingiva instead of 0.3–0.8:
+#        MARGIN_ABOVE, DATA generated/v2-open) to step 3500 ($RUN/phase3), then
 #        phase 4 (configs/v2_open.yaml, a warm restart) on the same data to step 5000 (STEPS);
 #        measured on held-out set v2.
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
@@ -66,11 +67,14 @@ if [[ "$VERSION" != 1.* ]]; then
         # crown's wall), the upper jaws drawn from dentition 0 and the real-arch-example scan
         CROP_MM="${CROP_MM:-0}"; SOURCES="${SOURCES:-0,2}"; DATA="${DATA:-$ROOT/generated/v2-open}"
         BASE_DATA="${BASE_DATA:-$ROOT/generated/v2-full}"; STEPS="${STEPS:-5000}"; MINUTES="${MINUTES:-250}"
-        PHASE3_CONFIG=v2_mix.yaml; CAPS=(); HELDOUT_VERSION=2
+        PHASE3_CONFIG=v2_mix.yaml; KEEP_CAPS=0; HELDOUT_VERSION=2
+        MARGIN_ABOVE="${MARGIN_ABOVE:-0.3,1.5}"
     fi
     # the data of 2.0–2.3 (and of every recipe's phases 1–2) kept the cervical caps, and their
     # real held-out set was version 1
-    [ "${CAPS+set}" = set ] || { CAPS=(--keep-cervical-caps); HELDOUT_VERSION="${HELDOUT_VERSION:-1}"; }
+    GEN_OPTS=(--margin-above "${MARGIN_ABOVE:-0.3,0.8}")
+    [ "${KEEP_CAPS:-1}" = 0 ] || GEN_OPTS+=(--keep-cervical-caps)
+    HELDOUT_VERSION="${HELDOUT_VERSION:-1}"
     POSE_SCALE="${POSE_SCALE:-0.35}"
     SOURCES="${SOURCES:-0}"
     RUN="${RUN:-$ROOT/export/runs/v$VERSION}"
@@ -82,9 +86,9 @@ if [[ "$VERSION" != 1.* ]]; then
     EVAL_DATA="${EVAL_DATA:-$DATA/heldout}"
     echo "== 1/4 data: $N_TRAIN training + $N_TEST held-out $SOURCE cases under $DATA"
     [ -f "$DATA/train/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TRAIN" \
-        --seed 1000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --sources "$SOURCES" "${CAPS[@]}" --out "$DATA/train" --jobs 2 --quiet
+        --seed 1000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --sources "$SOURCES" "${GEN_OPTS[@]}" --out "$DATA/train" --jobs 2 --quiet
     [ -f "$DATA/heldout/index.json" ] || nice -n 10 "${CLI[@]}" generate-data --source "$SOURCE" --shape-source "$SHAPE_SOURCE" --n "$N_TEST" \
-        --seed 900000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --sources "$SOURCES" "${CAPS[@]}" --out "$DATA/heldout" --jobs 2 --quiet
+        --seed 900000 --fdi all --crop-mm "$CROP_MM" --pose-scale "$POSE_SCALE" --sources "$SOURCES" "${GEN_OPTS[@]}" --out "$DATA/heldout" --jobs 2 --quiet
     # The real held-out set: reference dentition 1 (never in training), one case per tooth, ~40 s.
     [ -f "$DATA/heldout-real/index.json" ] || nice -n 10 "${CLI[@]}" heldout-data --out "$DATA/heldout-real" \
         --crop-mm "$CROP_MM" --version "$HELDOUT_VERSION" --quiet

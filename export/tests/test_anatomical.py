@@ -197,6 +197,18 @@ def test_sources_option_accepts_training_sources_only():
         parse_sources("zero")
     args = build_parser().parse_args(["--source", "ssm", "--n", "1", "--out", "x"])
     assert args.sources == A.DEFAULT_SOURCES == (0,)
+    assert args.margin_above == (0.3, 0.8) and not args.keep_cervical_caps
+
+
+def test_margin_above_option_takes_an_ordered_range_in_mm():
+    import argparse
+
+    from crownsmith_train.data.generate import parse_margin_above
+
+    assert parse_margin_above("0.3,1.5") == (0.3, 1.5)
+    for bad in ("1.5,0.3", "0.3", "a,b", "-1,2", "0,9"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_margin_above(bad)
 
 
 @needs_arch_example
@@ -288,3 +300,18 @@ def test_heldout_version_one_keeps_the_caps(tmp_path):
     assert json.loads((tmp_path / "v1" / "index.json").read_text())["version"] == 1
     with pytest.raises(ValueError, match="version 3"):
         generate_heldout(tmp_path / "v3", fdis=[36], quiet=True, version=3)
+
+
+@needs_ssm
+def test_a_higher_margin_leaves_less_crown_above_it():
+    from crownsmith_train.context import compute_frame
+
+    def crown_height(case) -> float:
+        frame, margin = compute_frame(case)
+        q = frame.to_model(case.crown_gt.vertices) / frame.scale
+        return float(q[:, 2].max() - (frame.to_model(margin) / frame.scale)[:, 2].mean())
+
+    low = A.generate_case(46, seed=3, margin_above_mm=(0.3, 0.3))
+    high = A.generate_case(46, seed=3, margin_above_mm=(1.8, 1.8))
+    # the margin follows the gingiva 1.5 mm higher: about that much less crown above it
+    assert 1.0 < crown_height(low) - crown_height(high) < 2.0, (crown_height(low), crown_height(high))

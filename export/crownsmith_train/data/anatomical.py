@@ -554,13 +554,15 @@ PREP_GRID = (256, 72)
 
 def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_id: str | None = None,
                   crop_mm: float = 0.0, pose_scale: float = 0.35,
-                  sources: tuple[int, ...] = DEFAULT_SOURCES, keep_cap: bool = False) -> Case:
+                  sources: tuple[int, ...] = DEFAULT_SOURCES, keep_cap: bool = False,
+                  margin_above_mm: tuple[float, float] = (0.3, 0.8)) -> Case:
     """A complete training case with anatomical crowns and tooth ``fdi`` prepared (deterministic in ``seed``).
 
     The dentition is drawn from one of ``sources`` (default: dentition 0 only); any source outside
     :data:`TRAIN_SOURCES` raises :class:`LeakageError`. The arch-example source (upper teeth only)
     is drawn only for an upper ``fdi``: a lower tooth's own crown would come from dentition 0 anyway.
-    ``keep_cap`` keeps the reference crowns' cervical caps (the data of models 2.0–2.3).
+    ``keep_cap`` keeps the reference crowns' cervical caps (the data of models 2.0–2.3);
+    ``margin_above_mm`` is the range of the margin's height above the gingiva line.
     """
     if fdi not in ALL_FDI:
         raise ValueError(f"FDI {fdi} is not in the SSM (11–17, 21–27, 31–37, 41–47)")
@@ -584,7 +586,8 @@ def generate_case(fdi: int, seed: int, ssm_dir: str | Path | None = None, case_i
             upper, lower = make_dentition(seed if attempt == 0 else seed * 7919 + attempt, ssm_dir, pose_scale,
                                           source=source, allowed=TRAIN_SOURCES, keep_cap=keep_cap)
             case = assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=TOOTH_GRID,
-                                 prep_grid=PREP_GRID, min_rise_mm=0.0 if keep_cap else PREP_MIN_RISE_MM)
+                                 prep_grid=PREP_GRID, min_rise_mm=0.0 if keep_cap else PREP_MIN_RISE_MM,
+                                 margin_above_mm=margin_above_mm)
             case.extra["generator"]["shape_source"] = "anatomical"
             case.extra["generator"]["real_source"] = source_name(source)
             return case

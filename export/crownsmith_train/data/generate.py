@@ -78,6 +78,18 @@ class _Job:
     pose_scale: float = DEFAULT_POSE_SCALE
     sources: tuple[int, ...] = (0,)
     keep_cap: bool = False
+    margin_above: tuple[float, float] = (0.3, 0.8)
+
+
+def parse_margin_above(text: str) -> tuple[float, float]:
+    """``--margin-above LO,HI``: the range (mm) of the margin's height above the gingiva line."""
+    try:
+        lo, hi = (float(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LO,HI in mm, e.g. 0.3,0.8") from None
+    if not 0.0 <= lo <= hi <= 5.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 0 <= LO <= HI <= 5 mm")
+    return lo, hi
 
 
 def parse_sources(text: str) -> tuple[int, ...]:
@@ -112,7 +124,7 @@ def _make_case(job: _Job) -> Case:
 
             return anatomical.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm,
                                             pose_scale=job.pose_scale, sources=job.sources,
-                                            keep_cap=job.keep_cap)
+                                            keep_cap=job.keep_cap, margin_above_mm=job.margin_above)
         from crownsmith_train.data import ssm
 
         return ssm.generate_case(job.fdi, job.seed, ssm_dir=job.ssm_dir, crop_mm=job.crop_mm,
@@ -181,6 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --shape-source anatomical: keep the cervical caps that close the reference crowns "
                          "(the data of models 2.0–2.3; the margin of an oblique cap then lands on it, inside the "
                          "crown). Default: caps removed, the margin lies on the crown's wall")
+    ap.add_argument("--margin-above", type=parse_margin_above, default=(0.3, 0.8), metavar="LO,HI",
+                    help="with --shape-source anatomical: the margin's height above the gingiva line is drawn "
+                         "uniformly from LO–HI mm (default 0.3,0.8; recipe 2.5.0 uses 0.3,2.5: margins higher "
+                         "on the crown, wider, with less crown above them)")
     ap.add_argument("--jobs", type=int, default=1,
                     help="cases generated in parallel processes (default 1); the cases and the index do not depend on it")
     ap.add_argument("--quiet", action="store_true", help="no per-case progress lines")
@@ -227,7 +243,7 @@ def main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     jobs = [_Job(args.source, args.shape_source, args.ssm_dir, args.crop_mm, args.augment, str(out),
                  args.fdi[i % len(args.fdi)], args.seed + i, args.pose_scale, args.sources,
-                 args.keep_cervical_caps) for i in range(args.n)]
+                 args.keep_cervical_caps, args.margin_above) for i in range(args.n)]
     index: list[dict[str, object]] = []
     t0 = time.time()
     failures = 0

@@ -44,13 +44,14 @@ class PrepParams:
     min_rise_mm: float = 0.0
 
     @staticmethod
-    def sample(rng: np.random.Generator) -> "PrepParams":
-        """Random but plausible parameters (occlusal 1.5–2, axial 1–1.5, margin 0.3–0.8 above gum)."""
+    def sample(rng: np.random.Generator, margin_above_mm: tuple[float, float] = (0.3, 0.8)) -> "PrepParams":
+        """Random but plausible parameters (occlusal 1.5–2, axial 1–1.5, margin ``margin_above_mm``
+        above the gum, default 0.3–0.8)."""
         return PrepParams(
             occlusal_mm=float(rng.uniform(1.5, 2.0)),
             axial_mm=float(rng.uniform(1.0, 1.5)),
             chamfer_mm=float(rng.uniform(0.7, 1.1)),
-            margin_above_mm=float(rng.uniform(0.3, 0.8)),
+            margin_above_mm=float(rng.uniform(*margin_above_mm)),
             taper_deg=float(rng.uniform(4.0, 8.0)),
         )
 

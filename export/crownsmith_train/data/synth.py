@@ -52,6 +52,7 @@ def assemble_case(
     prep_grid: tuple[int, int] | None = None,
     close: bool = True,
     min_rise_mm: float = 0.0,
+    margin_above_mm: tuple[float, float] = (0.3, 0.8),
 ) -> Case:
     """Build a :class:`Case` with the tooth ``fdi`` prepared.
 
@@ -68,6 +69,7 @@ def assemble_case(
             the anatomical crowns use a finer grid so that fissures survive the resampling).
         close: close the proximal contacts along each arch (``False`` keeps a real arrangement).
         min_rise_mm: ``PrepParams.min_rise_mm`` of the die (0 = off, the data of models 2.0–2.3).
+        margin_above_mm: range of the margin's height above the gingiva line (uniform), mm.
     """
     gap = float(rng.uniform(0.05, 0.1)) if gap_mm is None else gap_mm
     if close:
@@ -84,7 +86,7 @@ def assemble_case(
     tooth = next((t for t in master_teeth if t.fdi == fdi), None)
     if tooth is None:
         raise ValueError(f"tooth {fdi} is not part of the generated dentition")
-    params = PrepParams.sample(rng)
+    params = PrepParams.sample(rng, margin_above_mm)
     if prep_grid is not None:
         params = replace(params, n_theta=prep_grid[0], n_rows=prep_grid[1])
     params = replace(params, min_rise_mm=min_rise_mm)
