@@ -26,9 +26,7 @@
 #        reference crowns' cervical caps (the margin on the crown's wall, not under a shelf) whose
 #        upper jaws are drawn half from the labelled upper-arch scan real-arch-example
 #        (SOURCES=0,2, POSE_SCALE 0.35, margins 0.3–1.5 mm above the gingiva instead of 0.3–0.8:
-#        MARGIN_ABOVE, DATA generated/v2-open) to step 3500 ($RUN/phase3), then
-#        phase 4 (configs/v2_open.yaml, a warm restart) on the same data to step 5000 (STEPS);
-#        measured on held-out set v2.
+#        MARGIN_ABOVE, DATA generated/v2-open) to step 3500 (STEPS); measured on held-out set v2.
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
@@ -39,7 +37,7 @@
 #                         VERSION=1.1.0 export/scripts/train_default.sh
 # Environment overrides (2.x): SOURCE (ssm) SHAPE_SOURCE (anatomical) CROP_MM (0; 16 for 2.0.0)
 #                               POSE_SCALE (0.35; 1.0 for 2.3.0) SOURCES (0; 0,2 for 2.4.0)
-#                               STOP1 (2000, 2.2+) STOP2_23 (2500) STOP3_24 (3500) N_TRAIN (300) N_TEST (40)
+#                               STOP1 (2000, 2.2+) STOP2_23 (2500) N_TRAIN (300) N_TEST (40)
 #                               STEPS (3000) MINUTES (125) DATA RUN OUT PY EVAL_DATA
 # Environment overrides (1.x): N_TRAIN (300) N_TEST (40) STOP1 (1534) STOP2 (2905) DATA RUN OUT PY
 set -euo pipefail
@@ -66,7 +64,7 @@ if [[ "$VERSION" != 1.* ]]; then
         # 2.4+: phase 3's crowns without the reference meshes' cervical caps (the margin on the
         # crown's wall), the upper jaws drawn from dentition 0 and the real-arch-example scan
         CROP_MM="${CROP_MM:-0}"; SOURCES="${SOURCES:-0,2}"; DATA="${DATA:-$ROOT/generated/v2-open}"
-        BASE_DATA="${BASE_DATA:-$ROOT/generated/v2-full}"; STEPS="${STEPS:-5000}"; MINUTES="${MINUTES:-250}"
+        BASE_DATA="${BASE_DATA:-$ROOT/generated/v2-full}"; STEPS="${STEPS:-3500}"; MINUTES="${MINUTES:-170}"
         PHASE3_CONFIG=v2_mix.yaml; KEEP_CAPS=0; HELDOUT_VERSION=2
         MARGIN_ABOVE="${MARGIN_ABOVE:-0.3,1.5}"
     fi
@@ -122,25 +120,11 @@ if [[ "$VERSION" != 1.* ]]; then
                 --out "$P2" --resume --max-minutes "$MINUTES" --stop-step "$STOP2"
             [ "$P2" = "$RUN" ] || touch "$P2/done"; }
         if [ "$P2" != "$RUN" ]; then
-            # 2.4+: phase 3 to step STOP3 (3500) in $RUN/phase3, then phase 4 (configs/v2_open.yaml,
-            # a warm restart on the same data) to step STEPS (5000) in $RUN
-            P3="$RUN"; STOP3="$STEPS"
-            [[ "$VERSION" == 2.3.* ]] || { P3="$RUN/phase3"; STOP3="${STOP3_24:-3500}"; }
-            echo "== 2/4 phase 3 → $P3 ($PHASE3_CONFIG on $DATA/train to step $STOP3)"
-            mkdir -p "$P3"
-            [ -f "$P3/checkpoint.pt" ] || cp "$P2/checkpoint.pt" "$P3/checkpoint.pt"
-            [ -f "$P3/done" ] || {
-                nice -n 10 "${CLI[@]}" train --config "export/crownsmith_train/configs/$PHASE3_CONFIG" --data "$DATA/train" \
-                    --out "$P3" --resume --max-minutes "$MINUTES" --stop-step "$STOP3"
-                rm -f "$P3/best.pt"  # its validation split is new data: the last state is the model
-                [ "$P3" = "$RUN" ] || touch "$P3/done"; }
-            if [ "$P3" != "$RUN" ]; then
-                echo "== 2/4 phase 4 → $RUN (v2_open.yaml on $DATA/train to step $STEPS)"
-                [ -f "$RUN/checkpoint.pt" ] || cp "$P3/checkpoint.pt" "$RUN/checkpoint.pt"
-                nice -n 10 "${CLI[@]}" train --config export/crownsmith_train/configs/v2_open.yaml --data "$DATA/train" \
-                    --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
-                rm -f "$RUN/best.pt"
-            fi
+            echo "== 2/4 phase 3 → $RUN ($PHASE3_CONFIG on $DATA/train to step $STEPS)"
+            [ -f "$RUN/checkpoint.pt" ] || cp "$P2/checkpoint.pt" "$RUN/checkpoint.pt"
+            nice -n 10 "${CLI[@]}" train --config "export/crownsmith_train/configs/$PHASE3_CONFIG" --data "$DATA/train" \
+                --out "$RUN" --resume --max-minutes "$MINUTES" --stop-step "$STEPS"
+            rm -f "$RUN/best.pt"  # its validation split is new data: the last state is the model
         fi
     fi
     CKPT="$RUN/best.pt"
