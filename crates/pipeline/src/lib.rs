@@ -498,7 +498,8 @@ fn adapt_stage(
         "adaptation undone: the deformed crown was not a valid solid ({why}); the crown is returned as designed, check its contacts"
     )];
     // The report describes the crown returned, as designed: its contacts are where they were
-    // before, and the failed attempt's conflicts (about a shape not returned) are dropped.
+    // before, and the failed attempt's conflicts (about a shape not returned) are dropped. (The
+    // contact areas and closest heights are still the attempt's: not re-measured here.)
     let as_designed = |c: &mut adapt::ContactChange| {
         c.after_mm = c.before_mm;
         c.penetration_after_mm = (-c.before_mm).max(0.0);

@@ -29,9 +29,13 @@ Per crown, once (:func:`register_crown`, cached per process):
    the snap) and the coverage (mesh → points) are kept in :class:`Registration`.
 
 Faces whose centroid is more than ``cap_mm`` (0.8) from every registered point are dropped (on the
-reference meshes none are: the SSM points cover their closed cervical side too, which therefore stays,
-as in the SSM path; removing the cap by its normals was tried and made more held-out margins
-degenerate, 13 of 28 instead of 1).
+reference meshes none are: the SSM points cover their closed cervical side too). The cervical cap of a
+closed reference crown is then removed by its normals (:func:`drop_cervical_cap`) unless
+``keep_cap`` asks for the former construction (the data of models 2.0–2.3 and held-out set v1): kept,
+it put the margin under a lingual shelf. An earlier attempt at this (2026-12-15) made 13 of 28
+held-out margins degenerate; now 4 of the 28 held-out teeth are skipped (17, 31, 35, 37: spikes in
+the margin, gingiva over the crown, a die that dips to the margin) and the dies rise above the
+margin (``PREP_MIN_RISE_MM``).
 
 Sampling (:func:`deform`): shape weights ``b ~ N(0, 1)`` truncated to ±3 on the first ``n_modes``
 modes; the correspondences move by ``d = Σ (b_i − b_real,i) σ_i v_i`` (to the sampled SSM shape, the
