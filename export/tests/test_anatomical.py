@@ -315,3 +315,9 @@ def test_a_higher_margin_leaves_less_crown_above_it():
     high = A.generate_case(46, seed=3, margin_above_mm=(1.8, 1.8))
     # the margin follows the gingiva 1.5 mm higher: about that much less crown above it
     assert 1.0 < crown_height(low) - crown_height(high) < 2.0, (crown_height(low), crown_height(high))
+
+
+def test_arch_example_source_without_its_folder_says_what_is_missing(tmp_path):
+    (tmp_path / "teeth-ssm").mkdir()
+    with pytest.raises(A.CaseError, match="real-arch-example"):
+        A._arch_example(str(tmp_path / "teeth-ssm"))
