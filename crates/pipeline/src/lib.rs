@@ -429,11 +429,9 @@ fn finish_stage(
         }
         o.insertion_axis = Some(l.map(|v| v / n));
     }
-    let axis = o.insertion_axis.unwrap_or([0.0, 0.0, 1.0]);
-    Ok((
-        finish::finish(surface, &local.margin, &local.die, &o)?,
-        axis,
-    ))
+    let finished = finish::finish(surface, &local.margin, &local.die, &o)?;
+    let axis = finished.axis;
+    Ok((finished, axis))
 }
 
 /// Adapts the finished crown; the solid is re-checked and, should the deformed one fail a

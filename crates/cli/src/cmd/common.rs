@@ -106,7 +106,7 @@ pub struct FinishArgs {
     /// Extra spacing added to the cement gap, mm.
     #[arg(long, default_value_t = 0.0, value_name = "MM")]
     pub spacing: f64,
-    /// Insertion direction in the case frame, "X,Y,Z" [default: the margin plane's normal].
+    /// Insertion direction in the case frame, "X,Y,Z" [default: the margin plane's normal, or where the die is undercut along it the direction within 30° with the least undercut]
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_axis)]
     pub insertion_axis: Option<[f64; 3]>,
     /// Write only the outer anatomy (open at the margin) instead of the closed solid.

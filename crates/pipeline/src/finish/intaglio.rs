@@ -43,6 +43,9 @@ pub(crate) struct Intaglio {
     pub inherited_crossings: usize,
     /// Crossing triangle pairs left after untangling (0: the intaglio alone is free of them).
     pub crossings_left: usize,
+    /// Vertices within [`super::MARGIN_WEDGE_MM`] above the margin moved in over a lip of
+    /// the die ([`trim_lip`]).
+    pub lip_vertices: usize,
 }
 
 /// How far below the margin a die face may lie and still count as near the intaglio, mm.
@@ -228,6 +231,7 @@ pub(crate) fn build(
         let _g = tracing::info_span!("block_out").entered();
         block_out(&mut cap, frame, &normals, &on_rim)
     };
+    let lip_vertices = trim_lip(&mut cap, frame, &on_rim, gap.margin_gap);
     let (inherited_crossings, mut crossings_left) = {
         let _g = tracing::info_span!("untangle").entered();
         untangle(&mut cap, &on_rim)
@@ -249,9 +253,32 @@ pub(crate) fn build(
         mesh: cap,
         rim,
         blocked_vertices,
+        lip_vertices,
         inherited_crossings,
         crossings_left,
     })
+}
+
+/// Moves the intaglio's non-rim vertices lower than [`super::MARGIN_WEDGE_MM`] above the
+/// margin in along the line's horizontal normal until they stand at most `limit` mm (the margin
+/// gap) outside the line: where the die runs out over the line just above it (a lip a few tens
+/// of µm wide at a shoulder's edge, scan noise), the intaglio would stand outside the outer
+/// surface's emergence, which leaves the rim no wider than that. The crown then bears on the lip
+/// (by at most its width); returns the vertices moved.
+fn trim_lip(cap: &mut TriMesh, frame: &MarginFrame, on_rim: &[bool], limit: f64) -> usize {
+    let mut moved = 0;
+    for (i, p) in cap.positions.iter_mut().enumerate() {
+        if on_rim[i] {
+            continue;
+        }
+        let q = p.map(f64::from);
+        let (foot, off, out) = frame.locate_out(q);
+        if foot.h < super::MARGIN_WEDGE_MM && off > limit {
+            *p = [0, 1, 2].map(|k| (q[k] - (off - limit) * out[k]) as f32);
+            moved += 1;
+        }
+    }
+    moved
 }
 
 /// Blocks out undercuts along the frame's insertion axis `a`: a vertex is under an overhang

@@ -41,6 +41,8 @@ pub(crate) struct MarginFrame {
     groups: Vec<(V3, f64)>,
     /// The insertion axis (unit).
     pub axis: V3,
+    /// +1 where the line runs counter-clockwise seen from above along the axis, else −1.
+    winding: f64,
 }
 
 /// Segments per group of the nearest-segment search.
@@ -85,6 +87,14 @@ impl MarginFrame {
                 (c, r)
             })
             .collect();
+        let c = crate::linalg::mean(&pts);
+        let turn: f64 = (0..n)
+            .map(|i| {
+                let (a, b) = (sub(pts[i], c), sub(pts[(i + 1) % n], c));
+                dot(crate::linalg::cross(a, b), axis)
+            })
+            .sum();
+        let winding = if turn >= 0.0 { 1.0 } else { -1.0 };
         Some(MarginFrame {
             pts,
             cum,
@@ -94,6 +104,7 @@ impl MarginFrame {
             seg_l2,
             groups,
             axis,
+            winding,
         })
     }
 
@@ -132,6 +143,24 @@ impl MarginFrame {
             }
         }
         best
+    }
+
+    /// The foot of `p` and its outward offset from the line, mm: along the horizontal normal
+    /// (⟂ the segment and the local up direction) pointing away from the enclosed area.
+    pub(crate) fn locate_out(&self, p: V3) -> (Foot, f64, V3) {
+        let (i, t, _) = self.nearest_segment(p);
+        let s = self.cum[i] + t * (self.cum[i + 1] - self.cum[i]);
+        let point = add(self.pts[i], scale(self.seg_dir[i], t));
+        let up = self.up_at(s);
+        let out = crate::linalg::cross(self.seg_dir[i], up);
+        let l = norm(out);
+        let out = if l > 1e-12 {
+            scale(out, self.winding / l)
+        } else {
+            [0.0; 3]
+        };
+        let d = sub(p, point);
+        (Foot { s, h: dot(d, up) }, dot(d, out), out)
     }
 
     /// Mean of the margin polyline's vertices, mm.

@@ -11,10 +11,14 @@
 //!    and the vertices within 0.1 mm above it also rise along "up" by a share of the margin
 //!    gap, so none lies below the rim), undercuts
 //!    blocked out along the insertion axis, folds inherited from the die smoothed out
-//!    (`intaglio::untangle`), faces turned toward the die.
-//! 3. **Thicken**: outer vertices nearer than the minimum wall to the intaglio move out, along
-//!    rays from one centre inside the die where the surface faces that centre, with every move
-//!    that would fold or collapse a face taken back (`thicken`).
+//!    (`intaglio::untangle`), a lip of the die outside the line within 0.15 mm above it trimmed
+//!    (`intaglio::trim_lip`), faces turned toward the die. Without an insertion axis in the
+//!    options, the one with the least undercut of the die within 30° of the margin plane's
+//!    normal is used (`axis`).
+//! 3. **Thicken**: a collar of vertices 0.1 mm above the rim first (`collar`), then outer
+//!    vertices nearer than the minimum wall to the intaglio move out, along rays from one
+//!    centre inside the die where the surface faces that centre (at most two walls), with
+//!    every move that would fold or collapse a face taken back (`thicken`).
 //! 4. **Stitch** ([`stitch`]): one strip joins the two rims by their parameter along the
 //!    margin line (the margin face, as wide as the margin gap).
 //! 5. **Check** ([`check`]): closed, edge- and vertex-manifold, outward, one component, no
@@ -22,8 +26,9 @@
 //!    silent bad solid. Crossing triangles are counted; where outer faces cross the intaglio,
 //!    they are first moved out to the wall (`separate`, also run by adaptation before it
 //!    judges a deformed solid), folds of the outer surface itself are smoothed out
-//!    (`intaglio::untangle` on the outer surface, kept when it removes crossings), and the
-//!    solid checked again; what crossings remain give a
+//!    (`intaglio::untangle` on the outer surface, kept when it removes crossings), crossings
+//!    left at the margin met by opening the margin's wedge (`open_wedge`, kept likewise), and
+//!    the solid checked again; what crossings remain give a
 //!    warning (and the count in QA) rather than an error by default, see
 //!    [`FinishOptions::reject_self_intersections`].
 //!
@@ -37,7 +42,9 @@
 //! (edge collapses), not refined, so a die scan coarser than the outer surface keeps its
 //! resolution.
 
+pub(crate) mod axis;
 pub mod check;
+mod collar;
 mod cut;
 mod intaglio;
 pub(crate) mod margin;
@@ -77,8 +84,11 @@ pub struct FinishOptions {
     pub spacing_mm: f64,
     /// Insertion axis (any length; normalised): [`finish`] reads it in the model frame,
     /// [`crate::Pipeline::generate`] takes it in the case (scanner) frame and converts it.
-    /// `None` = the model frame's z (the margin plane's normal toward the antagonist). Must be
-    /// within 72° of that normal.
+    /// `None` = chosen from the die: the model frame's z (the margin plane's normal toward the
+    /// antagonist) unless the die above the margin is undercut along it, then the direction
+    /// within 30° of it with the least undercut (kept only when its solid has no more crossing
+    /// triangles than the normal's; a warning names the tilt). Must be within 72° of that
+    /// normal.
     pub insertion_axis: Option<V3>,
     /// Height of the emergence band blended onto the margin, mm (default 1.0).
     pub emergence_band_mm: f64,
@@ -190,6 +200,10 @@ pub struct Finished {
     pub crossing_pairs: Vec<(u32, u32)>,
     /// Findings for the user.
     pub warnings: Vec<String>,
+    /// The insertion axis used, model frame (unit): the options' or, when they give none,
+    /// the direction with the least undercut of the die above the margin within 30° of the
+    /// margin plane's normal (z for an outer shell or when the normal has next to none).
+    pub axis: V3,
 }
 
 /// Finishes the marching-cubes surface `surface` (model-frame mm) against the resampled margin
@@ -203,8 +217,51 @@ pub fn finish(
     die: &TriMesh,
     options: &FinishOptions,
 ) -> Result<Finished, FinishError> {
-    let axis = options.insertion_axis.unwrap_or([0.0, 0.0, 1.0]);
-    let axis = scale(axis, 1.0 / norm(axis));
+    let chosen = match options.insertion_axis {
+        Some(a) => (scale(a, 1.0 / norm(a)), None),
+        None if options.output == OutputKind::Solid && !die.faces.is_empty() => {
+            let normal = margin::MarginFrame::new(margin, [0.0, 0.0, 1.0])
+                .ok_or_else(|| FinishError::Margin("fewer than 3 distinct points".into()))?;
+            let c = {
+                let _g = tracing::info_span!("insertion_axis").entered();
+                axis::choose(die, &normal)
+            };
+            (c.axis, (c.tilt_deg > 0.0).then_some(c))
+        }
+        None => ([0.0, 0.0, 1.0], None),
+    };
+    let Some(c) = chosen.1 else {
+        return finish_along(surface, margin, die, options, chosen.0, Vec::new());
+    };
+    // A tilted axis clears the die's undercut, but the outer surface was predicted about the
+    // margin plane's normal: where finishing along the tilted axis leaves crossing triangles,
+    // the normal is tried too and the solid with fewer crossing pairs kept.
+    let note = format!(
+        "insertion axis tilted {:.0}° from the margin plane's normal: the die above the margin has {:.1} mm² of undercut along the normal, {:.1} mm² along the axis chosen (set the insertion axis to choose another)",
+        c.tilt_deg, c.undercut_normal_mm2, c.undercut_mm2
+    );
+    let tilted = finish_along(surface, margin, die, options, c.axis, vec![note]);
+    if tilted.as_ref().is_ok_and(|f| f.crossing_pairs.is_empty()) {
+        return tilted;
+    }
+    let upright = finish_along(surface, margin, die, options, [0.0, 0.0, 1.0], Vec::new());
+    match (tilted, upright) {
+        (Ok(t), Ok(u)) if u.crossing_pairs.len() < t.crossing_pairs.len() => Ok(u),
+        (Ok(t), _) => Ok(t),
+        (Err(_), Ok(u)) => Ok(u),
+        (Err(e), Err(_)) => Err(e),
+    }
+}
+
+/// [`finish`] along the unit insertion `axis` (model frame), with `warnings` so far.
+fn finish_along(
+    surface: &TriMesh,
+    margin: &[V3],
+    die: &TriMesh,
+    options: &FinishOptions,
+    axis: V3,
+    mut warnings: Vec<String>,
+) -> Result<Finished, FinishError> {
     if !(axis.iter().all(|v| v.is_finite()) && axis[2] >= 0.3) {
         return Err(FinishError::Margin(format!(
             "insertion axis {axis:?} is more than 72° from the margin plane's normal"
@@ -212,7 +269,6 @@ pub fn finish(
     }
     let frame = margin::MarginFrame::new(margin, axis)
         .ok_or_else(|| FinishError::Margin("fewer than 3 distinct points".into()))?;
-    let mut warnings = Vec::new();
     let gap = intaglio::GapProfile {
         cement_gap: options.cement_gap_mm,
         margin_distance: options.margin_distance_mm,
@@ -274,9 +330,16 @@ pub fn finish(
             solid: None,
             crossing_pairs: Vec::new(),
             warnings,
+            axis,
         });
     }
     let inner = inner.ok_or_else(|| FinishError::Die("no intaglio was built".into()))??;
+    if inner.lip_vertices > 0 {
+        warnings.push(format!(
+            "{} intaglio vertices within {MARGIN_WEDGE_MM} mm above the margin were moved in over a lip of the die outside the margin line (the crown bears on it there; check the margin line is on the die's outer edge)",
+            inner.lip_vertices
+        ));
+    }
     if inner.blocked_vertices > 0 {
         warnings.push(format!(
             "{} intaglio vertices were blocked out (undercut along the insertion axis)",
@@ -284,6 +347,10 @@ pub fn finish(
         ));
     }
     let mut outer = outer;
+    if options.min_thickness_mm > 0.0 {
+        let _g = tracing::info_span!("collar").entered();
+        collar::refine(&mut outer.mesh, &outer.rim, collar::COLLAR_MM);
+    }
     let intaglio_index =
         std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(&inner.mesh, |_| true));
     let thickened = {
@@ -383,6 +450,41 @@ pub fn finish(
             break;
         }
     }
+    // Crossings left at the margin (the intaglio standing outside a steep emergence over a lip
+    // of the die): the wedge is opened ([`open_wedge`]), kept only when the solid has fewer
+    // crossing pairs.
+    let near_rim = |m: &TriMesh, f: u32| {
+        let t = m.faces[f as usize].map(|i| to_v3(&m.positions[i as usize]));
+        frame
+            .locate(scale(
+                [0, 1, 2].map(|k| t[0][k] + t[1][k] + t[2][k]),
+                1.0 / 3.0,
+            ))
+            .h
+            < 2.0 * MARGIN_WEDGE_MM
+    };
+    if options.min_thickness_mm > 0.0
+        && pairs
+            .iter()
+            .any(|&(a, b)| (a as usize) < lo && (near_rim(&mesh, a) || near_rim(&mesh, b)))
+    {
+        let _g = tracing::info_span!("open_wedge").entered();
+        let mut trial = outer.mesh.clone();
+        if open_wedge(&mut trial, &outer.rim, &frame, options.margin_gap_mm) > 0 {
+            let mut candidate = mesh.clone();
+            candidate.positions[..trial.positions.len()].copy_from_slice(&trial.positions);
+            let (r, p) = check::solid_report_and_pairs_among(&candidate, Some(&marked));
+            let still_valid = SolidReport {
+                self_intersections: 0,
+                ..r
+            }
+            .is_valid();
+            if still_valid && p.len() < pairs.len() {
+                (mesh, report, pairs) = (candidate, r, p);
+                outer.mesh = trial;
+            }
+        }
+    }
     let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
     let crossing_only = SolidReport {
         self_intersections: 0,
@@ -419,6 +521,7 @@ pub fn finish(
         solid: Some(report),
         crossing_pairs: pairs,
         warnings,
+        axis,
     })
 }
 
@@ -467,6 +570,53 @@ pub(crate) fn separate_finished(
         }
     }
     moved
+}
+
+/// Largest move along a thickening ray, in minimum walls (the local need).
+const RAY_REACH: f64 = 2.0;
+
+/// Height above the margin of the wedge [`open_wedge`] and the intaglio's lip trim keep open, mm.
+pub(crate) const MARGIN_WEDGE_MM: f64 = 0.15;
+
+/// Moves the outer surface's non-rim vertices lower than [`MARGIN_WEDGE_MM`] above the margin
+/// out along the line's horizontal normal until they stand at least `gap + 0.6 h` outside the
+/// line (`h` their height): the intaglio there stands at most `gap` outside it (the lip trim),
+/// so the margin's wedge between the two surfaces opens from the rim up. Returns the vertices
+/// moved (by at most `gap` + 0.09 mm; an emergence profile that runs outward keeps its shape).
+fn open_wedge(outer: &mut TriMesh, rim: &[u32], frame: &margin::MarginFrame, gap: f64) -> usize {
+    let mut fixed = vec![false; outer.positions.len()];
+    for &v in rim {
+        fixed[v as usize] = true;
+    }
+    let old: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
+    let mut new = old.clone();
+    let mut moved = vec![false; old.len()];
+    for (i, &q) in old.iter().enumerate() {
+        if fixed[i] {
+            continue;
+        }
+        let (foot, off, out) = frame.locate_out(q);
+        if foot.h <= 0.0 || foot.h >= MARGIN_WEDGE_MM {
+            continue;
+        }
+        let want = gap + 0.6 * foot.h;
+        if off < want {
+            new[i] = [0, 1, 2].map(|k| q[k] + (want - off) * out[k]);
+            moved[i] = true;
+        }
+    }
+    // A move that would turn or collapse a face is halved, at last taken back.
+    let touched: Vec<[u32; 3]> = outer
+        .faces
+        .iter()
+        .copied()
+        .filter(|f| f.iter().any(|&i| moved[i as usize]))
+        .collect();
+    unfold(&mut new, &old, &mut moved, &touched);
+    for (p, q) in outer.positions.iter_mut().zip(&new) {
+        *p = q.map(|x| x as f32);
+    }
+    moved.iter().filter(|&&m| m).count()
 }
 
 /// How far a crossing outer vertex already at its wall steps out per round of [`separate`], mm.
@@ -731,7 +881,11 @@ fn thicken(
             let origin = [0, 1, 2].map(|k| center[k] + far * d[k]);
             if let Some((toi, n)) = idx.cast_ray(origin, scale(d, -1.0), far) {
                 let ri = far - toi;
-                let want = ri + need / dot(n, d).abs().max(0.25);
+                // At most [`RAY_REACH`] walls (+ 0.02 mm) out: a ray that grazes the
+                // intaglio (over a sharp ridge of the die, near the rim) would throw the
+                // vertex far out, a spike or a tent that folds its neighbours; separation
+                // below takes a vertex still inside the intaglio the rest of the way.
+                let want = (ri + need / dot(n, d).abs().max(0.25)).min(r + RAY_REACH * need + 0.02);
                 if r < want {
                     return [0, 1, 2].map(|k| center[k] + want * d[k]);
                 }
