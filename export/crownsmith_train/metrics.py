@@ -179,6 +179,8 @@ class _Closest:
     inside: NDArray[np.bool_]
     # the surface folds at the closest feature (spec §4.3); only computed where ``inside``
     folded: NDArray[np.bool_]
+    # the closest feature lies on the surface's boundary (spec §4.3); only computed where ``inside``
+    boundary: NDArray[np.bool_]
 
 
 class Surface:
@@ -224,12 +226,14 @@ class Surface:
         self.vertex_normals = vn
         # edge pseudo-normals: sum of the unit normals of the faces sharing the (undirected) edge
         self._edge_normal: dict[tuple[int, int], F64] = {}
+        self._edge_faces: dict[tuple[int, int], int] = {}
         for fi, tri in enumerate(f):
             for k in range(3):
                 i, j = int(tri[k]), int(tri[(k + 1) % 3])
                 key = (min(i, j), max(i, j))
                 prev = self._edge_normal.get(key)
                 self._edge_normal[key] = self.face_normals[fi] if prev is None else prev + self.face_normals[fi]
+                self._edge_faces[key] = self._edge_faces.get(key, 0) + 1
         used = np.unique(f)
         self._used = used
         self._tree = cKDTree(v[used])
@@ -251,12 +255,13 @@ class Surface:
         if not self.signed:
             d, i = self._tree.query(p)
             none = np.zeros(p.shape[0], bool)
-            return _Closest(self.vertices[i], np.asarray(d, np.float64), none, none.copy())
+            return _Closest(self.vertices[i], np.asarray(d, np.float64), none, none.copy(), none.copy())
         d0, _ = self._tree.query(p)
         out_p = np.empty_like(p)
         out_d = np.empty(p.shape[0])
         inside = np.zeros(p.shape[0], bool)
         folded = np.zeros(p.shape[0], bool)
+        boundary = np.zeros(p.shape[0], bool)
         for n in range(p.shape[0]):
             # every face holding a point within d0 has a vertex within d0 + longest edge: exact pruning
             near = self._tree.query_ball_point(p[n], float(d0[n]) + self._max_edge + 1e-9)
@@ -271,7 +276,23 @@ class Surface:
             inside[n] = float(np.dot(p[n] - cp[k], normal)) < 0.0
             if inside[n]:
                 folded[n] = self._folded(int(fi[k]), int(code[k]))
-        return _Closest(out_p, out_d, inside, folded)
+                boundary[n] = self._on_boundary(int(fi[k]), int(code[k]))
+        return _Closest(out_p, out_d, inside, folded, boundary)
+
+    def _on_boundary(self, face: int, code: int) -> bool:
+        """Spec §4.3: the closest feature is a boundary edge (one face) or a vertex of one; a face
+        interior never is."""
+        tri = self.faces[face]
+        if code == _FACE:
+            return False
+        if code in (_V0, _V1, _V2):
+            v = int(tri[code])
+            around = self.faces[self._vf_faces[self._vf_start[v] : self._vf_start[v + 1]]]
+            others = {int(w) for w in around.ravel() if int(w) != v}
+            return any(self._edge_faces[(min(v, w), max(v, w))] == 1 for w in others)
+        i, j = {_E01: (0, 1), _E12: (1, 2), _E20: (2, 0)}[code]
+        a, b = int(tri[i]), int(tri[j])
+        return self._edge_faces[(min(a, b), max(a, b))] == 1
 
     def _folded(self, face: int, code: int) -> bool:
         """Spec §4.3: the feature's faces (a vertex's faces; an edge's faces; a face and its edge
@@ -305,7 +326,9 @@ class Surface:
         """Signed distance (mm): negative inside. With ``sign_trust_mm`` (open scans) an inside point
         deeper than it counts as outside; ``None`` = no limit (closed surfaces). Unsigned for a point cloud."""
         c = self.closest(points)
-        inside = c.inside if sign_trust_mm is None else c.inside & ~c.folded & (c.distance <= sign_trust_mm)
+        inside = (
+            c.inside if sign_trust_mm is None else c.inside & ~c.folded & ~c.boundary & (c.distance <= sign_trust_mm)
+        )
         return np.where(inside, -c.distance, c.distance)
 
 

@@ -58,6 +58,19 @@ def test_signed_distance_of_a_cube_at_faces_edges_vertices() -> None:
     assert not cloud.signed and cloud.signed_distance([[0, 0, 3.0]])[0] == pytest.approx(np.sqrt(1 + 1 + 4))
 
 
+def test_open_scan_rule_ignores_inside_answers_behind_the_boundary() -> None:
+    # an open square sheet z = 0 facing +z, x, y in [0, 2] (4 faces); the Rust twin is
+    # distance.rs `an_inside_answer_behind_the_boundary_counts_as_outside`
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 2, 0], [1, 2, 0], [2, 2, 0]], float)
+    f = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]])
+    s = M.Surface(v, f)
+    got = s.signed_distance([[0.5, 1.0, -0.2], [2.5, 1.0, -0.2], [2.3, 2.4, -0.1], [1.0, 1.0, -0.3]])
+    # under a face: inside; behind the edge x = 2 and the corner (2, 2): outside
+    np.testing.assert_allclose(got, [-0.2, np.hypot(0.5, 0.2), np.sqrt(0.09 + 0.16 + 0.01), -0.3], atol=1e-12)
+    # closed surfaces (no trust limit) keep the plain pseudo-normal sign
+    assert s.signed_distance([[2.5, 1.0, -0.2]], None)[0] == pytest.approx(-np.hypot(0.5, 0.2))
+
+
 def test_penetration_report() -> None:
     v, f = cube()
     pen = M.penetration([[0, 0, 0.9], [0, 0, 2.0]], M.Surface(v, f), None)

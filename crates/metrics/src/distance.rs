@@ -355,10 +355,67 @@ impl SurfaceIndex {
         })
     }
 
+    /// Whether the feature closest to `c`'s query lies on the surface's boundary: an edge with
+    /// one face, or a vertex of such an edge (a scan's edge, a crop's cut). Behind a boundary
+    /// the pseudo-normal does not tell the side — a crown vertex below a neighbour crop cut
+    /// 0.5 mm above the margin plane read 1.2–1.4 mm "inside" it — so the open-scan rule counts
+    /// an inside answer there as outside (metrics-v1 §4.3). `false` for a point cloud, a face
+    /// interior and an outside answer.
+    pub fn on_boundary(&self, c: &Closest) -> bool {
+        let (Some(m), Some((face, loc)), true) = (&self.mesh, c.feature, c.inside) else {
+            return false;
+        };
+        let Some(t) = m.indices().get(face as usize) else {
+            return false;
+        };
+        match loc {
+            At::Vertex(i) => {
+                let v = t[i as usize % 3];
+                self.faces_of(v).iter().any(|&f| {
+                    m.indices().get(f as usize).is_some_and(|u| {
+                        u.iter()
+                            .filter(|&&w| w != v)
+                            .any(|&w| self.edge_faces(m, v, w) == 1)
+                    })
+                })
+            }
+            At::Edge(i) => {
+                let (a, b) = match i {
+                    0 => (t[0], t[1]),
+                    1 => (t[1], t[2]),
+                    _ => (t[0], t[2]),
+                };
+                self.edge_faces(m, a, b) == 1
+            }
+            At::Face => false,
+        }
+    }
+
+    /// The indexed faces of vertex `v`.
+    fn faces_of(&self, v: u32) -> &[u32] {
+        let v = v as usize;
+        match (self.vf_start.get(v), self.vf_start.get(v + 1)) {
+            (Some(&a), Some(&b)) => &self.vf_faces[a as usize..b as usize],
+            _ => &[],
+        }
+    }
+
+    /// How many indexed faces hold the edge `a`–`b`.
+    fn edge_faces(&self, m: &parry3d_f64::shape::TriMesh, a: u32, b: u32) -> usize {
+        self.faces_of(a)
+            .iter()
+            .filter(|&&f| m.indices().get(f as usize).is_some_and(|t| t.contains(&b)))
+            .count()
+    }
+
     /// The open-scan sign of `c`: negative (inside) only for an inside answer within
-    /// [`crate::tol::SIGN_TRUST_MM`] that is not at a fold.
+    /// [`crate::tol::SIGN_TRUST_MM`] that is neither at a fold nor on the boundary.
     fn open_scan_signed(&self, c: &Closest) -> f64 {
-        if c.inside && c.distance <= crate::tol::SIGN_TRUST_MM && !self.folded(c) {
+        if c.inside
+            && c.distance <= crate::tol::SIGN_TRUST_MM
+            && !self.folded(c)
+            && !self.on_boundary(c)
+        {
             -c.distance
         } else {
             c.distance
@@ -542,6 +599,37 @@ mod tests {
         assert_eq!(closest_point_on_triangle([2.0, -0.5, 0.0], a, b, c), b);
         let e = closest_point_on_triangle([1.0, 1.0, 0.0], a, b, c);
         assert!((e[0] - 0.5).abs() < 1e-12 && (e[1] - 0.5).abs() < 1e-12);
+    }
+
+    /// The open-scan rule on an open square sheet z = 0 facing +z (x, y in 0–2, 4 faces): under
+    /// a face inside, behind the edge x = 2 or the corner (2, 2) outside (metrics-v1 §4.3); the
+    /// Python twin is `test_open_scan_rule_ignores_inside_answers_behind_the_boundary`.
+    #[test]
+    fn an_inside_answer_behind_the_boundary_counts_as_outside() {
+        let mesh = TriMesh {
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [2.0, 0.0, 0.0],
+                [0.0, 2.0, 0.0],
+                [1.0, 2.0, 0.0],
+                [2.0, 2.0, 0.0],
+            ],
+            faces: vec![[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]],
+        };
+        let s = SurfaceIndex::new(&mesh, |_| true);
+        let cases = [
+            ([0.5, 1.0, -0.2], -0.2),
+            ([2.5, 1.0, -0.2], (0.25f64 + 0.04).sqrt()),
+            ([2.3, 2.4, -0.1], (0.09f64 + 0.16 + 0.01).sqrt()),
+            ([1.0, 1.0, -0.3], -0.3),
+        ];
+        for (p, want) in cases {
+            let got = s.signed_distance(p);
+            assert!((got - want).abs() < 1e-9, "{p:?}: {got} vs {want}");
+        }
+        let c = s.closest([2.5, 1.0, -0.2]).expect("closest");
+        assert!(c.inside && s.on_boundary(&c), "{c:?}");
     }
 
     /// The ray test on a closed, outward box: from inside every axis ray leaves it (back face
