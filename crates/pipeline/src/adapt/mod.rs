@@ -61,8 +61,11 @@ use crate::qa::Side;
 /// Passes of measure → move per surface.
 pub const MAX_ITERATIONS: usize = 12;
 /// Rounds of (bump toward an open contact, push out of the band's lower end) per target: a
-/// round ends open above the band when the push-out overshoots; the next bumps again.
-pub const CLOSE_ROUNDS: usize = 3;
+/// round ends open above the band when the push-out overshoots, or short of it when the
+/// contact lies low on the crown (1–1.5 mm above the margin, where the height weight lets the
+/// bump move it by half or so); the next bumps again. 8 (2026-12-21; 3 left 4 of 46 proximal
+/// contacts of held-out set v2 open by 0.007–0.04 mm with model 2.4.0).
+pub const CLOSE_ROUNDS: usize = 8;
 
 /// The thinnest wall the stage ever leaves under a vertex it moved, mm (either policy).
 pub const HARD_FLOOR_MM: f64 = 0.1;

@@ -16,7 +16,7 @@ use std::collections::HashMap;
 pub(crate) const COLLAR_MM: f64 = 0.1;
 
 /// Splits each edge of `mesh` from a `rim` vertex to a non-rim vertex longer than
-/// 2.5 × `at` mm at `at` mm from the rim (both faces of the edge split in two, orientation kept).
+/// 2 × `at` mm at `at` mm from the rim (both faces of the edge split in two, orientation kept).
 /// Returns the vertices added (appended after the existing ones; rim indices stay valid).
 pub(crate) fn refine(mesh: &mut TriMesh, rim: &[u32], at: f64) -> usize {
     let n0 = mesh.positions.len();
@@ -45,7 +45,7 @@ pub(crate) fn refine(mesh: &mut TriMesh, rim: &[u32], at: f64) -> usize {
         .filter(|&(r, c)| {
             let (p, q) = (pos(mesh, r), pos(mesh, c));
             let l = ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt();
-            l > 2.5 * at
+            l > 2.0 * at
         })
         .collect();
     candidates.sort_unstable();
@@ -156,7 +156,7 @@ mod tests {
     #[test]
     fn short_rim_edges_stay() {
         let (mut m, rim) = fan();
-        assert_eq!(refine(&mut m, &rim, 0.5), 0);
+        assert_eq!(refine(&mut m, &rim, 0.6), 0);
         assert_eq!(m.faces.len(), 4);
     }
 }
