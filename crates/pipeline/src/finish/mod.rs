@@ -582,7 +582,7 @@ pub(crate) const MARGIN_WEDGE_MM: f64 = 0.15;
 /// out along the line's horizontal normal until they stand at least `gap + 0.6 h` outside the
 /// line (`h` their height): the intaglio there stands at most `gap` outside it (the lip trim),
 /// so the margin's wedge between the two surfaces opens from the rim up. Returns the vertices
-/// moved (by at most `gap` + 0.09 mm; an emergence profile that runs outward keeps its shape).
+/// moved (an emergence profile that already runs outward that steeply keeps its shape).
 fn open_wedge(outer: &mut TriMesh, rim: &[u32], frame: &margin::MarginFrame, gap: f64) -> usize {
     let mut fixed = vec![false; outer.positions.len()];
     for &v in rim {
