@@ -433,15 +433,7 @@ fn finish_along(
                 fixed[v as usize] = true;
             }
             intaglio::untangle(&mut trial, &fixed);
-            let mut candidate = mesh.clone();
-            candidate.positions[..trial.positions.len()].copy_from_slice(&trial.positions);
-            let (r, p) = check::solid_report_and_pairs_among(&candidate, Some(&marked));
-            let still_valid = SolidReport {
-                self_intersections: 0,
-                ..r
-            }
-            .is_valid();
-            if still_valid && p.len() < pairs.len() {
+            if let Some((candidate, r, p)) = fewer_crossings(&mesh, &trial, &marked, pairs.len()) {
                 (mesh, report, pairs) = (candidate, r, p);
                 outer.mesh = trial;
             }
@@ -470,19 +462,11 @@ fn finish_along(
     {
         let _g = tracing::info_span!("open_wedge").entered();
         let mut trial = outer.mesh.clone();
-        if open_wedge(&mut trial, &outer.rim, &frame, options.margin_gap_mm) > 0 {
-            let mut candidate = mesh.clone();
-            candidate.positions[..trial.positions.len()].copy_from_slice(&trial.positions);
-            let (r, p) = check::solid_report_and_pairs_among(&candidate, Some(&marked));
-            let still_valid = SolidReport {
-                self_intersections: 0,
-                ..r
-            }
-            .is_valid();
-            if still_valid && p.len() < pairs.len() {
-                (mesh, report, pairs) = (candidate, r, p);
-                outer.mesh = trial;
-            }
+        if open_wedge(&mut trial, &outer.rim, &frame, options.margin_gap_mm) > 0
+            && let Some((candidate, r, p)) = fewer_crossings(&mesh, &trial, &marked, pairs.len())
+        {
+            (mesh, report, pairs) = (candidate, r, p);
+            outer.mesh = trial;
         }
     }
     let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
@@ -570,6 +554,29 @@ pub(crate) fn separate_finished(
         }
     }
     moved
+}
+
+/// A solid checked again: the mesh, its report and its crossing face pairs.
+type Checked = (TriMesh, SolidReport, Vec<(u32, u32)>);
+
+/// The solid `mesh` with its outer vertices (the first ones) at those of `trial`, checked
+/// again over the `marked` faces: `Some((solid, report, pairs))` when it is still valid but
+/// for crossings and has fewer crossing pairs than `now`, else `None`.
+fn fewer_crossings(
+    mesh: &TriMesh,
+    trial: &TriMesh,
+    marked: &[bool],
+    now: usize,
+) -> Option<Checked> {
+    let mut candidate = mesh.clone();
+    candidate.positions[..trial.positions.len()].copy_from_slice(&trial.positions);
+    let (r, p) = check::solid_report_and_pairs_among(&candidate, Some(marked));
+    let still_valid = SolidReport {
+        self_intersections: 0,
+        ..r
+    }
+    .is_valid();
+    (still_valid && p.len() < now).then_some((candidate, r, p))
 }
 
 /// Largest move along a thickening ray, in minimum walls (the local need).
