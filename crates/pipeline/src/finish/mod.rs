@@ -613,17 +613,23 @@ fn open_wedge(outer: &mut TriMesh, rim: &[u32], frame: &margin::MarginFrame, gap
         }
     }
     // A move that would turn or collapse a face is halved, at last taken back.
+    apply_unfolded(outer, new, &old, &mut moved);
+    moved.iter().filter(|&&m| m).count()
+}
+
+/// Writes `new` into `outer`'s positions after [`unfold`] over the faces with a `moved` vertex
+/// (from `old`); only those faces can fold, and `moved` only shrinks.
+fn apply_unfolded(outer: &mut TriMesh, mut new: Vec<V3>, old: &[V3], moved: &mut [bool]) {
     let touched: Vec<[u32; 3]> = outer
         .faces
         .iter()
         .copied()
         .filter(|f| f.iter().any(|&i| moved[i as usize]))
         .collect();
-    unfold(&mut new, &old, &mut moved, &touched);
+    unfold(&mut new, old, moved, &touched);
     for (p, q) in outer.positions.iter_mut().zip(&new) {
         *p = q.map(|x| x as f32);
     }
-    moved.iter().filter(|&&m| m).count()
 }
 
 /// How far a crossing outer vertex already at its wall steps out per round of [`separate`], mm.
@@ -940,17 +946,7 @@ fn thicken(
     }
     let needs = moved.clone();
     taper(&mut new, &old, &nbr, &fixed, &needs, &mut moved, 4, 0.6);
-    // Only faces with a moved vertex can fold; the moved set only shrinks from here.
-    let touched: Vec<[u32; 3]> = outer
-        .faces
-        .iter()
-        .copied()
-        .filter(|f| f.iter().any(|&i| moved[i as usize]))
-        .collect();
-    unfold(&mut new, &old, &mut moved, &touched);
-    for (p, q) in outer.positions.iter_mut().zip(&new) {
-        *p = q.map(|x| x as f32);
-    }
+    apply_unfolded(outer, new, &old, &mut moved);
     moved.iter().zip(&needs).filter(|&(&m, &n)| m && n).count()
 }
 
