@@ -266,7 +266,14 @@ impl Pipeline {
                 "adapt",
                 options,
                 t.adapt,
-                Ok::<_, PipelineError>(adapt_stage(&mut finished, &local, axis, &around, options))
+                Ok::<_, PipelineError>(adapt_stage(
+                    &mut finished,
+                    &local,
+                    axis,
+                    &around,
+                    options,
+                    case.tooth_fdi
+                ))
             )?;
             warnings.extend(w);
             Some(report)
@@ -437,14 +444,17 @@ fn finish_stage(
 /// Adapts the finished crown; the solid is re-checked and, should the deformed one fail a
 /// check, adaptation runs again without the height fit, then with the cautious reaches
 /// ([`adapt::AdaptOptions::cautious`]); should those fail too, the unadapted solid is kept with
-/// a warning (never an invalid solid).
+/// a warning (never an invalid solid). `fdi` (0 = unknown) picks the occlusal reach
+/// ([`adapt::AdaptOptions::for_tooth`]).
 fn adapt_stage(
     finished: &mut finish::Finished,
     local: &Local,
     axis: [f64; 3],
     around: &adapt::Surroundings,
     options: &Options,
+    fdi: u32,
 ) -> (AdaptReport, Vec<String>) {
+    let adapt_options = options.adapt.for_tooth(fdi);
     let before = finished.clone();
     let first = adapt_checked(
         finished,
@@ -453,7 +463,7 @@ fn adapt_stage(
         axis,
         around,
         options,
-        &options.adapt,
+        &adapt_options,
     );
     let (why, mut report) = match first {
         Ok(r) => return r,
@@ -463,10 +473,10 @@ fn adapt_stage(
     // the cautious reaches.
     let no_fit = adapt::AdaptOptions {
         fit_height: false,
-        ..options.adapt
+        ..adapt_options
     };
-    let cautious = options.adapt.cautious();
-    let mut tried = vec![options.adapt];
+    let cautious = adapt_options.cautious();
+    let mut tried = vec![adapt_options];
     for (fallback, what) in [
         (no_fit, "without the height fit".to_string()),
         (

@@ -90,6 +90,9 @@ pub struct AdaptConfig {
     /// An open occlusal contact at most this far beyond the band is raised into contact, mm
     /// (default 1.5, range 0–2; 0 = never raise); wider gaps are reported.
     pub occlusal_reach_mm: f64,
+    /// The occlusal reach for incisors and canines (FDI position 1–3), mm (default 0, range
+    /// 0–2: an open anterior bite is reported, not raised); the smaller of the two applies.
+    pub anterior_occlusal_reach_mm: f64,
     /// Scale the height of a crown deeper in the antagonist than `max_move_mm` to fit the bite
     /// (default true).
     pub fit_height: bool,
@@ -107,6 +110,7 @@ impl Default for AdaptConfig {
             policy: ConflictPolicy::default(),
             max_move_mm: d.max_move_mm,
             occlusal_reach_mm: d.occlusal_reach_mm,
+            anterior_occlusal_reach_mm: d.anterior_occlusal_reach_mm,
             fit_height: d.fit_height,
         }
     }
@@ -124,6 +128,7 @@ impl AdaptConfig {
             policy: self.policy,
             max_move_mm: self.max_move_mm,
             occlusal_reach_mm: self.occlusal_reach_mm,
+            anterior_occlusal_reach_mm: self.anterior_occlusal_reach_mm,
             fit_height: self.fit_height,
             ..AdaptOptions::default()
         }
@@ -276,6 +281,7 @@ impl ServerConfig {
                     "occlusal_min_mm" | "occlusal_max_mm" => "adapt.occlusal_target_mm",
                     "proximal_min_mm" | "proximal_max_mm" => "adapt.proximal_target_mm",
                     "occlusal_reach_mm" => "adapt.occlusal_reach_mm",
+                    "anterior_occlusal_reach_mm" => "adapt.anterior_occlusal_reach_mm",
                     "max_move_mm" => "adapt.max_move_mm",
                     _ => "adapt",
                 },

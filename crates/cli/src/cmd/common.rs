@@ -143,6 +143,11 @@ pub struct FinishArgs {
     /// (the crown's height scaled up), mm (0–2; 0 = never raise); wider gaps are reported.
     #[arg(long, default_value_t = AdaptOptions::default().occlusal_reach_mm, value_name = "MM")]
     pub occlusal_reach: f64,
+    /// The occlusal reach for incisors and canines (FDI position 1–3), mm (0–2; default 0: an
+    /// open anterior bite is reported, not raised — anterior contacts lie on the lingual slope,
+    /// set by overjet and overbite); the smaller of the two reaches applies.
+    #[arg(long, default_value_t = AdaptOptions::default().anterior_occlusal_reach_mm, value_name = "MM")]
+    pub anterior_occlusal_reach: f64,
 }
 
 fn parse_band(s: &str) -> Result<[f64; 2], String> {
@@ -212,6 +217,7 @@ impl FinishArgs {
                 policy: self.conflict_policy,
                 max_move_mm: self.adapt_max_move,
                 occlusal_reach_mm: self.occlusal_reach,
+                anterior_occlusal_reach_mm: self.anterior_occlusal_reach,
                 fit_height: !self.no_height_fit,
                 ..AdaptOptions::default()
             },

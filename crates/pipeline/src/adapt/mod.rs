@@ -145,6 +145,11 @@ pub enum ConflictPolicy {
     KeepContact,
 }
 
+/// Whether FDI tooth `fdi` is an incisor or a canine (position 1–3); 0 (unknown) is not.
+pub fn is_anterior(fdi: u32) -> bool {
+    fdi != 0 && (1..=3).contains(&(fdi % 10))
+}
+
 /// Adaptation settings; distances are signed (negative = inside the other surface), mm.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdaptOptions {
@@ -164,6 +169,14 @@ pub struct AdaptOptions {
     /// held-out set, and one left a millimetre out of occlusion is of no use to a lab; 0 = never
     /// raise).
     pub occlusal_reach_mm: f64,
+    /// The occlusal reach for an anterior tooth (FDI position 1–3), mm (default 0: an open
+    /// anterior bite is reported, not raised). Incisors and canines meet their antagonist on the
+    /// lingual slope, with an overjet and overbite the lab sets; raising the crown until its
+    /// incisal edge meets the antagonist along the axis makes it too long (measured on the real
+    /// held-out set v2 with model 2.4.0: +0.66 … +1.92 mm against the real crowns). The smaller
+    /// of this and `occlusal_reach_mm` applies; a case without `tooth_fdi` uses
+    /// `occlusal_reach_mm`.
+    pub anterior_occlusal_reach_mm: f64,
     /// An open proximal contact at most this far beyond the band is closed, mm (default 1.5).
     pub proximal_reach_mm: f64,
     /// Largest move of the anatomy, mm (default 1.0): a crown that sinks deeper into the
@@ -185,6 +198,7 @@ impl Default for AdaptOptions {
             proximal_min_mm: -0.02,
             proximal_max_mm: 0.0,
             occlusal_reach_mm: 1.5,
+            anterior_occlusal_reach_mm: 0.0,
             proximal_reach_mm: 1.5,
             max_move_mm: 1.0,
             policy: ConflictPolicy::KeepThickness,
@@ -205,6 +219,19 @@ impl AdaptOptions {
         }
     }
 
+    /// The options for tooth `fdi` (0 = unknown): an anterior tooth (FDI position 1–3) gets the
+    /// smaller of the two occlusal reaches.
+    pub fn for_tooth(&self, fdi: u32) -> AdaptOptions {
+        if is_anterior(fdi) {
+            AdaptOptions {
+                occlusal_reach_mm: self.occlusal_reach_mm.min(self.anterior_occlusal_reach_mm),
+                ..*self
+            }
+        } else {
+            *self
+        }
+    }
+
     /// Checks ranges; the error names the field.
     ///
     /// # Errors
@@ -222,6 +249,12 @@ impl AdaptOptions {
         range("proximal_min_mm", self.proximal_min_mm, -0.3, 0.5)?;
         range("proximal_max_mm", self.proximal_max_mm, -0.3, 0.5)?;
         range("occlusal_reach_mm", self.occlusal_reach_mm, 0.0, 2.0)?;
+        range(
+            "anterior_occlusal_reach_mm",
+            self.anterior_occlusal_reach_mm,
+            0.0,
+            2.0,
+        )?;
         range("proximal_reach_mm", self.proximal_reach_mm, 0.0, 2.0)?;
         range("max_move_mm", self.max_move_mm, 0.0, 3.0)?;
         // A band needs some width: the stage aims at its middle and accepts either end.
@@ -1045,6 +1078,11 @@ fn conflicts(report: &mut AdaptReport, options: &AdaptOptions) {
             format!(
                 " ({limited} vertices kept at the {:.2} mm minimum wall: policy keep-thickness)",
                 report.min_thickness_required_mm
+            )
+        } else if o.after_mm > o.target_mm[1] && options.occlusal_reach_mm == 0.0 {
+            format!(
+                " (open by {:.3} mm beyond the band, not raised: the occlusal reach is 0 mm, the default for incisors and canines)",
+                o.after_mm - o.target_mm[1]
             )
         } else if o.after_mm > o.target_mm[1] {
             format!(

@@ -208,6 +208,37 @@ fn an_open_contact_within_reach_is_closed_and_a_far_one_is_reported() {
 }
 
 #[test]
+fn an_open_anterior_bite_is_reported_not_raised() {
+    assert!(is_anterior(11) && is_anterior(43) && !is_anterior(14) && !is_anterior(0));
+    let o = AdaptOptions::default();
+    assert_eq!(o.for_tooth(36), o);
+    assert_eq!(o.for_tooth(0), o);
+    assert_eq!(o.for_tooth(21).occlusal_reach_mm, o.anterior_occlusal_reach_mm);
+    // The 0.2 mm open contact a molar gets raised into stays open on an incisor, reported.
+    let mut f = solid();
+    let s = Surroundings {
+        antagonist: Some(index(&plane_facing_down(TIP[2] + 0.2))),
+        neighbours: Vec::new(),
+    };
+    let r = run(&mut f, &s, 0.5, &o.for_tooth(11));
+    let c = r.occlusal.expect("occlusal");
+    assert!(!c.met && (c.after_mm - 0.2).abs() < 0.01, "{c:?}");
+    assert!(r.height_scale.is_none() && r.max_displacement_mm == 0.0, "{r:?}");
+    assert!(
+        r.conflicts.iter().any(|c| c.contains("incisors and canines")),
+        "{r:?}"
+    );
+    // An explicit anterior reach raises it again.
+    let mut f = solid();
+    let raised = AdaptOptions {
+        anterior_occlusal_reach_mm: 0.5,
+        ..o
+    };
+    let r = run(&mut f, &s, 0.5, &raised.for_tooth(11));
+    assert!(r.occlusal.is_some_and(|c| c.met), "{r:?}");
+}
+
+#[test]
 fn a_thickness_conflict_follows_the_policy() {
     // Lithium disilicate needs 1.0 mm; the die top (5.0) + cement gap leaves the intaglio at
     // ≈ 5.08, so a plane at 5.9 cannot be reached with a 1 mm wall.
