@@ -55,6 +55,8 @@ SIGN_TRUST_MM = 1.5
 FOLD_COS = -0.5
 """Open scans: two faces touching the closest feature with unit normals whose dot product is below
 this (more than 120° apart) make a fold, where an inside answer counts as outside (spec §4.3)."""
+WAY_OUT_RAY_MM = 2.0 * SIGN_TRUST_MM
+"""Open scans with a known way out: the ray that confirms an inside answer, mm (spec §4.3)."""
 RELIEF_CELL_MM = 0.5
 """Cell size of the occlusal height field, mm (spec §7)."""
 RELIEF_CORE_FRACTION = 0.7
@@ -322,24 +324,63 @@ class Surface:
         a, b = int(tri[i]), int(tri[j])
         return self._edge_normal[(min(a, b), max(a, b))]
 
-    def signed_distance(self, points: ArrayLike, sign_trust_mm: float | None = SIGN_TRUST_MM) -> F64:
+    def ray_leaves(self, origin: ArrayLike, direction: ArrayLike, max_mm: float) -> bool | None:
+        """Whether the ray from ``origin`` along ``direction`` (unit) first meets the surface from
+        behind within ``max_mm`` (Möller–Trumbore over every face): True = it leaves the surface,
+        False = it enters (front face first), None = no hit or a point cloud."""
+        if not self.signed:
+            return None
+        o = np.asarray(origin, np.float64).reshape(3)
+        d = np.asarray(direction, np.float64).reshape(3)
+        t = self.vertices[self.faces]
+        e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+        h = np.cross(d, e2)
+        a = (e1 * h).sum(1)
+        ok = np.abs(a) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, a, 1.0), 0.0)
+        s = o - t[:, 0]
+        u = inv * (s * h).sum(1)
+        q = np.cross(s, e1)
+        v = inv * (q @ d)
+        dist = inv * (e2 * q).sum(1)
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (dist > 0) & (dist <= max_mm)
+        if not hit.any():
+            return None
+        k = int(np.flatnonzero(hit)[np.argmin(dist[hit])])
+        return bool(float(self.face_normals[k] @ d) > 0.0)
+
+    def signed_distance(self, points: ArrayLike, sign_trust_mm: float | None = SIGN_TRUST_MM,
+                        way_out: ArrayLike | None = None) -> F64:
         """Signed distance (mm): negative inside. With ``sign_trust_mm`` (open scans) an inside point
-        deeper than it counts as outside; ``None`` = no limit (closed surfaces). Unsigned for a point cloud."""
-        c = self.closest(points)
-        inside = (
-            c.inside if sign_trust_mm is None else c.inside & ~c.folded & ~c.boundary & (c.distance <= sign_trust_mm)
-        )
+        deeper than it, at a fold or behind the boundary counts as outside; ``None`` = no limit (closed
+        surfaces). With ``way_out`` (the direction out of the scanned object, spec §4.3) an open-scan
+        inside answer also needs the ray along it to leave the surface within :data:`WAY_OUT_RAY_MM`.
+        Unsigned for a point cloud."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        c = self.closest(p)
+        if sign_trust_mm is None:
+            inside = c.inside
+        else:
+            inside = c.inside & ~c.folded & ~c.boundary & (c.distance <= sign_trust_mm)
+            if way_out is not None:
+                d = np.asarray(way_out, np.float64).reshape(3)
+                ln = float(np.linalg.norm(d))
+                if np.isfinite(ln) and ln > 1e-12:
+                    d = d / ln
+                    for n in np.flatnonzero(inside):
+                        inside[n] = self.ray_leaves(p[n], d, WAY_OUT_RAY_MM) is True
         return np.where(inside, -c.distance, c.distance)
 
 
 def penetration(points: ArrayLike, surface: Surface, sign_trust_mm: float | None = SIGN_TRUST_MM,
-                contact_mm: float = 0.5) -> dict[str, Any]:
+                contact_mm: float = 0.5, way_out: ArrayLike | None = None) -> dict[str, Any]:
     """Spec §5: crown points (N, 3) mm against another surface.
 
     Returns ``min_signed_distance_mm``, ``penetration_depth_mm`` (≥ 0, deepest inside),
     ``penetrating_share`` (share of points with sd < 0), ``contact_share`` (sd ≤ ``contact_mm``),
-    ``signed`` (False for a point-cloud surface: then no point is ever inside, warn)."""
-    sd = surface.signed_distance(_pts(points, "crown points"), sign_trust_mm)
+    ``signed`` (False for a point-cloud surface: then no point is ever inside, warn). ``way_out``
+    as for :meth:`Surface.signed_distance` (−z for the antagonist in the model frame)."""
+    sd = surface.signed_distance(_pts(points, "crown points"), sign_trust_mm, way_out)
     mn = float(sd.min())
     return {"min_signed_distance_mm": mn, "penetration_depth_mm": max(0.0, -mn),
             "penetrating_share": float((sd < 0).mean()), "contact_share": float((sd <= contact_mm).mean()),

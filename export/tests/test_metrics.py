@@ -71,6 +71,23 @@ def test_open_scan_rule_ignores_inside_answers_behind_the_boundary() -> None:
     assert s.signed_distance([[2.5, 1.0, -0.2]], None)[0] == pytest.approx(-np.hypot(0.5, 0.2))
 
 
+def test_open_scan_rule_needs_the_ray_along_the_way_out_to_leave() -> None:
+    # a vertical sheet x = 0 facing −x (y 0–2, z 0–1); the Rust twin is distance.rs
+    # `an_inside_answer_needs_the_ray_along_the_way_out_to_leave`
+    v = np.array([[0, 0, 0], [0, 2, 0], [0, 2, 1], [0, 0, 1]], float)
+    s = M.Surface(v, np.array([[0, 2, 1], [0, 3, 2]]))
+    p = [[0.2, 1.0, 0.5]]
+    assert s.signed_distance(p)[0] == pytest.approx(-0.2)
+    assert s.signed_distance(p, way_out=[-2.0, 0, 0])[0] == pytest.approx(-0.2)
+    # the ray up runs beside the sheet and meets nothing: outside
+    assert s.signed_distance(p, way_out=[0, 0, 1.0])[0] == pytest.approx(0.2)
+    assert s.signed_distance([[-0.3, 1.0, 0.5]], way_out=[0, 0, 1.0])[0] == pytest.approx(0.3)
+    assert s.ray_leaves([0.2, 1.0, 0.5], [-1.0, 0, 0], 3.0) is True
+    assert s.ray_leaves([-0.3, 1.0, 0.5], [1.0, 0, 0], 3.0) is False
+    assert s.ray_leaves([-0.3, 1.0, 0.5], [-1.0, 0, 0], 3.0) is None
+    assert M.penetration(p, s, way_out=[0, 0, 1.0])["penetration_depth_mm"] == 0.0
+
+
 def test_penetration_report() -> None:
     v, f = cube()
     pen = M.penetration([[0, 0, 0.9], [0, 0, 2.0]], M.Surface(v, f), None)

@@ -152,6 +152,8 @@ pub struct SurfaceIndex {
     cloud: PointIndex,
     cloud_points: Vec<[f32; 3]>,
     len: usize,
+    /// The direction that leads out of the surface, when the caller knows it (unit).
+    way_out: Option<[f64; 3]>,
 }
 
 impl std::fmt::Debug for SurfaceIndex {
@@ -234,6 +236,7 @@ impl SurfaceIndex {
                 cloud,
                 cloud_points,
                 len,
+                way_out: None,
             };
         }
         let len = indices.len();
@@ -264,7 +267,25 @@ impl SurfaceIndex {
             cloud: PointIndex::new(&[]),
             cloud_points: Vec::new(),
             len,
+            way_out: None,
         }
+    }
+
+    /// The same index with a known way out of the surface: `dir` (model frame, normalised
+    /// here; a zero or non-finite `dir` is ignored) leads from inside the scanned object out of
+    /// it — e.g. −z out of an antagonist above the crown, −x out of a neighbour on the +x side.
+    /// The open-scan rule then also needs the ray from the query along `dir` to leave the
+    /// surface within [`crate::tol::WAY_OUT_RAY_MM`] before it counts an inside answer as
+    /// inside (metrics-v1 §4.3 "Way out").
+    pub fn with_way_out(mut self, dir: [f64; 3]) -> SurfaceIndex {
+        let l = norm(dir);
+        self.way_out = (l.is_finite() && l > 1e-12).then(|| dir.map(|v| v / l));
+        self
+    }
+
+    /// The way out given to [`SurfaceIndex::with_way_out`] (unit), if any.
+    pub fn way_out(&self) -> Option<[f64; 3]> {
+        self.way_out
     }
 
     /// True when nothing is indexed (no usable face and no point).
@@ -408,13 +429,17 @@ impl SurfaceIndex {
             .count()
     }
 
-    /// The open-scan sign of `c`: negative (inside) only for an inside answer within
-    /// [`crate::tol::SIGN_TRUST_MM`] that is neither at a fold nor on the boundary.
-    fn open_scan_signed(&self, c: &Closest) -> f64 {
+    /// The open-scan sign of `c` (the answer for query `p`): negative (inside) only for an
+    /// inside answer within [`crate::tol::SIGN_TRUST_MM`] that is neither at a fold nor on the
+    /// boundary and, where the way out is known, whose ray along it leaves the surface.
+    fn open_scan_signed(&self, p: [f64; 3], c: &Closest) -> f64 {
         if c.inside
             && c.distance <= crate::tol::SIGN_TRUST_MM
             && !self.folded(c)
             && !self.on_boundary(c)
+            && self
+                .way_out
+                .is_none_or(|d| self.ray_leaves(p, d, crate::tol::WAY_OUT_RAY_MM) == Some(true))
         {
             -c.distance
         } else {
@@ -561,7 +586,7 @@ impl SurfaceIndex {
     /// points count as outside). Unsigned (≥ 0) for a point cloud. `+∞` for an empty index.
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
         self.closest(p)
-            .map_or(f64::INFINITY, |c| self.open_scan_signed(&c))
+            .map_or(f64::INFINITY, |c| self.open_scan_signed(p, &c))
     }
 
     /// [`SurfaceIndex::signed_distance`] where the surface is at most `max_distance` mm from
@@ -569,7 +594,7 @@ impl SurfaceIndex {
     /// [`crate::tol::SIGN_TRUST_MM`] the value, where given, equals `signed_distance(p)`.
     pub fn signed_distance_within(&self, p: [f64; 3], max_distance: f64) -> Option<f64> {
         let c = self.closest_within(p, max_distance)?;
-        Some(self.open_scan_signed(&c))
+        Some(self.open_scan_signed(p, &c))
     }
 
     /// Signed distance without the depth limit of [`SurfaceIndex::signed_distance`], mm: for
@@ -630,6 +655,42 @@ mod tests {
         }
         let c = s.closest([2.5, 1.0, -0.2]).expect("closest");
         assert!(c.inside && s.on_boundary(&c), "{c:?}");
+    }
+
+    /// The way-out rule (metrics-v1 §4.3) on a vertical sheet x = 0 facing −x (y 0–2, z 0–1): a
+    /// point 0.2 mm behind its interior is inside without a way out and with the way out −x
+    /// (the ray leaves through the sheet), outside with the way out +z (the ray runs up beside
+    /// the sheet and meets nothing). The Python twin is
+    /// `test_open_scan_rule_needs_the_ray_along_the_way_out_to_leave`.
+    #[test]
+    fn an_inside_answer_needs_the_ray_along_the_way_out_to_leave() {
+        let mesh = TriMesh {
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [0.0, 2.0, 0.0],
+                [0.0, 2.0, 1.0],
+                [0.0, 0.0, 1.0],
+            ],
+            faces: vec![[0, 2, 1], [0, 3, 2]],
+        };
+        let p = [0.2, 1.0, 0.5];
+        let plain = SurfaceIndex::new(&mesh, |_| true);
+        assert!((plain.signed_distance(p) + 0.2).abs() < 1e-9);
+        let out_x = SurfaceIndex::new(&mesh, |_| true).with_way_out([-2.0, 0.0, 0.0]);
+        assert_eq!(out_x.way_out(), Some([-1.0, 0.0, 0.0]));
+        assert!((out_x.signed_distance(p) + 0.2).abs() < 1e-9);
+        assert!((out_x.signed_distance_within(p, 1.0).unwrap() + 0.2).abs() < 1e-9);
+        let out_z = SurfaceIndex::new(&mesh, |_| true).with_way_out([0.0, 0.0, 1.0]);
+        assert!((out_z.signed_distance(p) - 0.2).abs() < 1e-9);
+        // In front of the sheet the rule changes nothing.
+        assert!((out_z.signed_distance([-0.3, 1.0, 0.5]) - 0.3).abs() < 1e-9);
+        // A zero direction is no way out.
+        assert_eq!(
+            SurfaceIndex::new(&mesh, |_| true)
+                .with_way_out([0.0; 3])
+                .way_out(),
+            None
+        );
     }
 
     /// The ray test on a closed, outward box: from inside every axis ray leaves it (back face

@@ -52,6 +52,10 @@ pub mod tol {
     /// (more than 120° apart) make it a fold, where the open-scan rule ignores an inside answer
     /// (metrics-v1 §4.3).
     pub const FOLD_COS: f64 = -0.5;
+    /// Length of the ray that confirms an inside answer along a surface's way out, mm
+    /// (metrics-v1 §4.3: twice [`SIGN_TRUST_MM`], so a point 1.5 mm inside a wall sloping 60°
+    /// from the ray still finds the exit).
+    pub const WAY_OUT_RAY_MM: f64 = 2.0 * SIGN_TRUST_MM;
 }
 
 /// An empty input where points are needed.

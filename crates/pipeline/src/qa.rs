@@ -144,7 +144,8 @@ pub fn local_crop(mesh: &TriMesh, frame: &Frame, radius: f64) -> TriMesh {
 /// away from the die (> 1 mm from every die vertex), above the gingiva (centroid z > 0.5 mm
 /// above the margin plane), beside the tooth along the arch (|x| > 2 mm), split by the sign of
 /// x; a side with fewer than 10 such triangles has no neighbour. A point-cloud master gives
-/// unsigned indices (see [`SurfaceIndex::is_signed`]).
+/// unsigned indices (see [`SurfaceIndex::is_signed`]). Each index knows its way out (∓x, toward
+/// the crown; metrics-v1 §4.3).
 pub(crate) fn neighbours(master: &TriMesh, die: &TriMesh) -> Vec<(Side, SurfaceIndex)> {
     let die_index = PointIndex::new(&die.positions);
     let centroid = |f: &[u32; 3]| -> V3 {
@@ -174,16 +175,20 @@ pub(crate) fn neighbours(master: &TriMesh, die: &TriMesh) -> Vec<(Side, SurfaceI
     [(Side::NegativeX, false), (Side::PositiveX, true)]
         .into_iter()
         .filter_map(|(side, positive)| {
-            let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive));
+            // Out of the neighbour on the +x side is −x (toward the crown), and vice versa.
+            let out = if positive { -1.0 } else { 1.0 };
+            let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive))
+                .with_way_out([out, 0.0, 0.0]);
             (surf.len() >= 10).then_some((side, surf))
         })
         .collect()
 }
 
 /// The antagonist crop (from [`local_crop`]) indexed for distance queries; `None` when it has
-/// nothing near the crown.
+/// nothing near the crown. Its way out is −z (metrics-v1 §4.3).
 pub(crate) fn antagonist_index(antagonist: &TriMesh) -> Option<SurfaceIndex> {
-    let ant = SurfaceIndex::new(antagonist, |_| true);
+    // The antagonist is above the crown (model frame): −z leads out of it.
+    let ant = SurfaceIndex::new(antagonist, |_| true).with_way_out([0.0, 0.0, -1.0]);
     (!ant.is_empty()).then_some(ant)
 }
 

@@ -263,7 +263,9 @@ pub fn render_contact_png(
     frame: &Frame,
 ) -> anyhow::Result<()> {
     let antagonist = local_crop(&case.antagonist, frame, 16.0);
-    let index = crownsmith_metrics::SurfaceIndex::new(&antagonist, |_| true);
+    // As QA measures it: −z leads out of the antagonist (metrics-v1 §4.3).
+    let index =
+        crownsmith_metrics::SurfaceIndex::new(&antagonist, |_| true).with_way_out([0.0, 0.0, -1.0]);
     let local: Vec<[f64; 3]> = crown
         .positions
         .iter()

@@ -213,7 +213,10 @@ fn an_open_anterior_bite_is_reported_not_raised() {
     let o = AdaptOptions::default();
     assert_eq!(o.for_tooth(36), o);
     assert_eq!(o.for_tooth(0), o);
-    assert_eq!(o.for_tooth(21).occlusal_reach_mm, o.anterior_occlusal_reach_mm);
+    assert_eq!(
+        o.for_tooth(21).occlusal_reach_mm,
+        o.anterior_occlusal_reach_mm
+    );
     // The 0.2 mm open contact a molar gets raised into stays open on an incisor, reported.
     let mut f = solid();
     let s = Surroundings {
@@ -223,9 +226,14 @@ fn an_open_anterior_bite_is_reported_not_raised() {
     let r = run(&mut f, &s, 0.5, &o.for_tooth(11));
     let c = r.occlusal.expect("occlusal");
     assert!(!c.met && (c.after_mm - 0.2).abs() < 0.01, "{c:?}");
-    assert!(r.height_scale.is_none() && r.max_displacement_mm == 0.0, "{r:?}");
     assert!(
-        r.conflicts.iter().any(|c| c.contains("incisors and canines")),
+        r.height_scale.is_none() && r.max_displacement_mm == 0.0,
+        "{r:?}"
+    );
+    assert!(
+        r.conflicts
+            .iter()
+            .any(|c| c.contains("incisors and canines")),
         "{r:?}"
     );
     // An explicit anterior reach raises it again.
