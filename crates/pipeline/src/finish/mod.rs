@@ -27,7 +27,8 @@
 //!    they are first moved out to the wall (`separate`, also run by adaptation before it
 //!    judges a deformed solid), folds of the outer surface itself are smoothed out
 //!    (`intaglio::untangle` on the outer surface, kept when it removes crossings), crossings
-//!    left at the margin met by opening the margin's wedge (`open_wedge`, kept likewise), and
+//!    left at the margin met by opening the margin's wedge (`open_wedge`, the folds it makes
+//!    smoothed out, kept likewise), and
 //!    the solid checked again; what crossings remain give a
 //!    warning (and the count in QA) rather than an error by default, see
 //!    [`FinishOptions::reject_self_intersections`].
@@ -462,7 +463,17 @@ fn finish_along(
     {
         let _g = tracing::info_span!("open_wedge").entered();
         let mut trial = outer.mesh.clone();
-        if open_wedge(&mut trial, &outer.rim, &frame, options.margin_gap_mm) > 0
+        let opened = open_wedge(&mut trial, &outer.rim, &frame, options.margin_gap_mm) > 0;
+        if opened {
+            // Opening the wedge can fold the outer surface over itself where a rim triangle
+            // reaches high (held-out tooth 33): those folds are smoothed out as in the passes.
+            let mut fixed = vec![false; trial.positions.len()];
+            for &v in &outer.rim {
+                fixed[v as usize] = true;
+            }
+            intaglio::untangle(&mut trial, &fixed);
+        }
+        if opened
             && let Some((candidate, r, p)) = fewer_crossings(&mesh, &trial, &marked, pairs.len())
         {
             (mesh, report, pairs) = (candidate, r, p);
