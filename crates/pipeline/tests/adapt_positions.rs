@@ -11,7 +11,7 @@
 //! minimum wall (see the closing note). Cases that the finish stage refuses are counted and
 //! printed (the finish property test covers them).
 //!
-//! Cases: `$CROWNSMITH_POSITION_CASES` or `generated/heldout-real`; skipped with a message when
+//! Cases: `$CROWNSMITH_POSITION_CASES` or `generated/heldout-real-v2`; skipped with a message when
 //! neither exists (a checkout without the real data).
 
 use std::path::{Path, PathBuf};
@@ -29,7 +29,7 @@ fn root() -> PathBuf {
 fn cases_dir() -> Option<PathBuf> {
     let dir = std::env::var_os("CROWNSMITH_POSITION_CASES")
         .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("generated/heldout-real"));
+        .unwrap_or_else(|| root().join("generated/heldout-real-v2"));
     dir.is_dir().then_some(dir)
 }
 
@@ -37,7 +37,7 @@ fn cases_dir() -> Option<PathBuf> {
 fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
     let Some(dir) = cases_dir() else {
         eprintln!(
-            "skipped: no generated/heldout-real (needs ../shared/data; scripts/test.sh makes it with `crownsmith-train heldout-data`)"
+            "skipped: no generated/heldout-real-v2 (needs ../shared/data; scripts/test.sh makes it with `crownsmith-train heldout-data`)"
         );
         return;
     };

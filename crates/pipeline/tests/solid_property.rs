@@ -1,12 +1,12 @@
 //! Property test of the finish stage (issue 8): every crown solid is closed, edge- and
 //! vertex-manifold, outward, one component, without degenerate triangles or coincident
 //! vertices, before and after an STL round trip with vertex welding, and free of crossing
-//! triangles — on the real held-out
-//! cases of all 28 tooth positions (when they have been written, see below) and on the sample
+//! triangles — on the real held-out cases of set v2 (24 of the 28 tooth positions: four teeth of
+//! reference dentition 1 get no margin; when they have been written, see below) and on the sample
 //! case with its margin line jittered radially by up to ±0.1 mm.
 //!
 //! The held-out cases are generated, not committed: write them with
-//! `PYTHONPATH=$PWD/export .venv/bin/python -m crownsmith_train.cli heldout-data --out generated/heldout-real --crop-mm 16 --quiet`
+//! `PYTHONPATH=$PWD/export .venv/bin/python -m crownsmith_train.cli heldout-data --out generated/heldout-real-v2 --crop-mm 0 --version 2 --quiet`
 //! (needs `../shared/data/teeth-ssm`), or point `CROWNSMITH_HELDOUT_DIR` at such a folder.
 //! Without them that test prints why it is skipped and passes.
 
@@ -127,10 +127,10 @@ fn sample_case_with_jittered_margins_gives_valid_solids() {
 #[test]
 fn heldout_cases_of_all_tooth_positions_give_valid_solids() {
     let dir = std::env::var_os("CROWNSMITH_HELDOUT_DIR")
-        .map_or_else(|| root().join("generated/heldout-real"), PathBuf::from);
+        .map_or_else(|| root().join("generated/heldout-real-v2"), PathBuf::from);
     if !dir.join("index.json").is_file() {
         eprintln!(
-            "skipped: no held-out cases at {} (write them with `crownsmith_train.cli heldout-data --out generated/heldout-real`, needs ../shared/data)",
+            "skipped: no held-out cases at {} (write them with `crownsmith_train.cli heldout-data --out generated/heldout-real-v2 --crop-mm 0 --version 2`, needs ../shared/data)",
             dir.display()
         );
         return;

@@ -94,15 +94,8 @@ pub(super) fn fit(
     }
     let s = lo;
     let moved = scaled(&base, heights, s);
-    if wall.intaglio.is_some() {
-        let thinned = (0..base.len()).into_par_iter().any(|i| {
-            let need = wall.required(heights[i]);
-            let now = wall.at(moved[i]);
-            now < need && now < wall.at(base[i]) - 1e-4
-        });
-        if thinned {
-            return Err(NoFit::Wall(s));
-        }
+    if thins(wall, &base, &moved, heights) {
+        return Err(NoFit::Wall(s));
     }
     let after = deepest(&moved);
     pos.copy_from_slice(&moved);
@@ -113,17 +106,58 @@ pub(super) fn fit(
     })
 }
 
+/// Whether `moved` brings the wall under its minimum at a vertex where `base` was not already
+/// thinner.
+fn thins(wall: &Wall<'_>, base: &[V3], moved: &[V3], heights: &[f64]) -> bool {
+    wall.intaglio.is_some()
+        && (0..base.len()).into_par_iter().any(|i| {
+            let need = wall.required(heights[i]);
+            let now = wall.at(moved[i]);
+            now < need && now < wall.at(base[i]) - 1e-4
+        })
+}
+
+/// Whether `moved` leaves the wall worse than `base` as QA reports it: more vertices under
+/// their minimum, or a thinnest wall thinner than before (and under the minimum). A raise
+/// stretches the crown away from the intaglio almost everywhere, so a vertex-by-vertex rule
+/// ([`thins`]) would refuse one that thickens most of a thin crown and thins one spot: on the
+/// sample case with model 2.4.0 the share under 0.5 mm went from 32 % to 8 % and the thinnest
+/// wall from 0.005 to 0.15 mm.
+fn worse_wall(wall: &Wall<'_>, base: &[V3], moved: &[V3], heights: &[f64]) -> bool {
+    if wall.intaglio.is_none() {
+        return false;
+    }
+    let stats = |p: &[V3]| {
+        (0..p.len())
+            .into_par_iter()
+            .map(|i| {
+                let need = wall.required(heights[i]);
+                let now = wall.at(p[i]);
+                (
+                    usize::from(now < need),
+                    if now < need { now } else { f64::INFINITY },
+                )
+            })
+            .reduce(|| (0, f64::INFINITY), |a, b| (a.0 + b.0, a.1.min(b.1)))
+    };
+    let (n0, min0) = stats(base);
+    let (n1, min1) = stats(moved);
+    n1 > n0 || min1 < min0 - 1e-4
+}
+
 /// The other way: a crown whose occlusal surface stays open, farther than the band from the
 /// antagonist, is scaled *up* in height about the margin until its closest vertex reaches the
 /// band's middle `mid` — every cusp keeps its shape and the first contact forms where the
-/// anatomy comes closest — provided the top moves at most `reach_mm`. `None` (and `pos`
-/// unchanged) when the gap is more than the reach can close; the scale otherwise.
-/// `d0` holds the signed distances at `pos` (`None` for far vertices).
+/// anatomy comes closest — provided the top moves at most `reach_mm`, and at most as far as
+/// leaves the wall no worse ([`worse_wall`]: a stretched crown's walls can come nearer the
+/// intaglio in places). `None` (and `pos` unchanged) when the gap is more than the reach can
+/// close or every raise makes the wall worse; the scale otherwise. `d0` holds the signed distances at `pos` (`None` for far vertices).
 pub(super) fn raise(
     antagonist: &SurfaceIndex,
     pos: &mut [V3],
     d0: &[Option<f64>],
     heights: &[f64],
+    wall: &Wall<'_>,
     mid: f64,
     reach_mm: f64,
 ) -> Option<f64> {
@@ -185,6 +219,66 @@ pub(super) fn raise(
             side = -1;
         }
     }
-    pos.copy_from_slice(&scaled(&base, heights, lo));
-    Some(lo)
+    let mut s = lo;
+    if worse_wall(wall, &base, &scaled(&base, heights, s), heights) {
+        // The largest scale below that leaves the wall no worse (thinning grows with the scale).
+        let (mut ok, mut bad) = (1.0, s);
+        for _ in 0..STEPS {
+            let m = 0.5 * (ok + bad);
+            if worse_wall(wall, &base, &scaled(&base, heights, m), heights) {
+                bad = m;
+            } else {
+                ok = m;
+            }
+        }
+        if ok <= 1.0 + 1e-4 {
+            return None;
+        }
+        s = ok;
+    }
+    pos.copy_from_slice(&scaled(&base, heights, s));
+    Some(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crownsmith_mesh::TriMesh;
+
+    /// An "intaglio" plane z = 0 facing −z (the material above it), 20 mm square.
+    fn plane() -> SurfaceIndex {
+        let m = TriMesh {
+            positions: vec![
+                [-10.0, -10.0, 0.0],
+                [10.0, -10.0, 0.0],
+                [10.0, 10.0, 0.0],
+                [-10.0, 10.0, 0.0],
+            ],
+            faces: vec![[0, 2, 1], [0, 3, 2]],
+        };
+        SurfaceIndex::new(&m, |_| true)
+    }
+
+    #[test]
+    fn a_raise_that_thickens_most_walls_is_not_worse_one_that_thins_more_vertices_is() {
+        let idx = plane();
+        let wall = Wall {
+            intaglio: Some(&idx),
+            min: 0.5,
+            policy: super::super::ConflictPolicy::KeepThickness,
+        };
+        let heights = [2.0, 2.0, 2.0];
+        // Two vertices under the wall rise over it, one at 0.45 falls to 0.40 (the thinnest
+        // is still 0.45 → 0.40 vs the base's 0.30): fewer thin vertices, thinnest no thinner.
+        let base = [[0.0, 0.0, 0.3], [1.0, 0.0, 0.4], [2.0, 0.0, 0.45]];
+        let moved = [[0.0, 0.0, 0.6], [1.0, 0.0, 0.7], [2.0, 0.0, 0.40]];
+        assert!(!worse_wall(&wall, &base, &moved, &heights));
+        // The thinnest wall gets thinner: worse.
+        let moved = [[0.0, 0.0, 0.2], [1.0, 0.0, 0.7], [2.0, 0.0, 0.6]];
+        assert!(worse_wall(&wall, &base, &moved, &heights));
+        // More vertices under the minimum: worse.
+        let base = [[0.0, 0.0, 0.3], [1.0, 0.0, 0.6], [2.0, 0.0, 0.6]];
+        let moved = [[0.0, 0.0, 0.35], [1.0, 0.0, 0.45], [2.0, 0.0, 0.6]];
+        assert!(worse_wall(&wall, &base, &moved, &heights));
+    }
 }

@@ -540,7 +540,7 @@ pub(crate) fn adapt(
         if options.fit_height
             && !unfit
             && before.is_some_and(|m| m > t.hi)
-            && let Some(s) = height::raise(ant, &mut pos, &d0, &heights, mid, t.reach)
+            && let Some(s) = height::raise(ant, &mut pos, &d0, &heights, &wall, mid, t.reach)
         {
             report.height_scale = Some(s);
             d0 = distances(&t, &pos, None);
