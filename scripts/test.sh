@@ -14,11 +14,11 @@ echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"
 cargo clippy --workspace --all-targets --quiet -- -D warnings
-# The real held-out cases (all tooth positions of reference dentition 1 of ../shared/data) for the
-# adaptation property test; without the data that test skips with a message.
-if [ ! -f generated/heldout-real/index.json ] && [ -d ../shared/data/teeth-ssm ]; then
-    echo "== generated/heldout-real (crownsmith-train heldout-data, ~1 min)"
-    PYTHONPATH="$PWD/export" .venv/bin/python -m crownsmith_train.cli heldout-data --out generated/heldout-real --crop-mm 0 --version 1 --quiet
+# The real held-out cases (set v2: all tooth positions of reference dentition 1 of ../shared/data)
+# for the solid and adaptation property tests; without the data those tests skip with a message.
+if [ ! -f generated/heldout-real-v2/index.json ] && [ -d ../shared/data/teeth-ssm ]; then
+    echo "== generated/heldout-real-v2 (crownsmith-train heldout-data --version 2, ~1 min)"
+    PYTHONPATH="$PWD/export" .venv/bin/python -m crownsmith_train.cli heldout-data --out generated/heldout-real-v2 --crop-mm 0 --version 2 --quiet
 fi
 echo "== cargo test"
 cargo test --workspace

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce models/default: generated cases → train → held-out evaluation → ONNX export.
 #
-# VERSION selects the recipe (default 2.0.0, the model in models/default):
+# VERSION selects the recipe (default 2.4.0, the model in models/default):
 #
 #   2.x  model 2.x, contract crown-completion-v2 (configs/v2.yaml): FDI input, 8,192 oriented
 #        points, InfoCD + normal + smoothness + DPSR + antagonist + penetration losses, the
@@ -9,7 +9,7 @@
 #        whole script (data ≈ 15 min, training ≤ 125 min, evaluation + export ≈ 5 min). Training
 #        is resumable: rerun the script after an interruption and it continues from
 #        $RUN/checkpoint.pt (written every 100 steps); finished stages are skipped.
-#        2.0.0 (the default) crops every scan to 16 mm around the margin (CROP_MM=16, DATA
+#        2.0.0 (the default until 2026-12-21) crops every scan to 16 mm around the margin (CROP_MM=16, DATA
 #        generated/v2-anatomical), which leaves the lingual side of the model frame undetermined
 #        on a fifth of the training cases (most upper premolars and molars: mirrored frames).
 #        VERSION=2.1.0 generates whole arches instead (CROP_MM=0, DATA generated/v2-full; 65 min
@@ -27,13 +27,14 @@
 #        upper jaws are drawn half from the labelled upper-arch scan real-arch-example
 #        (SOURCES=0,2, POSE_SCALE 0.35, margins 0.3–1.5 mm above the gingiva instead of 0.3–0.8:
 #        MARGIN_ABOVE, DATA generated/v2-open) to step 3500 (STEPS); measured on held-out set v2.
+#        The default since 2026-12-21 (models/default).
 #   1.x  models/default 1.1.0 (configs/default.yaml then default_ft.yaml), kept reproducible.
 #
 # Every step is seeded and training stops at a fixed step, so a rerun gives the same data and the
 # same trajectory up to floating-point non-determinism of CPU kernels.
 #
-# Usage (from anywhere):  export/scripts/train_default.sh            # model 2.0.0
-#                         VERSION=2.1.0 export/scripts/train_default.sh   (2.2.0, 2.3.0 likewise)
+# Usage (from anywhere):  export/scripts/train_default.sh            # model 2.4.0
+#                         VERSION=2.0.0 export/scripts/train_default.sh   (2.1.0–2.3.0 likewise)
 #                         VERSION=1.1.0 export/scripts/train_default.sh
 # Environment overrides (2.x): SOURCE (ssm) SHAPE_SOURCE (anatomical) CROP_MM (0; 16 for 2.0.0)
 #                               POSE_SCALE (0.35; 1.0 for 2.3.0) SOURCES (0; 0,2 for 2.4.0)
@@ -43,7 +44,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PY="${PY:-$ROOT/.venv/bin/python}"
-VERSION="${VERSION:-2.0.0}"
+VERSION="${VERSION:-2.4.0}"
 CLI=("$PY" -m crownsmith_train.cli)
 cd "$ROOT"
 

@@ -179,8 +179,8 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
     );
     assert!(adapted >= 5, "only {adapted} cases gave a solid");
     // Issue 9's bands: no QA penetration of the antagonist over 0.005 mm, planned (or open and
-    // reported) occlusal contacts and optimal proximal contacts in at least 90 % (model 2.0.0,
-    // 128³: 27/27, 27/27 and 47/51).
+    // reported) occlusal contacts and optimal proximal contacts in at least 90 % (model 2.4.0
+    // on held-out set v2, 128³, 2026-12-21: 24/24, 24/24 and 44/46).
     assert_eq!(
         pen_ok,
         occ_n,
