@@ -151,7 +151,8 @@ fn worse_wall(wall: &Wall<'_>, base: &[V3], moved: &[V3], heights: &[f64]) -> bo
 /// anatomy comes closest — provided the top moves at most `reach_mm`, and at most as far as
 /// leaves the wall no worse ([`worse_wall`]: a stretched crown's walls can come nearer the
 /// intaglio in places). `None` (and `pos` unchanged) when the gap is more than the reach can
-/// close or every raise makes the wall worse; the scale otherwise. `d0` holds the signed distances at `pos` (`None` for far vertices).
+/// close or every raise makes the wall worse; the scale otherwise. `d0` holds the signed
+/// distances at `pos` (`None` for far vertices).
 pub(super) fn raise(
     antagonist: &SurfaceIndex,
     pos: &mut [V3],
