@@ -379,6 +379,15 @@ mod tests {
         };
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("adapt.occlusal_reach_mm"), "{e}");
+        let c = ServerConfig {
+            adapt: AdaptConfig {
+                anterior_occlusal_reach_mm: 3.0,
+                ..AdaptConfig::default()
+            },
+            ..ServerConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("adapt.anterior_occlusal_reach_mm"), "{e}");
     }
 
     #[test]

@@ -314,6 +314,13 @@ fn materials_and_options_are_checked() {
         ..AdaptOptions::default()
     };
     assert_eq!(bad.validate().unwrap_err().0, "proximal_reach_mm");
+    let bad = AdaptOptions {
+        anterior_occlusal_reach_mm: -0.1,
+        ..AdaptOptions::default()
+    };
+    let (field, why) = bad.validate().unwrap_err();
+    assert_eq!(field, "anterior_occlusal_reach_mm");
+    assert!(why.contains("0–2"), "{why}");
     assert!(AdaptOptions::default().validate().is_ok());
 }
 
