@@ -92,6 +92,96 @@ pub fn sample_surface(mesh: &TriMesh, n: usize, seed: u64) -> PointCloud {
     }
 }
 
+/// A point on a face of a mesh: where, and on which face.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaceSample {
+    /// Position, mesh frame and unit (mm).
+    pub point: [f64; 3],
+    /// Index of the face it lies on.
+    pub face: u32,
+    /// Area it stands for, mm² (the face's area shared among its samples).
+    pub area: f64,
+}
+
+/// Samples every face of `mesh` on a regular barycentric lattice with points at most about
+/// `spacing` mm apart (a face whose longest edge is `L` is split into `n² `, `n = ⌈L /
+/// spacing⌉`, sub-triangles and sampled at their centroids), plus every corner of every face
+/// (so no vertex is missed and a point lies within `spacing` of every point of the surface).
+/// Deterministic; used where a check must hold everywhere on the surface and not only at the
+/// vertices (QA: penetration, wall thickness, intaglio gap). Zero-area faces give their corners
+/// only. `max_per_face` caps `n²` for one face (a sliver many times `spacing` long keeps its
+/// corners and a coarser lattice). Only faces for which `keep(face)` is true are sampled (their
+/// corners included).
+///
+/// The corners come first (one sample per vertex of a kept face, with area 0), then the face
+/// samples in face order.
+pub fn dense_samples(
+    mesh: &TriMesh,
+    spacing: f64,
+    max_per_face: usize,
+    keep: impl Fn(usize) -> bool,
+) -> Vec<FaceSample> {
+    let spacing = if spacing.is_finite() && spacing > 0.0 {
+        spacing
+    } else {
+        f64::INFINITY
+    };
+    let mut out = Vec::new();
+    let mut seen = vec![false; mesh.positions.len()];
+    let kept: Vec<usize> = (0..mesh.faces.len()).filter(|&f| keep(f)).collect();
+    for &f in &kept {
+        for &v in &mesh.faces[f] {
+            if let Some(s) = seen.get_mut(v as usize)
+                && !*s
+            {
+                *s = true;
+                out.push(FaceSample {
+                    point: mesh.positions[v as usize].map(f64::from),
+                    face: f as u32,
+                    area: 0.0,
+                });
+            }
+        }
+    }
+    let cap = max_per_face.max(1);
+    for f in kept {
+        let [a, b, c] = mesh.triangle(f);
+        let area = 0.5 * v3::norm(v3::cross(v3::sub(b, a), v3::sub(c, a)));
+        if !(area > 0.0 && area.is_finite()) {
+            continue;
+        }
+        let longest = v3::norm(v3::sub(b, a))
+            .max(v3::norm(v3::sub(c, b)))
+            .max(v3::norm(v3::sub(a, c)));
+        let mut n = ((longest / spacing).ceil() as usize).max(1);
+        while n > 1 && n * n > cap {
+            n -= 1;
+        }
+        let share = area / (n * n) as f64;
+        let nf = n as f64;
+        let mut push = |i: f64, j: f64| {
+            let (u, w) = (i / nf, j / nf);
+            let t = 1.0 - u - w;
+            out.push(FaceSample {
+                point: [0, 1, 2].map(|k| t * a[k] + u * b[k] + w * c[k]),
+                face: f as u32,
+                area: share,
+            });
+        };
+        // Upward sub-triangles (i, j), (i+1, j), (i, j+1): centroid (i + 1/3, j + 1/3); downward
+        // ones (i+1, j), (i+1, j+1), (i, j+1): centroid (i + 2/3, j + 2/3).
+        for i in 0..n {
+            for j in 0..n - i {
+                push(i as f64 + 1.0 / 3.0, j as f64 + 1.0 / 3.0);
+                if i + j + 1 < n {
+                    push(i as f64 + 2.0 / 3.0, j as f64 + 2.0 / 3.0);
+                }
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -148,5 +238,36 @@ mod tests {
         let mut m = square();
         m.positions.push([5.0, 5.0, 5.0]); // unused vertex
         assert!(vertex_normals(&m)[4].is_none());
+    }
+
+    #[test]
+    fn dense_samples_cover_the_faces_with_their_area() {
+        let m = square();
+        let s = dense_samples(&m, 0.1, 10_000, |_| true);
+        // Corners first: the 4 vertices.
+        assert!(s[..4].iter().all(|x| x.area == 0.0));
+        let total: f64 = s.iter().map(|x| x.area).sum();
+        assert!((total - 2.0).abs() < 1e-12, "{total}");
+        // Every point of the square is within the spacing of a sample.
+        for i in 0..=20 {
+            for j in 0..=10 {
+                let q = [i as f64 * 0.1, j as f64 * 0.1, 0.0];
+                let d = s
+                    .iter()
+                    .map(|x| v3::norm(v3::sub(x.point, q)))
+                    .fold(f64::INFINITY, f64::min);
+                assert!(d <= 0.1, "{q:?}: {d}");
+            }
+        }
+        // Samples lie on their face (z = 0, inside the square).
+        assert!(s.iter().all(|x| x.point[2] == 0.0
+            && (0.0..=2.0).contains(&x.point[0])
+            && (0.0..=1.0).contains(&x.point[1])));
+        // The cap bounds the count per face; zero or bad spacing gives one sample per face.
+        let coarse = dense_samples(&m, 0.1, 16, |_| true);
+        assert_eq!(coarse.len(), 4 + 2 * 16);
+        assert_eq!(dense_samples(&m, 0.0, 100, |_| true).len(), 4 + 2);
+        // One face kept: its three corners and its lattice.
+        assert_eq!(dense_samples(&m, 0.0, 100, |f| f == 1).len(), 3 + 1);
     }
 }

@@ -294,6 +294,7 @@ impl Pipeline {
                     case.master.faces.is_empty() && !case.master.positions.is_empty(),
                     &local.die,
                     &options.qa,
+                    &options.finish,
                 ))
             )?;
             warnings.extend(w);

@@ -4,8 +4,8 @@
 use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::spatial::PointIndex;
 use crownsmith_metrics::{
-    DistanceStats, MeshValidity, OcclusalReport, ProximalClass, SurfaceIndex, margin_fit,
-    mesh_validity, min_signed_distance, occlusal_report,
+    DistanceStats, MeshValidity, OcclusalClass, OcclusalReport, ProximalClass, SurfaceIndex,
+    margin_fit, mesh_validity, min_signed_distance, occlusal_report,
 };
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::adapt::Surroundings;
 use crate::context::Frame;
 use crate::finish::{Finished, SolidReport};
-use crate::linalg::V3;
+use crate::linalg::{V3, cross, norm, scale, sub};
 
 /// Which neighbour, along the model frame's x axis (the arch direction at the tooth).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -43,6 +43,11 @@ pub struct QaOptions {
     /// Outer points nearer than this to the margin line are left out of the thickness (the
     /// crown thins to the margin by design), mm (default 1.0).
     pub thickness_margin_exclusion_mm: f64,
+    /// Spacing of the area samples QA measures on (outer surface: contacts, penetration and
+    /// wall; die: clearance under the intaglio), mm (default 0.1; 0.02–1): every face is
+    /// sampled on a lattice this fine besides its corners, so a check holds everywhere on the
+    /// surface and not only at the vertices.
+    pub sample_spacing_mm: f64,
 }
 
 impl Default for QaOptions {
@@ -50,6 +55,7 @@ impl Default for QaOptions {
         QaOptions {
             min_thickness_mm: 0.5,
             thickness_margin_exclusion_mm: 1.0,
+            sample_spacing_mm: DEFAULT_SAMPLE_SPACING_MM,
         }
     }
 }
@@ -73,11 +79,67 @@ impl QaOptions {
                 format!("{e} mm is not in 0–5 mm"),
             ));
         }
+        let sp = self.sample_spacing_mm;
+        if !(sp.is_finite() && (0.02..=1.0).contains(&sp)) {
+            return Err(("sample_spacing_mm", format!("{sp} mm is not in 0.02–1 mm")));
+        }
         Ok(())
     }
 }
 
-/// Wall thickness, outer surface → intaglio, over outer vertices away from the margin.
+/// Default of [`QaOptions::sample_spacing_mm`], mm.
+pub const DEFAULT_SAMPLE_SPACING_MM: f64 = 0.1;
+/// Most samples one face gets (a sliver many spacings long is sampled more coarsely).
+const MAX_SAMPLES_PER_FACE: usize = 400;
+/// How far die material may stand inside the crown before QA calls it a seating problem, mm.
+pub const DIE_INSIDE_TOLERANCE_MM: f64 = 0.01;
+
+/// Clearance between the die and the crown over dense samples of the die above the margin:
+/// the signed distance of each die sample to the crown solid (positive = outside the material,
+/// in the cement space), against the gap the options ask for at its height.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DieClearance {
+    /// Smallest clearance, mm (negative = that much die inside the crown material: the crown
+    /// would not seat).
+    pub min_mm: f64,
+    /// Where: the die sample, model-frame mm (origin at the margin centroid).
+    pub min_location_model_mm: [f64; 3],
+    /// Its height above the margin line, mm.
+    pub min_height_mm: f64,
+    /// Median clearance over the die's faces reaching above the margin, mm (the cement space;
+    /// the margin gap's band lowers it a little).
+    pub median_mm: f64,
+    /// Share of the die's area (above the margin) lying more than
+    /// [`DIE_INSIDE_TOLERANCE_MM`] inside the material, 0–1.
+    pub share_inside: f64,
+    /// Share of the die's area with less clearance than asked for, 0–1: below the cement gap
+    /// (+ spacing) − [`DIE_INSIDE_TOLERANCE_MM`] above the margin distance, below
+    /// −[`DIE_INSIDE_TOLERANCE_MM`] within it.
+    pub share_below_required: f64,
+    /// Die area measured (above the margin), mm².
+    pub area_mm2: f64,
+    /// Die samples measured.
+    pub count: usize,
+    /// Spacing of the die samples, mm: [`QaOptions::sample_spacing_mm`], or half the
+    /// intaglio's median edge where that is coarser.
+    pub spacing_mm: f64,
+}
+
+/// The clearance the options ask for between die and crown at height `h` mm above the margin,
+/// less the tolerance: cement gap + spacing − 0.01 above the margin distance, −0.01 within it.
+pub fn required_clearance_mm(finish: &crate::FinishOptions, h: f64) -> f64 {
+    if h >= finish.margin_distance_mm + RAMP_MM {
+        finish.cement_gap_mm + finish.spacing_mm - DIE_INSIDE_TOLERANCE_MM
+    } else {
+        -DIE_INSIDE_TOLERANCE_MM
+    }
+}
+
+/// Width of the gap profile's step from margin gap to cement gap, mm (finishing's ramp).
+const RAMP_MM: f64 = 0.2;
+
+/// Wall thickness, outer surface → intaglio, over the outer surface away from the margin
+/// (vertices and dense area samples).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ThicknessReport {
     /// Thinnest wall, mm (negative = the outer surface dips behind the intaglio).
@@ -86,11 +148,11 @@ pub struct ThicknessReport {
     pub min_location_model_mm: [f64; 3],
     /// Median thickness, mm.
     pub median_mm: f64,
-    /// Share of the measured outer vertices thinner than the minimum, 0–1.
+    /// Share of the measured outer surface's area thinner than the minimum, 0–1.
     pub share_below_min: f64,
     /// The minimum used, mm.
     pub min_allowed_mm: f64,
-    /// Outer vertices measured.
+    /// Points measured (vertices and area samples).
     pub count: usize,
 }
 
@@ -114,6 +176,9 @@ pub struct Qa {
     /// Intaglio → die distance over intaglio vertices, mm (`None` for an outer shell or a die
     /// without triangles).
     pub intaglio_gap: Option<DistanceStats>,
+    /// Die → crown clearance over dense samples of the die above the margin (`None` for an
+    /// outer shell or a die without triangles above the margin).
+    pub die_clearance: Option<DieClearance>,
 }
 
 /// The part of `mesh` within `radius` mm of the frame origin, in model-frame mm (faces whose
@@ -192,9 +257,115 @@ pub(crate) fn antagonist_index(antagonist: &TriMesh) -> Option<SurfaceIndex> {
     (!ant.is_empty()).then_some(ant)
 }
 
+/// A value measured on a surface: at a sample point standing for `area` mm² of it.
+#[derive(Debug, Clone, Copy)]
+struct Measured {
+    value: f64,
+    point: V3,
+    area: f64,
+}
+
+/// `value` measured everywhere on the `keep` faces of `mesh` (mm): at every vertex, and on a
+/// lattice of `spacing` mm over each face that can hold a value at or below `threshold`. A value
+/// that is 1-Lipschitz on the surface (a distance to another surface) differs from the nearest
+/// corner's by at most the face's longest edge, so a face whose corners all exceed `threshold`
+/// by more than that is left unsampled and stands as one entry (its smallest corner value, its
+/// area). The minimum is then exact to the lattice, and the share of area at or below any level
+/// up to `threshold` is exact to the lattice too. Corner entries carry no area. A `None` value
+/// (nothing within reach) is left out at a sample and reads +∞ for a whole unsampled face.
+fn measure_dense(
+    mesh: &TriMesh,
+    keep: impl Fn(usize) -> bool + Sync + Send,
+    threshold: f64,
+    spacing: f64,
+    value: impl Fn(V3) -> Option<f64> + Sync,
+) -> Vec<Measured> {
+    let kept: Vec<bool> = (0..mesh.faces.len()).into_par_iter().map(&keep).collect();
+    let mut used = vec![false; mesh.positions.len()];
+    for (f, _) in mesh.faces.iter().zip(&kept).filter(|(_, k)| **k) {
+        for &v in f {
+            used[v as usize] = true;
+        }
+    }
+    let at_vertex: Vec<Option<f64>> = mesh
+        .positions
+        .par_iter()
+        .zip(&used)
+        .map(|(p, &u)| if u { value(p.map(f64::from)) } else { None })
+        .collect();
+    let mut near = vec![false; mesh.faces.len()];
+    let mut out: Vec<Measured> = Vec::new();
+    for (fi, f) in mesh.faces.iter().enumerate() {
+        if !kept[fi] {
+            continue;
+        }
+        let t = mesh.triangle(fi);
+        let longest = (0..3)
+            .map(|k| norm(sub(t[(k + 1) % 3], t[k])))
+            .fold(0.0f64, f64::max);
+        let lowest = f
+            .iter()
+            .filter_map(|&v| at_vertex[v as usize])
+            .fold(f64::INFINITY, f64::min);
+        if lowest - longest <= threshold {
+            near[fi] = true;
+        } else {
+            // Far from `threshold` (or nothing measured at any corner: +∞), its whole area.
+            out.push(Measured {
+                value: lowest,
+                point: scale([0, 1, 2].map(|k| t[0][k] + t[1][k] + t[2][k]), 1.0 / 3.0),
+                area: 0.5 * norm(cross(sub(t[1], t[0]), sub(t[2], t[0]))),
+            });
+        }
+    }
+    for (v, val) in at_vertex.iter().enumerate() {
+        if let (true, Some(x)) = (used[v], val) {
+            out.push(Measured {
+                value: *x,
+                point: mesh.positions[v].map(f64::from),
+                area: 0.0,
+            });
+        }
+    }
+    let samples =
+        crownsmith_mesh::sample::dense_samples(mesh, spacing, MAX_SAMPLES_PER_FACE, |f| near[f]);
+    out.par_extend(samples.par_iter().filter(|s| s.area > 0.0).filter_map(|s| {
+        value(s.point).map(|x| Measured {
+            value: x,
+            point: s.point,
+            area: s.area,
+        })
+    }));
+    out
+}
+
+/// The smallest value and where it is.
+fn lowest(m: &[Measured]) -> Option<Measured> {
+    m.iter().copied().min_by(|a, b| a.value.total_cmp(&b.value))
+}
+
+/// Share of the measured area with a value below `level`, 0–1 (0 when nothing has area).
+fn area_share_below(m: &[Measured], level: impl Fn(&Measured) -> f64) -> f64 {
+    let total: f64 = m.iter().map(|x| x.area).sum();
+    if total <= 0.0 {
+        return 0.0;
+    }
+    m.iter()
+        .filter(|x| x.value < level(x))
+        .map(|x| x.area)
+        .sum::<f64>()
+        / total
+}
+
 /// Computes the QA report. `margin` is the resampled margin in model-frame mm; `around` holds
 /// the antagonist and neighbours of the master crop (`master_is_cloud`: the master arch came as
-/// a point cloud), `die` the die crop from [`local_crop`].
+/// a point cloud), `die` the die crop from [`local_crop`]; `finish` the options the crown was
+/// finished with (the clearance asked for under the intaglio).
+///
+/// Contacts, penetration and wall thickness are measured over the whole outer surface (every
+/// vertex and a lattice of [`QaOptions::sample_spacing_mm`] over every face that can come
+/// within reach, see `measure_dense`), the die clearance over the whole die above the margin:
+/// a class is the class of the deepest point anywhere on the crown, not of its vertices.
 pub(crate) fn assess(
     finished: &Finished,
     margin: &[V3],
@@ -202,14 +373,17 @@ pub(crate) fn assess(
     master_is_cloud: bool,
     die: &TriMesh,
     options: &QaOptions,
+    finish: &crate::FinishOptions,
 ) -> (Qa, Vec<String>) {
     let mut warnings = Vec::new();
+    let spacing = options.sample_spacing_mm;
+    let outer = &finished.outer_surface;
     let fit = margin_fit(&finished.rim, margin).ok();
     let occlusal_span = tracing::info_span!("qa_occlusal").entered();
     let occlusal = around
         .antagonist
         .as_ref()
-        .and_then(|ant| occlusal_report(&finished.outer, ant).ok());
+        .and_then(|ant| occlusal_dense(outer, &finished.outer, ant, spacing));
     match (&occlusal, &around.antagonist) {
         (None, _) => {
             warnings.push("antagonist has nothing near the crown: occlusal QA skipped".into())
@@ -223,14 +397,15 @@ pub(crate) fn assess(
         }
         _ => {}
     }
-    if let Some(o) = &occlusal
+    if let Some((o, at)) = &occlusal
         && o.penetration
     {
         warnings.push(format!(
-            "crown penetrates the antagonist by {:.3} mm: adjust the occlusal surface",
-            o.penetration_depth_mm
+            "crown penetrates the antagonist by {:.3} mm (deepest at model-frame {:.2?}): adjust the occlusal surface",
+            o.penetration_depth_mm, at
         ));
     }
+    let occlusal = occlusal.map(|(o, _)| o);
     drop(occlusal_span);
     let proximal_span = tracing::info_span!("qa_proximal").entered();
     let mut proximal = Vec::new();
@@ -242,25 +417,54 @@ pub(crate) fn assess(
     }
     for (side, surf) in &around.neighbours {
         let positive = *side == Side::PositiveX;
-        let pts: Vec<V3> = finished
-            .outer
-            .iter()
-            .copied()
-            .filter(|p| (p[0] > 0.0) == positive)
-            .collect();
-        let d = min_signed_distance(&pts, surf);
-        if !d.is_finite() {
-            continue;
-        }
-        let class = ProximalClass::of(d);
-        if class == ProximalClass::Open {
-            warnings.push(format!(
-                "no proximal contact on the {side:?} side (gap {d:.3} mm)"
-            ));
+        // The crown's half on this side (by face centroid), margin to cusp tip.
+        let on_side = |fi: usize| {
+            let t = outer.triangle(fi);
+            (t[0][0] + t[1][0] + t[2][0] > 0.0) == positive
+        };
+        let m = measure_dense(outer, on_side, tol_contact(), spacing, |p| {
+            surf.signed_distance_within(p, crownsmith_metrics::tol::SIGN_TRUST_MM)
+        });
+        let d = match lowest(&m).filter(|x| x.value.is_finite()) {
+            Some(x) => x,
+            None => {
+                // Nothing within reach of the signed search: the exact minimum over vertices.
+                let pts: Vec<V3> = finished
+                    .outer
+                    .iter()
+                    .copied()
+                    .filter(|p| (p[0] > 0.0) == positive)
+                    .collect();
+                let d = min_signed_distance(&pts, surf);
+                if !d.is_finite() {
+                    continue;
+                }
+                Measured {
+                    value: d,
+                    point: [0.0; 3],
+                    area: 0.0,
+                }
+            }
+        };
+        let class = ProximalClass::of(d.value);
+        match class {
+            ProximalClass::Open => warnings.push(format!(
+                "no proximal contact on the {side:?} side (gap {:.3} mm)",
+                d.value
+            )),
+            ProximalClass::Heavy => {
+                let h = crate::finish::margin::MarginFrame::new(margin, [0.0, 0.0, 1.0])
+                    .map_or(f64::NAN, |f| f.locate(d.point).h);
+                warnings.push(format!(
+                    "the crown reaches {:.3} mm into the {side:?} neighbour ({h:.2} mm above the margin, model-frame {:.2?}): it would bind there on insertion",
+                    -d.value, d.point
+                ));
+            }
+            ProximalClass::Optimal => {}
         }
         proximal.push(ProximalReport {
             side: *side,
-            min_signed_distance_mm: d,
+            min_signed_distance_mm: d.value,
             class,
         });
     }
@@ -309,6 +513,21 @@ pub(crate) fn assess(
             .collect();
         DistanceStats::of(&v)
     });
+    let die_clearance = {
+        let _g = tracing::info_span!("qa_die_clearance").entered();
+        die_clearance(finished, margin, die, options, finish)
+    };
+    if let Some(c) = &die_clearance
+        && c.share_inside > 0.0
+    {
+        warnings.push(format!(
+            "the die stands inside the crown material on {:.2} % of its area above the margin (up to {:.3} mm, {:.2} mm above the margin at model-frame {:.2?}): the crown would not seat; relieve the intaglio there",
+            100.0 * c.share_inside,
+            -c.min_mm,
+            c.min_height_mm,
+            c.min_location_model_mm
+        ));
+    }
     (
         Qa {
             margin_fit: fit,
@@ -318,14 +537,135 @@ pub(crate) fn assess(
             solid: finished.solid,
             thickness,
             intaglio_gap,
+            die_clearance,
         },
         warnings,
     )
 }
 
-/// Thickness at the outer vertices at least `thickness_margin_exclusion_mm` from the margin
-/// line: minus the signed distance to the intaglio (whose faces point toward the die, so the
-/// crown material is its "inside").
+/// The contact distance of the thesis (a point nearer than this counts as in contact), mm.
+fn tol_contact() -> f64 {
+    crownsmith_metrics::tol::CONTACT_MM
+}
+
+/// The occlusal report over the whole outer surface (`outer`, with `vertices` its positions)
+/// against the antagonist, and where the deepest point is (model-frame mm); `None` when the
+/// antagonist is empty. The contact share is the share of the measured area within
+/// [`crownsmith_metrics::tol::CONTACT_MM`].
+fn occlusal_dense(
+    outer: &TriMesh,
+    vertices: &[V3],
+    ant: &SurfaceIndex,
+    spacing: f64,
+) -> Option<(OcclusalReport, V3)> {
+    if ant.is_empty() || outer.faces.is_empty() {
+        return None;
+    }
+    let m = measure_dense(
+        outer,
+        |_| true,
+        tol_contact(),
+        spacing,
+        |p| ant.signed_distance_within(p, crownsmith_metrics::tol::SIGN_TRUST_MM),
+    );
+    let Some(low) = lowest(&m).filter(|x| x.value.is_finite()) else {
+        // Nothing within reach of the signed search: the vertex report (exact minimum).
+        return occlusal_report(vertices, ant).ok().map(|o| (o, [0.0; 3]));
+    };
+    let min = low.value;
+    Some((
+        OcclusalReport {
+            min_signed_distance_mm: min,
+            class: OcclusalClass::of(min),
+            penetration: min < 0.0,
+            penetration_depth_mm: (-min).max(0.0),
+            contact_share: area_share_below(&m, |_| tol_contact() + 1e-12),
+        },
+        low.point,
+    ))
+}
+
+/// The clearance between the die above the margin and the crown solid over dense die samples
+/// (see [`DieClearance`]); `None` for an outer shell, a point-cloud die or a die with nothing
+/// above the margin.
+fn die_clearance(
+    finished: &Finished,
+    margin: &[V3],
+    die: &TriMesh,
+    options: &QaOptions,
+    finish: &crate::FinishOptions,
+) -> Option<DieClearance> {
+    finished.intaglio_surface.as_ref()?;
+    if die.faces.is_empty() {
+        return None;
+    }
+    let frame = crate::finish::margin::MarginFrame::new(margin, finished.axis)?;
+    let h: Vec<f64> = die
+        .positions
+        .par_iter()
+        .map(|p| frame.locate(p.map(f64::from)).h)
+        .collect();
+    // The closed solid tells inside from outside everywhere (the intaglio alone is open at
+    // its rim, where the die meets the margin).
+    let solid = SurfaceIndex::new(&finished.mesh, |_| true);
+    if !solid.is_signed() {
+        return None;
+    }
+    let above = |fi: usize| die.faces[fi].iter().any(|&v| h[v as usize] > 0.0);
+    let reach = finish.cement_gap_mm + finish.spacing_mm + 0.05;
+    // The die is sampled at half the intaglio's edge length where that is coarser than the
+    // spacing asked for: what dips between the intaglio's vertices is deepest at its faces'
+    // centres and edge midpoints, and the die is the densest mesh QA reads.
+    let spacing = options
+        .sample_spacing_mm
+        .max(0.5 * crate::finish::median_edge_of(finished.intaglio_surface.as_ref()?));
+    let m = measure_dense(die, above, reach, spacing, |p| {
+        let c = solid.closest_within(p, 1.0)?;
+        Some(if c.inside { -c.distance } else { c.distance })
+    });
+    let (low, low_h) = {
+        let low = lowest(&m).filter(|x| x.value.is_finite())?;
+        (low, frame.locate(low.point).h)
+    };
+    // Heights only where they decide: a sample with at least the cement gap + spacing less the
+    // tolerance has what any height asks for.
+    let full = finish.cement_gap_mm + finish.spacing_mm - DIE_INSIDE_TOLERANCE_MM;
+    let short: Vec<bool> = m
+        .par_iter()
+        .map(|x| x.value < full && x.value < required_clearance_mm(finish, frame.locate(x.point).h))
+        .collect();
+    let area: f64 = m.iter().map(|x| x.area).sum();
+    let share = |a: f64| if area > 0.0 { a / area } else { 0.0 };
+    let mut all: Vec<f64> = m.iter().map(|x| x.value).collect();
+    all.sort_by(f64::total_cmp);
+    Some(DieClearance {
+        min_mm: low.value,
+        min_location_model_mm: low.point,
+        min_height_mm: low_h,
+        median_mm: all.get(all.len() / 2).copied().unwrap_or(f64::NAN),
+        share_inside: share(
+            m.iter()
+                .filter(|x| x.value < -DIE_INSIDE_TOLERANCE_MM)
+                .map(|x| x.area)
+                .sum(),
+        ),
+        share_below_required: share(
+            m.iter()
+                .zip(&short)
+                .filter(|(_, s)| **s)
+                .map(|(x, _)| x.area)
+                .sum(),
+        ),
+        area_mm2: area,
+        count: m.len(),
+        spacing_mm: spacing,
+    })
+}
+
+/// Thickness over the outer surface at least `thickness_margin_exclusion_mm` from the margin
+/// line (every vertex, and dense samples of every face that can be thinner than the minimum):
+/// minus the signed distance to the intaglio (whose faces point toward the die, so the crown
+/// material is its "inside"). The share below the minimum is a share of that area.
 fn thickness(
     finished: &Finished,
     inner: &TriMesh,
@@ -346,35 +686,39 @@ fn thickness(
     // Distances to the margin through the frame's sample index (a scan over every segment
     // per vertex was most of the QA time).
     let frame = crate::finish::margin::MarginFrame::new(margin, [0.0, 0.0, 1.0])?;
-    let pts: Vec<V3> = finished
-        .outer
+    let outer = &finished.outer_surface;
+    let far: Vec<bool> = outer
+        .positions
         .par_iter()
-        .copied()
-        .filter(|p| frame.distance(*p) >= options.thickness_margin_exclusion_mm)
+        .map(|p| frame.distance(p.map(f64::from)) >= options.thickness_margin_exclusion_mm)
         .collect();
-    let mut t: Vec<(f64, V3)> = idx
-        .closest_many(&pts)
-        .into_iter()
-        .zip(&pts)
-        .filter_map(|(c, p)| c.map(|c| (if c.inside { c.distance } else { -c.distance }, *p)))
-        .collect();
-    if t.is_empty() {
-        return None;
-    }
-    let (min_mm, min_location_model_mm) = t
+    let keep = |fi: usize| outer.faces[fi].iter().all(|&v| far[v as usize]);
+    let m: Vec<Measured> = measure_dense(
+        outer,
+        keep,
+        options.min_thickness_mm,
+        options.sample_spacing_mm,
+        |p| {
+            // Beyond the minimum + 1 mm from the intaglio a point's exact wall does not matter
+            // (it counts as thick); an outer point that far behind the intaglio is not expected.
+            idx.closest_within(p, options.min_thickness_mm + 1.0)
+                .map(|c| if c.inside { c.distance } else { -c.distance })
+                .or(Some(f64::INFINITY))
+        },
+    );
+    let low = lowest(&m).filter(|x| x.value.is_finite())?;
+    let mut v: Vec<f64> = m
         .iter()
-        .copied()
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .unwrap_or((f64::NAN, [0.0; 3]));
-    let below = t.iter().filter(|x| x.0 < options.min_thickness_mm).count();
-    let count = t.len();
-    t.sort_by(|a, b| a.0.total_cmp(&b.0));
+        .filter(|x| x.area == 0.0)
+        .map(|x| x.value)
+        .collect();
+    v.sort_by(f64::total_cmp);
     Some(ThicknessReport {
-        min_mm,
-        min_location_model_mm,
-        median_mm: t[count / 2].0,
-        share_below_min: below as f64 / count as f64,
+        min_mm: low.value,
+        min_location_model_mm: low.point,
+        median_mm: v.get(v.len() / 2).copied().unwrap_or(low.value),
+        share_below_min: area_share_below(&m, |_| options.min_thickness_mm),
         min_allowed_mm: options.min_thickness_mm,
-        count,
+        count: m.len(),
     })
 }

@@ -336,6 +336,23 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
             max_mm: g.max,
             min_mm: g.min,
         }),
+        die_clearance: qa.die_clearance.map(|c| {
+            let p = frame.local_mm_to_scanner(c.min_location_model_mm);
+            proto::DieClearance {
+                min_mm: c.min_mm,
+                min_location: Some(proto::Point3 {
+                    x: p[0] as f32,
+                    y: p[1] as f32,
+                    z: p[2] as f32,
+                }),
+                min_height_mm: c.min_height_mm,
+                median_mm: c.median_mm,
+                share_inside: c.share_inside,
+                share_below_required: c.share_below_required,
+                area_mm2: c.area_mm2,
+                spacing_mm: c.spacing_mm,
+            }
+        }),
     }
 }
 

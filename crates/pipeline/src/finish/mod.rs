@@ -61,6 +61,11 @@ use crate::linalg::{V3, norm, scale};
 pub use check::{SolidReport, solid_report, stl_round_trip_report};
 pub(crate) use intaglio::DIE_NEAR_MM;
 
+/// Median edge length of `mesh`, mm.
+pub(crate) fn median_edge_of(mesh: &TriMesh) -> f64 {
+    intaglio::median_edge(mesh)
+}
+
 /// What the finish stage returns.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum OutputKind {
