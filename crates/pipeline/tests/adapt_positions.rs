@@ -180,29 +180,25 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
         failures.len()
     );
     assert!(adapted >= 5, "only {adapted} cases gave a solid");
-    // Issue 9's bands, as QA measures them since issue 23 — over the whole outer surface (a
-    // 0.1 mm lattice over every face within reach), not at the vertices. Adaptation still
-    // targets its contacts at the vertices, so between them a crown sits deeper than planned:
-    // model 2.4.0 on held-out set v2, 128³, 2026-12-22: antagonist penetration ≤ 0.005 mm in
-    // 21/24 (deepest 0.023 mm), proximal optimal 35/46 (vertex QA said 24/24 and 44/46). These
-    // are regression gates at the measured level; the bands to reach are ≤ 0.005 mm 24/24 and
-    // ≥ 90 % optimal, once adaptation measures the way QA does.
+    // Issue 9's bands: no QA penetration of the antagonist over 0.005 mm, planned (or open and
+    // reported) occlusal contacts and optimal proximal contacts in at least 90 %. Since issue 23
+    // QA measures them over the whole outer surface (a 0.1 mm lattice over every face within
+    // reach) and adaptation judges face interiors the same way (model 2.4.0 on held-out set v2,
+    // 128³, 2026-12-22: 24/24 and 43/46; with adaptation still at the vertices the same QA gave
+    // 21/24, deepest 0.023 mm, and 35/46).
     let deepest = pen_depths.iter().copied().fold(0.0f64, f64::max);
-    assert!(
-        deepest <= 0.03,
-        "QA penetration of the antagonist {deepest:.3} mm > 0.03 mm"
-    );
-    assert!(
-        10 * pen_ok >= 8 * occ_n,
-        "QA penetration over 0.005 mm in {} of {occ_n} cases",
+    assert_eq!(
+        pen_ok,
+        occ_n,
+        "QA penetration over 0.005 mm in {} cases (deepest {deepest:.3} mm)",
         occ_n - pen_ok
     );
     assert!(
-        10 * occ_ok >= 8 * occ_n,
-        "occlusal planned or reported open {occ_ok}/{occ_n} < 80 %"
+        10 * occ_ok >= 9 * occ_n,
+        "occlusal planned or reported open {occ_ok}/{occ_n} < 90 %"
     );
     assert!(
-        10 * prox_ok >= 7 * prox_n,
-        "proximal optimal {prox_ok}/{prox_n} < 70 %"
+        10 * prox_ok >= 9 * prox_n,
+        "proximal optimal {prox_ok}/{prox_n} < 90 %"
     );
 }

@@ -1,5 +1,6 @@
-//! QA against a brute-force reference on dense samples: the die clearance QA reports for the
-//! sample case's crown (default model, default options) is checked against random area samples
+//! QA against a brute-force reference on dense samples: the die clearance QA reports for a crown
+//! (default model, default options; the sample case, and held-out tooth 11 where the generated
+//! set is present) is checked against random area samples
 //! of the die measured by exhaustive closest-point search over every crown triangle, signed by
 //! the generalized winding number of the closed crown solid — no index, no pseudo-normals, no
 //! lattice, nothing QA uses. QA must never report a shallower deepest point than the reference
@@ -53,6 +54,28 @@ fn winding(p: V3, tris: &[[V3; 3]]) -> f64 {
 
 #[test]
 fn die_clearance_agrees_with_a_brute_force_reference_on_the_sample_case() {
+    check_die_clearance(&root().join("tests/data/sample_case"));
+}
+
+/// Held-out tooth 11 (set v2, written by `scripts/test.sh` from `../shared/data`): its intaglio
+/// cuts into the die on several % of its area, so QA's minimum and share are checked where they
+/// are not zero.
+#[test]
+fn die_clearance_agrees_with_a_brute_force_reference_on_a_held_out_incisor() {
+    let dir = std::env::var_os("CROWNSMITH_HELDOUT_DIR")
+        .map_or_else(|| root().join("generated/heldout-real-v2"), PathBuf::from)
+        .join("real-ref1-11");
+    if !dir.join("case.json").is_file() {
+        eprintln!(
+            "skipped: {} is missing (scripts/test.sh writes it when ../shared/data is present)",
+            dir.display()
+        );
+        return;
+    }
+    check_die_clearance(&dir);
+}
+
+fn check_die_clearance(case_dir: &Path) {
     let dir = root().join("models/default");
     if !dir.join("manifest.json").is_file() {
         eprintln!("skipped: models/default is not present");
@@ -60,11 +83,7 @@ fn die_clearance_agrees_with_a_brute_force_reference_on_the_sample_case() {
     }
     let model = Model::load(&dir, &ModelOptions::default()).expect("models/default");
     let p = Pipeline::new(Arc::new(model));
-    let case = load_case(
-        &root().join("tests/data/sample_case"),
-        &ReadLimits::default(),
-    )
-    .expect("sample case");
+    let case = load_case(case_dir, &ReadLimits::default()).expect("case");
     let crown = p.generate(&case, &Options::default()).expect("crown");
     let qa = crown.qa.expect("qa");
     let clearance = qa.die_clearance.expect("die clearance on a solid");
@@ -129,7 +148,8 @@ fn die_clearance_agrees_with_a_brute_force_reference_on_the_sample_case() {
     let ref_min = values.iter().copied().fold(f64::INFINITY, f64::min);
     let ref_inside = values.iter().filter(|&&v| v < -0.01).count() as f64 / values.len() as f64;
     eprintln!(
-        "die clearance: QA min {:.4} mm ({:.2} % inside, {} samples at {:.3} mm), reference min {:.4} mm ({:.2} % inside, {} samples)",
+        "{}: die clearance: QA min {:.4} mm ({:.2} % inside, {} samples at {:.3} mm), reference min {:.4} mm ({:.2} % inside, {} samples)",
+        case.case_id,
         clearance.min_mm,
         100.0 * clearance.share_inside,
         clearance.count,

@@ -390,6 +390,9 @@ struct Target<'a> {
     horizontal: bool,
     /// Largest amplitude, mm.
     max_move: f64,
+    /// The outer surface's faces (indices into the positions adapted): contacts are judged on
+    /// their interiors too, as QA judges them ([`deepen`]).
+    faces: &'a [[u32; 3]],
 }
 
 fn smoothstep(x: f64) -> f64 {
@@ -456,6 +459,7 @@ pub(crate) fn adapt(
         .map(|p| p.map(f64::from))
         .collect();
     let start = pos.clone();
+    let faces = finished.outer_surface.faces.clone();
     let span = tracing::debug_span!("adapt_setup").entered();
     let frame = MarginFrame::new(margin, axis);
     let heights: Vec<f64> = pos
@@ -504,6 +508,7 @@ pub(crate) fn adapt(
             select: &all,
             horizontal: false,
             max_move: options.max_move_mm,
+            faces: &faces,
         };
         let _g = tracing::debug_span!("adapt_occlusal").entered();
         let mut d0 = distances(&t, &pos, None);
@@ -579,6 +584,7 @@ pub(crate) fn adapt(
             select,
             horizontal: true,
             max_move: options.max_move_mm,
+            faces: &faces,
         };
         let d0 = distances(&t, &pos, None);
         let entry = pos.clone();
@@ -617,6 +623,7 @@ pub(crate) fn adapt(
             select: &all,
             horizontal: false,
             max_move: options.max_move_mm,
+            faces: &faces,
         };
         let cached = |pos: &[V3], cache: &Option<(Vec<V3>, Vec<Option<f64>>)>| match cache {
             Some((p, d)) => distances(&t, pos, Some((p, d))),
@@ -701,10 +708,14 @@ fn solve(
     let cand: Vec<usize> = (0..pos.len())
         .filter(|&i| weight[i] > 0.0 && d0[i].is_some_and(|d| d.abs() <= horizon))
         .collect();
+    let vf = vertex_faces(t.faces, pos.len());
     let measure = |pos: &[V3]| -> Vec<(usize, f64, Option<V3>)> {
-        cand.par_iter()
+        let mut m: Vec<(usize, f64, Option<V3>)> = cand
+            .par_iter()
             .filter_map(|&i| signed_away(t.surface, pos[i], horizon, t.dir).map(|(d, a)| (i, d, a)))
-            .collect()
+            .collect();
+        deepen(t, pos, &mut m, &vf, horizon);
+        m
     };
     let m0 = measure(pos);
     let &(argmin, before, way_min) = m0.iter().min_by(|a, b| a.1.total_cmp(&b.1))?;
@@ -835,6 +846,116 @@ fn solve(
         }
     }
     Some(before)
+}
+
+/// Spacing of the lattice [`deepen`] measures a face's interior on, mm (QA's).
+const FACE_SPACING_MM: f64 = crate::qa::DEFAULT_SAMPLE_SPACING_MM;
+/// Most lattice steps along a face's longest edge in [`deepen`].
+const MAX_FACE_STEPS: usize = 6;
+
+/// The faces of each vertex (CSR: `(start, faces)`, `faces[start[v]..start[v + 1]]`).
+fn vertex_faces(faces: &[[u32; 3]], n: usize) -> (Vec<usize>, Vec<u32>) {
+    let mut start = vec![0usize; n + 1];
+    for f in faces {
+        for &v in f {
+            if (v as usize) < n {
+                start[v as usize + 1] += 1;
+            }
+        }
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut out = vec![0u32; start[n]];
+    for (fi, f) in faces.iter().enumerate() {
+        for &v in f {
+            if (v as usize) < n {
+                out[fill[v as usize]] = fi as u32;
+                fill[v as usize] += 1;
+            }
+        }
+    }
+    (start, out)
+}
+
+/// Judges contacts between the vertices too: a face of measured vertices (`m`: vertex, signed
+/// distance, way out) whose interior can come below the band's lower end — its lowest corner
+/// within its longest edge of it (a distance changes by at most the distance moved) — is
+/// measured on a lattice of [`FACE_SPACING_MM`], and each of its measured corners takes the
+/// face's deepest value and way out where that is deeper than its own. So a face that dips into
+/// the other surface between its corners makes them violators, and the push moves the face out
+/// as a whole (QA measures the same lattice).
+fn deepen(
+    t: &Target<'_>,
+    pos: &[V3],
+    m: &mut [(usize, f64, Option<V3>)],
+    vf: &(Vec<usize>, Vec<u32>),
+    horizon: f64,
+) {
+    let mut slot = std::collections::HashMap::with_capacity(m.len());
+    for (k, x) in m.iter().enumerate() {
+        slot.insert(x.0, k);
+    }
+    let mut faces: Vec<u32> = Vec::new();
+    for x in m.iter() {
+        let (a, b) = (vf.0[x.0], vf.0[x.0 + 1]);
+        faces.extend_from_slice(&vf.1[a..b]);
+    }
+    faces.sort_unstable();
+    faces.dedup();
+    let lowest = |f: &[u32; 3]| {
+        f.iter()
+            .filter_map(|v| slot.get(&(*v as usize)).map(|&k| m[k].1))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let deepest: Vec<(u32, f64, Option<V3>)> = faces
+        .par_iter()
+        .filter_map(|&fi| {
+            let f = t.faces[fi as usize];
+            let p = f.map(|v| pos[v as usize]);
+            let longest = (0..3)
+                .map(|k| norm(sub(p[(k + 1) % 3], p[k])))
+                .fold(0.0f64, f64::max);
+            if lowest(&f) - longest >= t.lo {
+                return None;
+            }
+            let n = ((longest / FACE_SPACING_MM).ceil() as usize).clamp(1, MAX_FACE_STEPS);
+            let nf = n as f64;
+            let mut best: Option<(f64, Option<V3>)> = None;
+            for i in 0..n {
+                for j in 0..n - i {
+                    for (u, w) in [
+                        (i as f64 + 1.0 / 3.0, j as f64 + 1.0 / 3.0),
+                        (i as f64 + 2.0 / 3.0, j as f64 + 2.0 / 3.0),
+                    ] {
+                        if u + w > nf {
+                            continue;
+                        }
+                        let (u, w) = (u / nf, w / nf);
+                        let q =
+                            [0, 1, 2].map(|k| (1.0 - u - w) * p[0][k] + u * p[1][k] + w * p[2][k]);
+                        if let Some((d, a)) = signed_away(t.surface, q, horizon, t.dir)
+                            && best.is_none_or(|b| d < b.0)
+                        {
+                            best = Some((d, a));
+                        }
+                    }
+                }
+            }
+            best.map(|(d, a)| (fi, d, a))
+        })
+        .collect();
+    for (fi, d, a) in deepest {
+        for v in t.faces[fi as usize] {
+            if let Some(&k) = slot.get(&(v as usize))
+                && d < m[k].1
+            {
+                m[k].1 = d;
+                m[k].2 = a;
+            }
+        }
+    }
 }
 
 /// Kernel radius for a move `e`, mm.
