@@ -124,10 +124,12 @@ fn a_dome_set_too_deep_under_a_plane_ends_in_the_band_with_only_the_cusp_moved()
             assert!((p[2] - q[2] - tip_move).abs() < 0.01, "{p:?} → {q:?}");
         }
     }
-    // Away from the cusp (beyond the kernel radius 1.5 + 3·0.51 mm) the anatomy moves < 0.05 mm.
+    // Away from the cusp (beyond the kernel radius 1.5 + 3·0.51 mm, plus half a millimetre: the
+    // faces around the tip that dip under the plane between their corners push from their
+    // corners) the anatomy moves < 0.05 mm.
     for (p, q) in start.iter().zip(&f.outer) {
         let moved = norm(sub(*p, *q));
-        if norm(sub(*p, TIP)) > 3.1 {
+        if norm(sub(*p, TIP)) > 3.6 {
             assert!(moved < 0.05, "{p:?} moved {moved}");
         }
     }

@@ -124,13 +124,15 @@ pub(crate) fn die_near(die: &TriMesh, h: &[f64]) -> Vec<bool> {
 }
 
 /// Builds the intaglio from `die` (model-frame mm) above the margin `frame`, remeshed to edges
-/// of about `edge` mm; `h` holds the die's vertex heights ([`die_heights`]).
+/// of about `edge` mm; `h` holds the die's vertex heights ([`die_heights`]). `keep_volume`:
+/// the die's folds are smoothed out with volume-keeping steps first ([`untangle_with`]).
 pub(crate) fn build(
     die: &TriMesh,
     h: &[f64],
     frame: &MarginFrame,
     gap: &GapProfile,
     edge: f64,
+    keep_volume: bool,
 ) -> Result<Intaglio, FinishError> {
     if die.faces.is_empty() {
         return Err(FinishError::Die(
@@ -232,17 +234,31 @@ pub(crate) fn build(
         block_out(&mut cap, frame, &normals, &on_rim)
     };
     let lip_vertices = trim_lip(&mut cap, frame, &on_rim, gap.margin_gap);
-    let (inherited_crossings, mut crossings_left) = {
-        let _g = tracing::info_span!("untangle").entered();
-        untangle(&mut cap, &on_rim)
-    };
-    if crossings_left > 0 {
-        let _g = tracing::info_span!("collapse_folds").entered();
-        if let Some((collapsed, left)) = collapse_folds(&cap, edge, crossings_left) {
-            cap = collapsed;
-            crossings_left = left;
+    // Folds inherited from the die: smoothed out with volume-keeping (Taubin) steps first, the
+    // crumpled clusters left collapsed; where that leaves crossings, again from the offset cap
+    // with the plain steps (which open more folds but pull the intaglio into the die).
+    let untangled = |mut cap: TriMesh, taubin: bool| -> (TriMesh, usize, usize) {
+        let (first, mut left) = {
+            let _g = tracing::info_span!("untangle").entered();
+            untangle_with(&mut cap, &on_rim, taubin)
+        };
+        if left > 0 {
+            let _g = tracing::info_span!("collapse_folds").entered();
+            if let Some((collapsed, l)) = collapse_folds(&cap, edge, left) {
+                cap = collapsed;
+                left = l;
+            }
         }
-    }
+        (cap, first, left)
+    };
+    let (kept, inherited_crossings, crossings_left) = match keep_volume {
+        true => match untangled(cap.clone(), true) {
+            done @ (_, _, 0) => done,
+            _ => untangled(cap, false),
+        },
+        false => untangled(cap, false),
+    };
+    let mut cap = kept;
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?
@@ -395,6 +411,17 @@ const UNTANGLE_ROUNDS: usize = 12;
 /// intaglio into the die: see [`collapse_folds`] for what it leaves). The rim stays. Returns
 /// the crossing pairs found first and those left (0 when untangled).
 pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
+    untangle_with(mesh, fixed, false)
+}
+
+/// The inflating step of [`untangle_with`]'s Taubin smoothing (λ = 0.5).
+const TAUBIN_MU: f64 = -0.53;
+
+/// [`untangle`], with `taubin`: each of the three Laplacian steps followed by an inflating one
+/// (Taubin's λ|μ smoothing), which keeps a convex region from shrinking — the plain steps pull
+/// the intaglio of a folded die scan into the die (held-out set v2: the die stood up to
+/// 0.71 mm inside the crown material, 0.14–0.27 mm with these steps).
+pub(crate) fn untangle_with(mesh: &mut TriMesh, fixed: &[bool], taubin: bool) -> (usize, usize) {
     let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
     for f in &mesh.faces {
         for k in 0..3 {
@@ -440,7 +467,13 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
                 }
             }
         }
-        for _ in 0..3 {
+        for step in 0..(if taubin { 6 } else { 3 }) {
+            // Taubin's λ|μ pairs: each shrinking step followed by an inflating one.
+            let factor = if taubin && step % 2 == 1 {
+                TAUBIN_MU
+            } else {
+                0.5
+            };
             let pos: Vec<V3> = mesh.positions.iter().map(|p| p.map(f64::from)).collect();
             for (i, p) in mesh.positions.iter_mut().enumerate() {
                 if !active[i] || fixed[i] || nbr[i].is_empty() {
@@ -453,7 +486,7 @@ pub(crate) fn untangle(mesh: &mut TriMesh, fixed: &[bool]) -> (usize, usize) {
                     }
                 }
                 let m = scale(m, 1.0 / nbr[i].len() as f64);
-                *p = [0, 1, 2].map(|k| (pos[i][k] + 0.5 * (m[k] - pos[i][k])) as f32);
+                *p = [0, 1, 2].map(|k| (pos[i][k] + factor * (m[k] - pos[i][k])) as f32);
             }
             // Smoothing must not make slivers: moves that shrink a face under 10 µm² go back.
             for _ in 0..10 {

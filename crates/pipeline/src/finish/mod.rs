@@ -259,14 +259,42 @@ pub fn finish(
     }
 }
 
-/// [`finish`] along the unit insertion `axis` (model frame), with `warnings` so far.
+/// [`finish`] along the unit insertion `axis` (model frame), with `warnings` so far: the
+/// intaglio's inherited folds smoothed out with volume-keeping steps first (they keep it off the
+/// die), and where that solid still has crossing triangles (a fuller intaglio meets an outer
+/// surface that ran into the die) again with the plain steps, keeping the solid with fewer
+/// crossing pairs.
 fn finish_along(
     surface: &TriMesh,
     margin: &[V3],
     die: &TriMesh,
     options: &FinishOptions,
     axis: V3,
+    warnings: Vec<String>,
+) -> Result<Finished, FinishError> {
+    let full = finish_with(surface, margin, die, options, axis, warnings.clone(), true);
+    if full.as_ref().is_ok_and(|f| f.crossing_pairs.is_empty()) {
+        return full;
+    }
+    let plain = finish_with(surface, margin, die, options, axis, warnings, false);
+    match (full, plain) {
+        (Ok(f), Ok(p)) if p.crossing_pairs.len() < f.crossing_pairs.len() => Ok(p),
+        (Ok(f), _) => Ok(f),
+        (Err(_), Ok(p)) => Ok(p),
+        (Err(e), Err(_)) => Err(e),
+    }
+}
+
+/// [`finish_along`] with the intaglio's untangling chosen (`keep_volume`, see
+/// [`intaglio::build`]).
+fn finish_with(
+    surface: &TriMesh,
+    margin: &[V3],
+    die: &TriMesh,
+    options: &FinishOptions,
+    axis: V3,
     mut warnings: Vec<String>,
+    keep_volume: bool,
 ) -> Result<Finished, FinishError> {
     if !(axis.iter().all(|v| v.is_finite()) && axis[2] >= 0.3) {
         return Err(FinishError::Margin(format!(
@@ -312,7 +340,7 @@ fn finish_along(
         || {
             solid.then(|| {
                 let _g = tracing::info_span!(parent: &parent, "intaglio").entered();
-                intaglio::build(die, &die_h, &frame, &gap, edge)
+                intaglio::build(die, &die_h, &frame, &gap, edge, keep_volume)
             })
         },
     );

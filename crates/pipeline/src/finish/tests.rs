@@ -362,7 +362,7 @@ fn intaglio_stays_above_its_rim_on_a_steep_wall() {
         spacing: 0.0,
         ramp: 0.2,
     };
-    let inner = intaglio::build(&die, &h, &frame, &gap, 0.05).expect("intaglio");
+    let inner = intaglio::build(&die, &h, &frame, &gap, 0.05, true).expect("intaglio");
     let mut on_rim = vec![false; inner.mesh.positions.len()];
     for &v in &inner.rim {
         on_rim[v as usize] = true;
