@@ -513,6 +513,8 @@ pub(crate) fn adapt(
         let _g = tracing::debug_span!("adapt_occlusal").entered();
         let mut d0 = distances(&t, &pos, None);
         let before = min_of(&d0);
+        // The same contact as QA reads it (face interiors too), for the report.
+        let before_reported = min_of(&reported(&t, &pos, &d0));
         let mid = 0.5 * (t.lo + t.hi);
         // A crown that sinks deeper than the move limit into the antagonist does not fit the
         // bite as it is: its height is scaled to fit (see `height`) when that keeps the wall;
@@ -563,7 +565,13 @@ pub(crate) fn adapt(
         );
         let d1 = distances(&t, &pos, Some((&entry, &d0)));
         // `before` is the contact as predicted, ahead of any height fit.
-        let c = change(&t, &d1, &heights, &finished.outer_surface, before);
+        let c = change(
+            &t,
+            &reported(&t, &pos, &d1),
+            &heights,
+            &finished.outer_surface,
+            before_reported,
+        );
         report.occlusal = c.after_mm.is_finite().then_some(c);
         occlusal_cache = Some((pos.clone(), d1));
     }
@@ -602,7 +610,13 @@ pub(crate) fn adapt(
         }
         // A neighbour out of reach is still reported (an open contact, with its gap).
         let d1 = distances(&t, &pos, Some((&entry, &d0)));
-        let contact = change(&t, &d1, &heights, &finished.outer_surface, min_of(&d0));
+        let contact = change(
+            &t,
+            &reported(&t, &pos, &d1),
+            &heights,
+            &finished.outer_surface,
+            min_of(&reported(&t, &entry, &d0)),
+        );
         if contact.after_mm.is_finite() {
             report.proximal.push(ProximalChange {
                 side: *side,
@@ -645,7 +659,13 @@ pub(crate) fn adapt(
             d = distances(&t, &pos, Some((&entry, &d)));
         }
         if let Some(o) = report.occlusal.as_mut() {
-            let after = change(&t, &d, &heights, &finished.outer_surface, Some(o.before_mm));
+            let after = change(
+                &t,
+                &reported(&t, &pos, &d),
+                &heights,
+                &finished.outer_surface,
+                Some(o.before_mm),
+            );
             *o = after;
             report.occlusal_class = Some(OcclusalClass::of(after.after_mm));
         }
@@ -714,7 +734,7 @@ fn solve(
             .par_iter()
             .filter_map(|&i| signed_away(t.surface, pos[i], horizon, t.dir).map(|(d, a)| (i, d, a)))
             .collect();
-        deepen(t, pos, &mut m, &vf, horizon);
+        deepen(t, pos, &mut m, &vf, horizon, t.lo);
         m
     };
     let m0 = measure(pos);
@@ -880,8 +900,9 @@ fn vertex_faces(faces: &[[u32; 3]], n: usize) -> (Vec<usize>, Vec<u32>) {
 }
 
 /// Judges contacts between the vertices too: a face of measured vertices (`m`: vertex, signed
-/// distance, way out) whose interior can come below the band's lower end — its lowest corner
-/// within its longest edge of it (a distance changes by at most the distance moved) — is
+/// distance, way out) whose interior can come below `below` (the band's lower end while
+/// solving, its upper end for the figures reported) — its lowest corner within its longest edge
+/// of it (a distance changes by at most the distance moved) — is
 /// measured on a lattice of [`FACE_SPACING_MM`], and each of its measured corners takes the
 /// face's deepest value and way out where that is deeper than its own. So a face that dips into
 /// the other surface between its corners makes them violators, and the push moves the face out
@@ -892,6 +913,7 @@ fn deepen(
     m: &mut [(usize, f64, Option<V3>)],
     vf: &(Vec<usize>, Vec<u32>),
     horizon: f64,
+    below: f64,
 ) {
     let mut slot = std::collections::HashMap::with_capacity(m.len());
     for (k, x) in m.iter().enumerate() {
@@ -917,7 +939,7 @@ fn deepen(
             let longest = (0..3)
                 .map(|k| norm(sub(p[(k + 1) % 3], p[k])))
                 .fold(0.0f64, f64::max);
-            if lowest(&f) - longest >= t.lo {
+            if lowest(&f) - longest >= below {
                 return None;
             }
             let n = ((longest / FACE_SPACING_MM).ceil() as usize).clamp(1, MAX_FACE_STEPS);
@@ -1125,6 +1147,32 @@ fn distances(
         return run(f64::INFINITY);
     }
     d
+}
+
+/// The vertex distances `d` (from [`distances`], at `pos`) as QA would read the contact: where
+/// a face's interior comes within the band or below it, its corners take its deepest value
+/// ([`deepen`]). For the figures reported; `d` itself stays per vertex (it is cached between
+/// calls by position, which a face's value does not follow).
+fn reported(t: &Target<'_>, pos: &[V3], d: &[Option<f64>]) -> Vec<Option<f64>> {
+    let bound = (t.hi + 2.0 * t.reach + 1.0).max(SIGN_TRUST_MM) + 1.0;
+    let mut m: Vec<(usize, f64, Option<V3>)> = d
+        .iter()
+        .enumerate()
+        .filter_map(|(i, v)| v.filter(|x| x.is_finite()).map(|x| (i, x, None)))
+        .collect();
+    deepen(
+        t,
+        pos,
+        &mut m,
+        &vertex_faces(t.faces, pos.len()),
+        bound,
+        t.hi,
+    );
+    let mut out = d.to_vec();
+    for (i, v, _) in m {
+        out[i] = Some(v);
+    }
+    out
 }
 
 fn min_of(d: &[Option<f64>]) -> Option<f64> {
