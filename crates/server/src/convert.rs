@@ -280,6 +280,16 @@ fn encode_crown(mesh: &TriMesh, format: i32) -> proto::Mesh {
     proto::Mesh { data: Some(data) }
 }
 
+/// A model-frame point (mm) in the request's frame.
+fn scanner_point(frame: &Frame, p: [f64; 3]) -> proto::Point3 {
+    let q = frame.local_mm_to_scanner(p);
+    proto::Point3 {
+        x: q[0] as f32,
+        y: q[1] as f32,
+        z: q[2] as f32,
+    }
+}
+
 fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
     proto::QaReport {
         margin_fit: qa.margin_fit.map(|f| proto::MarginFit {
@@ -317,41 +327,27 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
             self_intersections: qa.solid.map_or(0, |s| s.self_intersections as u32),
             degenerate_faces: qa.solid.map_or(0, |s| s.degenerate_faces as u32),
         }),
-        thickness: qa.thickness.map(|t| {
-            let p = frame.local_mm_to_scanner(t.min_location_model_mm);
-            proto::WallThickness {
-                min_mm: t.min_mm,
-                min_location: Some(proto::Point3 {
-                    x: p[0] as f32,
-                    y: p[1] as f32,
-                    z: p[2] as f32,
-                }),
-                median_mm: t.median_mm,
-                share_below_min: t.share_below_min,
-                min_allowed_mm: t.min_allowed_mm,
-            }
+        thickness: qa.thickness.map(|t| proto::WallThickness {
+            min_mm: t.min_mm,
+            min_location: Some(scanner_point(frame, t.min_location_model_mm)),
+            median_mm: t.median_mm,
+            share_below_min: t.share_below_min,
+            min_allowed_mm: t.min_allowed_mm,
         }),
         intaglio_gap: qa.intaglio_gap.map(|g| proto::IntaglioGap {
             median_mm: g.median,
             max_mm: g.max,
             min_mm: g.min,
         }),
-        die_clearance: qa.die_clearance.map(|c| {
-            let p = frame.local_mm_to_scanner(c.min_location_model_mm);
-            proto::DieClearance {
-                min_mm: c.min_mm,
-                min_location: Some(proto::Point3 {
-                    x: p[0] as f32,
-                    y: p[1] as f32,
-                    z: p[2] as f32,
-                }),
-                min_height_mm: c.min_height_mm,
-                median_mm: c.median_mm,
-                share_inside: c.share_inside,
-                share_below_required: c.share_below_required,
-                area_mm2: c.area_mm2,
-                spacing_mm: c.spacing_mm,
-            }
+        die_clearance: qa.die_clearance.map(|c| proto::DieClearance {
+            min_mm: c.min_mm,
+            min_location: Some(scanner_point(frame, c.min_location_model_mm)),
+            min_height_mm: c.min_height_mm,
+            median_mm: c.median_mm,
+            share_inside: c.share_inside,
+            share_below_required: c.share_below_required,
+            area_mm2: c.area_mm2,
+            spacing_mm: c.spacing_mm,
         }),
     }
 }

@@ -246,15 +246,25 @@ pub fn finish(
         "insertion axis tilted {:.0}° from the margin plane's normal: the die above the margin has {:.1} mm² of undercut along the normal, {:.1} mm² along the axis chosen (set the insertion axis to choose another)",
         c.tilt_deg, c.undercut_normal_mm2, c.undercut_mm2
     );
-    let tilted = finish_along(surface, margin, die, options, c.axis, vec![note]);
-    if tilted.as_ref().is_ok_and(|f| f.crossing_pairs.is_empty()) {
-        return tilted;
+    fewer_crossings_of(
+        finish_along(surface, margin, die, options, c.axis, vec![note]),
+        || finish_along(surface, margin, die, options, [0.0, 0.0, 1.0], Vec::new()),
+    )
+}
+
+/// `first` when it is a solid without crossing triangles; otherwise the one of `first` and
+/// `second()` with fewer crossing pairs (`first` on a tie), or the one that succeeded.
+fn fewer_crossings_of(
+    first: Result<Finished, FinishError>,
+    second: impl FnOnce() -> Result<Finished, FinishError>,
+) -> Result<Finished, FinishError> {
+    if first.as_ref().is_ok_and(|f| f.crossing_pairs.is_empty()) {
+        return first;
     }
-    let upright = finish_along(surface, margin, die, options, [0.0, 0.0, 1.0], Vec::new());
-    match (tilted, upright) {
-        (Ok(t), Ok(u)) if u.crossing_pairs.len() < t.crossing_pairs.len() => Ok(u),
-        (Ok(t), _) => Ok(t),
-        (Err(_), Ok(u)) => Ok(u),
+    match (first, second()) {
+        (Ok(a), Ok(b)) if b.crossing_pairs.len() < a.crossing_pairs.len() => Ok(b),
+        (Ok(a), _) => Ok(a),
+        (Err(_), Ok(b)) => Ok(b),
         (Err(e), Err(_)) => Err(e),
     }
 }
@@ -272,17 +282,10 @@ fn finish_along(
     axis: V3,
     warnings: Vec<String>,
 ) -> Result<Finished, FinishError> {
-    let full = finish_with(surface, margin, die, options, axis, warnings.clone(), true);
-    if full.as_ref().is_ok_and(|f| f.crossing_pairs.is_empty()) {
-        return full;
-    }
-    let plain = finish_with(surface, margin, die, options, axis, warnings, false);
-    match (full, plain) {
-        (Ok(f), Ok(p)) if p.crossing_pairs.len() < f.crossing_pairs.len() => Ok(p),
-        (Ok(f), _) => Ok(f),
-        (Err(_), Ok(p)) => Ok(p),
-        (Err(e), Err(_)) => Err(e),
-    }
+    fewer_crossings_of(
+        finish_with(surface, margin, die, options, axis, warnings.clone(), true),
+        || finish_with(surface, margin, die, options, axis, warnings, false),
+    )
 }
 
 /// [`finish_along`] with the intaglio's untangling chosen (`keep_volume`, see
