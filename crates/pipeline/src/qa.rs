@@ -266,17 +266,21 @@ struct Measured {
 }
 
 /// `value` measured everywhere on the `keep` faces of `mesh` (mm): at every vertex, and on a
-/// lattice of `spacing` mm over each face that can hold a value at or below `threshold`. A value
-/// that is 1-Lipschitz on the surface (a distance to another surface) differs from the nearest
-/// corner's by at most the face's longest edge, so a face whose corners all exceed `threshold`
-/// by more than that is left unsampled and stands as one entry (its smallest corner value, its
-/// area). The minimum is then exact to the lattice, and the share of area at or below any level
-/// up to `threshold` is exact to the lattice too. Corner entries carry no area. A `None` value
-/// (nothing within reach) is left out at a sample and reads +∞ for a whole unsampled face.
+/// lattice of `spacing` mm over each face whose interior can matter. A value that is
+/// 1-Lipschitz on the surface (a distance to another surface) differs from the nearest corner's
+/// by at most the face's longest edge, so a face is sampled only where its interior can hold the
+/// minimum (its lowest corner less its longest edge reaches the lowest vertex value) or can cross
+/// one of the `levels` the caller counts area against (the level lies within its corner range
+/// widened by the longest edge), and only when it is larger than the lattice (a face within
+/// `spacing` has its corners that near every point of it). Every other face stands as one entry:
+/// its area at its centroid's value interpolated from its corners (the smallest corner's when one
+/// has none). The minimum is then exact to the lattice, and so is the share of area below each
+/// level. Corner entries carry no area. A `None` value (nothing within
+/// reach) is left out at a sample and reads +∞ at a corner.
 fn measure_dense(
     mesh: &TriMesh,
     keep: impl Fn(usize) -> bool + Sync + Send,
-    threshold: f64,
+    levels: &[f64],
     spacing: f64,
     value: impl Fn(V3) -> Option<f64> + Sync,
 ) -> Vec<Measured> {
@@ -293,6 +297,12 @@ fn measure_dense(
         .zip(&used)
         .map(|(p, &u)| if u { value(p.map(f64::from)) } else { None })
         .collect();
+    let corner = |v: u32| at_vertex[v as usize].unwrap_or(f64::INFINITY);
+    let floor = at_vertex
+        .iter()
+        .zip(&used)
+        .filter_map(|(v, &u)| v.filter(|_| u))
+        .fold(f64::INFINITY, f64::min);
     let mut near = vec![false; mesh.faces.len()];
     let mut out: Vec<Measured> = Vec::new();
     for (fi, f) in mesh.faces.iter().enumerate() {
@@ -303,16 +313,23 @@ fn measure_dense(
         let longest = (0..3)
             .map(|k| norm(sub(t[(k + 1) % 3], t[k])))
             .fold(0.0f64, f64::max);
-        let lowest = f
+        let lowest = f.iter().map(|&v| corner(v)).fold(f64::INFINITY, f64::min);
+        let highest = f
             .iter()
-            .filter_map(|&v| at_vertex[v as usize])
-            .fold(f64::INFINITY, f64::min);
-        if lowest - longest <= threshold {
+            .map(|&v| corner(v))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let matters = lowest - longest <= floor
+            || levels
+                .iter()
+                .any(|&l| lowest - longest <= l && l <= highest + longest);
+        if matters && longest > spacing {
             near[fi] = true;
         } else {
-            // Far from `threshold` (or nothing measured at any corner: +∞), its whole area.
+            // The face's value where it stands for its area: its centroid's, interpolated
+            // (its corners, with no area, carry the extremes).
+            let mean = f.iter().map(|&v| corner(v)).sum::<f64>() / 3.0;
             out.push(Measured {
-                value: lowest,
+                value: if mean.is_finite() { mean } else { lowest },
                 point: scale([0, 1, 2].map(|k| t[0][k] + t[1][k] + t[2][k]), 1.0 / 3.0),
                 area: 0.5 * norm(cross(sub(t[1], t[0]), sub(t[2], t[0]))),
             });
@@ -422,7 +439,8 @@ pub(crate) fn assess(
             let t = outer.triangle(fi);
             (t[0][0] + t[1][0] + t[2][0] > 0.0) == positive
         };
-        let m = measure_dense(outer, on_side, tol_contact(), spacing, |p| {
+        // Only the minimum matters here (the class).
+        let m = measure_dense(outer, on_side, &[], spacing, |p| {
             surf.signed_distance_within(p, crownsmith_metrics::tol::SIGN_TRUST_MM)
         });
         let d = match lowest(&m).filter(|x| x.value.is_finite()) {
@@ -564,7 +582,7 @@ fn occlusal_dense(
     let m = measure_dense(
         outer,
         |_| true,
-        tol_contact(),
+        &[tol_contact()],
         spacing,
         |p| ant.signed_distance_within(p, crownsmith_metrics::tol::SIGN_TRUST_MM),
     );
@@ -600,29 +618,41 @@ fn die_clearance(
         return None;
     }
     let frame = crate::finish::margin::MarginFrame::new(margin, finished.axis)?;
-    let h: Vec<f64> = die
-        .positions
-        .par_iter()
-        .map(|p| frame.locate(p.map(f64::from)).h)
-        .collect();
+    let h: Vec<f64> = {
+        let _g = tracing::debug_span!("die_heights").entered();
+        die.positions
+            .par_iter()
+            .map(|p| frame.locate(p.map(f64::from)).h)
+            .collect()
+    };
     // The closed solid tells inside from outside everywhere (the intaglio alone is open at
     // its rim, where the die meets the margin).
-    let solid = SurfaceIndex::new(&finished.mesh, |_| true);
+    let solid = {
+        let _g = tracing::debug_span!("solid_index").entered();
+        SurfaceIndex::new(&finished.mesh, |_| true)
+    };
     if !solid.is_signed() {
         return None;
     }
     let above = |fi: usize| die.faces[fi].iter().any(|&v| h[v as usize] > 0.0);
-    let reach = finish.cement_gap_mm + finish.spacing_mm + 0.05;
+    let levels = [
+        -DIE_INSIDE_TOLERANCE_MM,
+        finish.cement_gap_mm + finish.spacing_mm - DIE_INSIDE_TOLERANCE_MM,
+    ];
     // The die is sampled at half the intaglio's edge length where that is coarser than the
     // spacing asked for: what dips between the intaglio's vertices is deepest at its faces'
     // centres and edge midpoints, and the die is the densest mesh QA reads.
     let spacing = options
         .sample_spacing_mm
         .max(0.5 * crate::finish::median_edge_of(finished.intaglio_surface.as_ref()?));
-    let m = measure_dense(die, above, reach, spacing, |p| {
-        let c = solid.closest_within(p, 1.0)?;
-        Some(if c.inside { -c.distance } else { c.distance })
-    });
+    let m = {
+        let _g = tracing::debug_span!("die_samples").entered();
+        measure_dense(die, above, &levels, spacing, |p| {
+            let c = solid.closest_within(p, 1.0)?;
+            Some(if c.inside { -c.distance } else { c.distance })
+        })
+    };
+    let _g = tracing::debug_span!("die_shares").entered();
     let (low, low_h) = {
         let low = lowest(&m).filter(|x| x.value.is_finite())?;
         (low, frame.locate(low.point).h)
@@ -696,7 +726,7 @@ fn thickness(
     let m: Vec<Measured> = measure_dense(
         outer,
         keep,
-        options.min_thickness_mm,
+        &[options.min_thickness_mm],
         options.sample_spacing_mm,
         |p| {
             // Beyond the minimum + 1 mm from the intaglio a point's exact wall does not matter
