@@ -393,6 +393,8 @@ struct Target<'a> {
     /// The outer surface's faces (indices into the positions adapted): contacts are judged on
     /// their interiors too, as QA judges them ([`deepen`]).
     faces: &'a [[u32; 3]],
+    /// The faces of each vertex ([`vertex_faces`] of `faces`, built once per adaptation).
+    vertex_faces: &'a (Vec<usize>, Vec<u32>),
 }
 
 fn smoothstep(x: f64) -> f64 {
@@ -460,6 +462,7 @@ pub(crate) fn adapt(
         .collect();
     let start = pos.clone();
     let faces = finished.outer_surface.faces.clone();
+    let vf = vertex_faces(&faces, pos.len());
     let span = tracing::debug_span!("adapt_setup").entered();
     let frame = MarginFrame::new(margin, axis);
     let heights: Vec<f64> = pos
@@ -509,6 +512,7 @@ pub(crate) fn adapt(
             horizontal: false,
             max_move: options.max_move_mm,
             faces: &faces,
+            vertex_faces: &vf,
         };
         let _g = tracing::debug_span!("adapt_occlusal").entered();
         let mut d0 = distances(&t, &pos, None);
@@ -593,6 +597,7 @@ pub(crate) fn adapt(
             horizontal: true,
             max_move: options.max_move_mm,
             faces: &faces,
+            vertex_faces: &vf,
         };
         let d0 = distances(&t, &pos, None);
         let entry = pos.clone();
@@ -638,6 +643,7 @@ pub(crate) fn adapt(
             horizontal: false,
             max_move: options.max_move_mm,
             faces: &faces,
+            vertex_faces: &vf,
         };
         let cached = |pos: &[V3], cache: &Option<(Vec<V3>, Vec<Option<f64>>)>| match cache {
             Some((p, d)) => distances(&t, pos, Some((p, d))),
@@ -728,13 +734,12 @@ fn solve(
     let cand: Vec<usize> = (0..pos.len())
         .filter(|&i| weight[i] > 0.0 && d0[i].is_some_and(|d| d.abs() <= horizon))
         .collect();
-    let vf = vertex_faces(t.faces, pos.len());
     let measure = |pos: &[V3]| -> Vec<(usize, f64, Option<V3>)> {
         let mut m: Vec<(usize, f64, Option<V3>)> = cand
             .par_iter()
             .filter_map(|&i| signed_away(t.surface, pos[i], horizon, t.dir).map(|(d, a)| (i, d, a)))
             .collect();
-        deepen(t, pos, &mut m, &vf, horizon, t.lo);
+        deepen(t, pos, &mut m, horizon, t.lo);
         m
     };
     let m0 = measure(pos);
@@ -911,10 +916,10 @@ fn deepen(
     t: &Target<'_>,
     pos: &[V3],
     m: &mut [(usize, f64, Option<V3>)],
-    vf: &(Vec<usize>, Vec<u32>),
     horizon: f64,
     below: f64,
 ) {
+    let vf = t.vertex_faces;
     let mut slot = std::collections::HashMap::with_capacity(m.len());
     for (k, x) in m.iter().enumerate() {
         slot.insert(x.0, k);
@@ -1160,14 +1165,7 @@ fn reported(t: &Target<'_>, pos: &[V3], d: &[Option<f64>]) -> Vec<Option<f64>> {
         .enumerate()
         .filter_map(|(i, v)| v.filter(|x| x.is_finite()).map(|x| (i, x, None)))
         .collect();
-    deepen(
-        t,
-        pos,
-        &mut m,
-        &vertex_faces(t.faces, pos.len()),
-        bound,
-        t.hi,
-    );
+    deepen(t, pos, &mut m, bound, t.hi);
     let mut out = d.to_vec();
     for (i, v, _) in m {
         out[i] = Some(v);
