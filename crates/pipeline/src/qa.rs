@@ -582,7 +582,8 @@ fn occlusal_dense(
     let m = measure_dense(
         outer,
         |_| true,
-        &[tol_contact()],
+        // The class needs the minimum; the contact share (a statistic) is read off the corners.
+        &[],
         spacing,
         |p| ant.signed_distance_within(p, crownsmith_metrics::tol::SIGN_TRUST_MM),
     );
@@ -726,7 +727,9 @@ fn thickness(
     let m: Vec<Measured> = measure_dense(
         outer,
         keep,
-        &[options.min_thickness_mm],
+        // The minimum exactly; the share below the minimum from the corners of faces the
+        // minimum's search leaves unsampled (a statistic of the whole wall).
+        &[],
         options.sample_spacing_mm,
         |p| {
             // Beyond the minimum + 1 mm from the intaglio a point's exact wall does not matter
