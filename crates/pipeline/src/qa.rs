@@ -44,9 +44,10 @@ pub struct QaOptions {
     /// crown thins to the margin by design), mm (default 1.0).
     pub thickness_margin_exclusion_mm: f64,
     /// Spacing of the area samples QA measures on (outer surface: contacts, penetration and
-    /// wall; die: clearance under the intaglio), mm (default 0.1; 0.02–1): every face is
-    /// sampled on a lattice this fine besides its corners, so a check holds everywhere on the
-    /// surface and not only at the vertices.
+    /// wall; die: clearance under the intaglio), mm (default 0.1; 0.02–1): besides its corners,
+    /// every face larger than this whose interior can hold the deepest point (or cross a level
+    /// whose area share is reported) is sampled on a lattice this fine, so a check holds
+    /// everywhere on the surface and not only at the vertices.
     pub sample_spacing_mm: f64,
 }
 
