@@ -756,3 +756,21 @@ fn thickness(
         count: m.len(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sample_spacing_out_of_range_names_its_field() {
+        for bad in [0.0, 0.01, 1.5, f64::NAN] {
+            let o = QaOptions {
+                sample_spacing_mm: bad,
+                ..QaOptions::default()
+            };
+            let (field, why) = o.validate().expect_err("out of range");
+            assert_eq!(field, "sample_spacing_mm", "{bad}: {why}");
+        }
+        assert!(QaOptions::default().validate().is_ok());
+    }
+}
