@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "heldout-data": ("crownsmith_train.heldout:main_data", "write the real held-out set (reference dentition 1)"),
     "heldout-eval": ("crownsmith_train.heldout:main_eval", "template baseline (and a model) per tooth group on it"),
     "compare": ("crownsmith_train.data.compare", "PNG of generated crowns next to the real ones"),
+    "stress-data": ("crownsmith_train.data.stress:main_data", "write stress variants of case folders (closed/dense/noisy dies, rotations, deep bites)"),
+    "stress-table": ("crownsmith_train.data.stress:main_table", "per-variant, per-check table of a batch over a stress set"),
     "record-heldout": ("crownsmith_train.heldout:main_record", "record the real held-out results and targets in a manifest"),
 }
 

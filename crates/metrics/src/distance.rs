@@ -376,6 +376,15 @@ impl SurfaceIndex {
         })
     }
 
+    /// The corners of the face `c`'s closest point lies on (on a corner or an edge of it too),
+    /// as vertex indices of the indexed mesh (vertices are never renumbered; degenerate and
+    /// unkept faces are not indexed, so the face's own index would mean nothing to the
+    /// caller). `None` for a point cloud.
+    pub fn face_corners(&self, c: &Closest) -> Option<[u32; 3]> {
+        let (m, (face, _)) = (self.mesh.as_ref()?, c.feature?);
+        m.indices().get(face as usize).copied()
+    }
+
     /// Whether the feature closest to `c`'s query lies on the surface's boundary: an edge with
     /// one face, or a vertex of such an edge (a scan's edge, a crop's cut). Behind a boundary
     /// the pseudo-normal does not tell the side — a crown vertex below a neighbour crop cut

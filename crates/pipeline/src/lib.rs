@@ -259,10 +259,9 @@ impl Pipeline {
         let (mut finished, axis) = stage!("finish", options, t.finish, {
             finish_stage(&surf.mesh, &local, &options.finish, &ctx.frame)
         })?;
-        warnings.extend(finished.warnings.iter().cloned());
         let around = local.surroundings(case, &ctx.frame);
         let adaptation = if options.adapt.enabled {
-            let (report, w) = stage!(
+            let (mut report, mut w, undone) = stage!(
                 "adapt",
                 options,
                 t.adapt,
@@ -275,9 +274,46 @@ impl Pipeline {
                     case.tooth_fdi
                 ))
             )?;
+            // A relieved intaglio thins the wall where it moved out; where no adaptation of
+            // that solid stays valid, the crown is finished again without the relief (a
+            // tighter intaglio, adapted contacts) and kept when its adaptation holds.
+            if undone && finished.relieved {
+                let plain = finish::FinishOptions {
+                    relieve_intaglio: false,
+                    ..options.finish
+                };
+                let (again_finish, again_adapt);
+                let (mut f2, a2) = stage!("finish", options, again_finish, {
+                    finish_stage(&surf.mesh, &local, &plain, &ctx.frame)
+                })?;
+                let (r2, mut w2, undone2) = stage!(
+                    "adapt",
+                    options,
+                    again_adapt,
+                    Ok::<_, PipelineError>(adapt_stage(
+                        &mut f2,
+                        &local,
+                        a2,
+                        &around,
+                        options,
+                        case.tooth_fdi
+                    ))
+                )?;
+                t.finish += again_finish;
+                t.adapt += again_adapt;
+                if !undone2 {
+                    w2.push(
+                        "finished again without the intaglio relief: no adaptation of the relieved crown was a valid solid (check the die clearance in QA)"
+                            .to_string(),
+                    );
+                    (finished, report, w) = (f2, r2, w2);
+                }
+            }
+            warnings.extend(finished.warnings.iter().cloned());
             warnings.extend(w);
             Some(report)
         } else {
+            warnings.extend(finished.warnings.iter().cloned());
             None
         };
         let qa = if options.skip_qa {
@@ -445,8 +481,8 @@ fn finish_stage(
 /// Adapts the finished crown; the solid is re-checked and, should the deformed one fail a
 /// check, adaptation runs again without the height fit, then with the cautious reaches
 /// ([`adapt::AdaptOptions::cautious`]); should those fail too, the unadapted solid is kept with
-/// a warning (never an invalid solid). `fdi` (0 = unknown) picks the occlusal reach
-/// ([`adapt::AdaptOptions::for_tooth`]).
+/// a warning (never an invalid solid) and the third value is true. `fdi` (0 = unknown) picks
+/// the occlusal reach ([`adapt::AdaptOptions::for_tooth`]).
 fn adapt_stage(
     finished: &mut finish::Finished,
     local: &Local,
@@ -454,7 +490,7 @@ fn adapt_stage(
     around: &adapt::Surroundings,
     options: &Options,
     fdi: u32,
-) -> (AdaptReport, Vec<String>) {
+) -> (AdaptReport, Vec<String>, bool) {
     let adapt_options = options.adapt.for_tooth(fdi);
     let before = finished.clone();
     let first = adapt_checked(
@@ -467,7 +503,7 @@ fn adapt_stage(
         &adapt_options,
     );
     let (why, mut report) = match first {
-        Ok(r) => return r,
+        Ok((r, w)) => return (r, w, false),
         Err(e) => *e,
     };
     // First without the height fit (scaling the anatomy can fold a steep wall), then with
@@ -499,7 +535,7 @@ fn adapt_stage(
             warnings.push(format!(
                 "adaptation: the full reach gave an invalid solid ({why}); adapted again {what}"
             ));
-            return (report, warnings);
+            return (report, warnings, false);
         }
     }
     *finished = before;
@@ -526,7 +562,7 @@ fn adapt_stage(
     report.max_displacement_mm = 0.0;
     report.moved_area_mm2 = 0.0;
     report.height_scale = None;
-    (report, warnings)
+    (report, warnings, true)
 }
 
 /// Why an adapted solid was refused, with the adaptation's report.

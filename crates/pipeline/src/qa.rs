@@ -124,6 +124,11 @@ pub struct DieClearance {
     /// Spacing of the die samples, mm: [`QaOptions::sample_spacing_mm`], or half the
     /// intaglio's median edge where that is coarser.
     pub spacing_mm: f64,
+    /// Die area above the margin left out because the die crosses itself there (a fold of the
+    /// scan: faces that cross another and their neighbours, [`Finished::die_folds`]), mm²:
+    /// the die has no inside there, so no clearance can be told.
+    #[serde(default)]
+    pub folded_area_mm2: f64,
 }
 
 /// The clearance the options ask for between die and crown at height `h` mm above the margin,
@@ -547,6 +552,14 @@ pub(crate) fn assess(
             c.min_location_model_mm
         ));
     }
+    if let Some(c) = &die_clearance
+        && c.folded_area_mm2 > 0.0
+    {
+        warnings.push(format!(
+            "the die crosses itself over {:.2} mm² above the margin (a fold of the scan): the crown's clearance is not measured there; check the die scan",
+            c.folded_area_mm2
+        ));
+    }
     (
         Qa {
             margin_fit: fit,
@@ -636,7 +649,18 @@ fn die_clearance(
     if !solid.is_signed() {
         return None;
     }
-    let above = |fi: usize| die.faces[fi].iter().any(|&v| h[v as usize] > 0.0);
+    let folds = finished.die_folds.as_slice();
+    let on_fold = |fi: usize| {
+        die.faces[fi]
+            .iter()
+            .any(|&v| folds.get(v as usize).copied().unwrap_or(false))
+    };
+    let reaches_above = |fi: usize| die.faces[fi].iter().any(|&v| h[v as usize] > 0.0);
+    let above = |fi: usize| reaches_above(fi) && !on_fold(fi);
+    let folded_area_mm2: f64 = (0..die.faces.len())
+        .filter(|&fi| reaches_above(fi) && on_fold(fi))
+        .map(|fi| crate::finish::check::triangle_area(die.triangle(fi)))
+        .sum();
     let levels = [
         -DIE_INSIDE_TOLERANCE_MM,
         finish.cement_gap_mm + finish.spacing_mm - DIE_INSIDE_TOLERANCE_MM,
@@ -691,6 +715,7 @@ fn die_clearance(
         area_mm2: area,
         count: m.len(),
         spacing_mm: spacing,
+        folded_area_mm2,
     })
 }
 

@@ -348,6 +348,7 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
             share_below_required: c.share_below_required,
             area_mm2: c.area_mm2,
             spacing_mm: c.spacing_mm,
+            folded_area_mm2: c.folded_area_mm2,
         }),
     }
 }

@@ -37,6 +37,8 @@ pub(crate) struct Intaglio {
     pub mesh: TriMesh,
     /// The rim loop, in the direction the faces traverse it.
     pub rim: Vec<u32>,
+    /// What the relief between the vertices did ([`super::relief::relieve`]).
+    pub relief: super::relief::Relief,
     /// Vertices moved by the undercut block-out.
     pub blocked_vertices: usize,
     /// Crossing triangle pairs the offset die cap had before untangling (folds of the scan).
@@ -111,6 +113,37 @@ pub(crate) fn die_heights(die: &TriMesh, frame: &MarginFrame) -> Vec<f64> {
         .collect()
 }
 
+/// Per vertex of `die`: a corner of a face that crosses another face of the die above the
+/// margin (`h`: the vertex heights from [`die_heights`]), or of a face next to one — a fold of
+/// the scan, where the die has no inside and no clearance can be measured or relieved.
+pub(crate) fn die_folds(die: &TriMesh, h: &[f64]) -> Vec<bool> {
+    let above: Vec<bool> = die
+        .faces
+        .iter()
+        .map(|f| {
+            f.iter()
+                .any(|&v| h.get(v as usize).is_some_and(|&x| x > 0.0))
+        })
+        .collect();
+    let mut crossing = vec![false; die.positions.len()];
+    for (a, b) in super::check::intersecting_pairs_among(die, Some(&above)) {
+        for f in [a, b] {
+            for &v in &die.faces[f as usize] {
+                crossing[v as usize] = true;
+            }
+        }
+    }
+    let mut folds = crossing.clone();
+    for f in &die.faces {
+        if f.iter().any(|&v| crossing[v as usize]) {
+            for &v in f {
+                folds[v as usize] = true;
+            }
+        }
+    }
+    folds
+}
+
 /// Per face of `die`: a vertex at most [`DIE_NEAR_MM`] below the margin (`h`: the vertex
 /// heights from [`die_heights`]) — the part of the die an intaglio vertex can be nearest to.
 pub(crate) fn die_near(die: &TriMesh, h: &[f64]) -> Vec<bool> {
@@ -123,17 +156,42 @@ pub(crate) fn die_near(die: &TriMesh, h: &[f64]) -> Vec<bool> {
         .collect()
 }
 
-/// Builds the intaglio from `die` (model-frame mm) above the margin `frame`, remeshed to edges
-/// of about `edge` mm; `h` holds the die's vertex heights ([`die_heights`]). `keep_volume`:
-/// the die's folds are smoothed out with volume-keeping steps first ([`untangle_with`]).
+/// The die as [`build`] reads it: the crop (model-frame mm), its vertex heights above the
+/// margin ([`die_heights`]) and its fold vertices ([`die_folds`]; empty = none).
+#[derive(Clone, Copy)]
+pub(crate) struct DieView<'a> {
+    pub mesh: &'a TriMesh,
+    pub h: &'a [f64],
+    pub folds: &'a [bool],
+}
+
+/// How [`build`] makes the intaglio.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Untangling {
+    /// The die's folds smoothed out with volume-keeping steps first ([`untangle_with`]).
+    pub keep_volume: bool,
+    /// Then relieved between its vertices ([`super::relief::relieve`]).
+    pub relieve: bool,
+}
+
+/// Builds the intaglio from the die above the margin `frame`, remeshed to edges of about
+/// `edge` mm, made as `how` says.
 pub(crate) fn build(
-    die: &TriMesh,
-    h: &[f64],
+    view: DieView<'_>,
     frame: &MarginFrame,
     gap: &GapProfile,
     edge: f64,
-    keep_volume: bool,
+    how: Untangling,
 ) -> Result<Intaglio, FinishError> {
+    let DieView {
+        mesh: die,
+        h,
+        folds,
+    } = view;
+    let Untangling {
+        keep_volume,
+        relieve,
+    } = how;
     if die.faces.is_empty() {
         return Err(FinishError::Die(
             "the die has no triangles near the margin (a point cloud cannot carry an intaglio); send the die as a mesh or ask for the outer shell".into(),
@@ -259,6 +317,23 @@ pub(crate) fn build(
         false => untangled(cap, false),
     };
     let mut cap = kept;
+    // Between the vertices the die can stand out through the faces (chord error at sharp
+    // edges of the preparation): relieved where dense die samples say so. Untangling and
+    // collapsing may have renumbered the vertices; the rim is the boundary again.
+    let relief = if !relieve {
+        super::relief::Relief::default()
+    } else {
+        let _g = tracing::info_span!("relief").entered();
+        let mut fixed = vec![false; cap.positions.len()];
+        for l in boundary_loops_strict(&cap).map_err(FinishError::Die)? {
+            for v in l {
+                fixed[v as usize] = true;
+            }
+        }
+        let spacing = (0.5 * edge).clamp(0.05, 0.1);
+        super::relief::relieve(&mut cap, &fixed, die, h, folds, gap, spacing)
+    };
+    tracing::debug!(?relief, "intaglio relief");
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?
@@ -272,6 +347,7 @@ pub(crate) fn build(
         lip_vertices,
         inherited_crossings,
         crossings_left,
+        relief,
     })
 }
 

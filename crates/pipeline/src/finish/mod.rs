@@ -49,6 +49,7 @@ mod collar;
 mod cut;
 mod intaglio;
 pub(crate) mod margin;
+mod relief;
 mod remesh;
 mod rim;
 mod stitch;
@@ -108,8 +109,18 @@ pub struct FinishOptions {
     /// through the die, thickening stops short of folding it and the outer surface still
     /// crosses the intaglio).
     pub reject_self_intersections: bool,
+    /// Relieve the intaglio between its vertices where dense samples of it come closer to the
+    /// die than the gap profile (default true; chord error at sharp edges of the preparation,
+    /// smoothing of the die's folds). When the relieved solid has crossing triangles, finishing
+    /// falls back to the unrelieved intaglio ([`Finished::relieved`] says which was kept).
+    #[serde(default = "relieve_by_default")]
+    pub relieve_intaglio: bool,
     /// Solid (default) or outer shell.
     pub output: OutputKind,
+}
+
+fn relieve_by_default() -> bool {
+    true
 }
 
 impl Default for FinishOptions {
@@ -123,6 +134,7 @@ impl Default for FinishOptions {
             emergence_band_mm: 1.0,
             min_thickness_mm: 0.5,
             reject_self_intersections: false,
+            relieve_intaglio: true,
             output: OutputKind::Solid,
         }
     }
@@ -199,6 +211,10 @@ pub struct Finished {
     /// intaglio, on the core the outer trim leaves idle. `None` for an outer shell or a
     /// point-cloud die.
     pub die_index: Option<std::sync::Arc<crownsmith_metrics::NearIndex>>,
+    /// Per die vertex: on a fold of the die above the margin ([`intaglio::die_folds`]: a
+    /// face crossing another, or next to one), where clearance is neither relieved nor
+    /// measured. Empty for an outer shell or a point-cloud die.
+    pub die_folds: std::sync::Arc<Vec<bool>>,
     /// Validity of [`Finished::mesh`] (`None` for an outer shell).
     pub solid: Option<SolidReport>,
     /// The crossing face pairs of [`Finished::mesh`] counted in [`Finished::solid`] (indices
@@ -206,6 +222,8 @@ pub struct Finished {
     pub crossing_pairs: Vec<(u32, u32)>,
     /// Findings for the user.
     pub warnings: Vec<String>,
+    /// The intaglio was relieved between its vertices ([`FinishOptions::relieve_intaglio`]).
+    pub relieved: bool,
     /// The insertion axis used, model frame (unit): the options' or, when they give none,
     /// the direction with the least undercut of the die above the margin within 30° of the
     /// margin plane's normal (z for an outer shell or when the normal has next to none).
@@ -271,9 +289,10 @@ fn fewer_crossings_of(
 
 /// [`finish`] along the unit insertion `axis` (model frame), with `warnings` so far: the
 /// intaglio's inherited folds smoothed out with volume-keeping steps first (they keep it off the
-/// die), and where that solid still has crossing triangles (a fuller intaglio meets an outer
-/// surface that ran into the die) again with the plain steps, keeping the solid with fewer
-/// crossing pairs.
+/// die) and the intaglio relieved between its vertices ([`FinishOptions::relieve_intaglio`]);
+/// where that solid has crossing triangles (relief thinned a wall the outer surface then
+/// folded over, an outer surface that ran into the die), again without the relief and then
+/// with the plain steps, keeping the solid with the fewest crossing pairs.
 fn finish_along(
     surface: &TriMesh,
     margin: &[V3],
@@ -282,14 +301,52 @@ fn finish_along(
     axis: V3,
     warnings: Vec<String>,
 ) -> Result<Finished, FinishError> {
+    let with = |keep_volume, relieve| intaglio::Untangling {
+        keep_volume,
+        relieve,
+    };
+    let unrelieved = || {
+        fewer_crossings_of(
+            finish_with(
+                surface,
+                margin,
+                die,
+                options,
+                axis,
+                warnings.clone(),
+                with(true, false),
+            ),
+            || {
+                finish_with(
+                    surface,
+                    margin,
+                    die,
+                    options,
+                    axis,
+                    warnings.clone(),
+                    with(false, false),
+                )
+            },
+        )
+    };
+    if !options.relieve_intaglio {
+        return unrelieved();
+    }
     fewer_crossings_of(
-        finish_with(surface, margin, die, options, axis, warnings.clone(), true),
-        || finish_with(surface, margin, die, options, axis, warnings, false),
+        finish_with(
+            surface,
+            margin,
+            die,
+            options,
+            axis,
+            warnings.clone(),
+            with(true, true),
+        ),
+        unrelieved,
     )
 }
 
-/// [`finish_along`] with the intaglio's untangling chosen (`keep_volume`, see
-/// [`intaglio::build`]).
+/// [`finish_along`] with the intaglio's construction chosen.
 fn finish_with(
     surface: &TriMesh,
     margin: &[V3],
@@ -297,7 +354,7 @@ fn finish_with(
     options: &FinishOptions,
     axis: V3,
     mut warnings: Vec<String>,
-    keep_volume: bool,
+    how: intaglio::Untangling,
 ) -> Result<Finished, FinishError> {
     if !(axis.iter().all(|v| v.is_finite()) && axis[2] >= 0.3) {
         return Err(FinishError::Margin(format!(
@@ -326,6 +383,12 @@ fn finish_with(
     } else {
         Vec::new()
     };
+    let die_folds = if die_h.is_empty() {
+        Vec::new()
+    } else {
+        let _g = tracing::info_span!("die_folds").entered();
+        intaglio::die_folds(die, &die_h)
+    };
     let ((outer, die_index), inner) = rayon::join(
         || {
             let outer = {
@@ -343,7 +406,17 @@ fn finish_with(
         || {
             solid.then(|| {
                 let _g = tracing::info_span!(parent: &parent, "intaglio").entered();
-                intaglio::build(die, &die_h, &frame, &gap, edge, keep_volume)
+                intaglio::build(
+                    intaglio::DieView {
+                        mesh: die,
+                        h: &die_h,
+                        folds: &die_folds,
+                    },
+                    &frame,
+                    &gap,
+                    edge,
+                    how,
+                )
             })
         },
     );
@@ -364,9 +437,11 @@ fn finish_with(
             intaglio_surface: None,
             intaglio_index: None,
             die_index: None,
+            die_folds: Default::default(),
             solid: None,
             crossing_pairs: Vec::new(),
             warnings,
+            relieved: false,
             axis,
         });
     }
@@ -549,9 +624,11 @@ fn finish_with(
         intaglio_surface: Some(inner.mesh),
         intaglio_index: Some(intaglio_index),
         die_index,
+        die_folds: std::sync::Arc::new(die_folds),
         solid: Some(report),
         crossing_pairs: pairs,
         warnings,
+        relieved: how.relieve && inner.relief.moved > 0,
         axis,
     })
 }

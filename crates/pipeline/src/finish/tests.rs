@@ -128,10 +128,11 @@ fn tapered_die_gives_a_valid_solid_with_the_cement_gap_rim_and_thickness() {
     assert!(fit.max < 0.02, "rim vs margin {fit:?}");
 
     // Intaglio vertices above the ramp are the cement gap from the die (analytic profile);
-    // below the margin distance the margin gap. Vertices within 0.15 mm of the profile's
-    // creases are skipped (a vertex offset at a concave crease is nearer than the gap).
+    // below the margin distance the margin gap. Vertices within 0.3 mm of the profile's
+    // creases are skipped (a vertex offset at a concave crease is nearer than the gap; at a
+    // convex one the relief lifts the faces whose chords cut it, and their ring).
     let creases: Vec<(f64, f64)> = die_profile(false);
-    let near_crease = |q: (f64, f64)| creases.iter().any(|c| (q.0 - c.0).hypot(q.1 - c.1) < 0.15);
+    let near_crease = |q: (f64, f64)| creases.iter().any(|c| (q.0 - c.0).hypot(q.1 - c.1) < 0.3);
     let inner = f.intaglio_surface.as_ref().expect("intaglio");
     let mut checked = 0;
     for p in &inner.positions {
@@ -141,11 +142,13 @@ fn tapered_die_gives_a_valid_solid_with_the_cement_gap_rim_and_thickness() {
         }
         let d = profile_distance(q, &dp);
         let h = q.1; // the margin is flat at z = 0, up = z.
+        // Relief lifts the corners of a face whose chords dip below the gap by the face's
+        // largest shortfall, so a vertex may stand up to 0.02 mm over the gap, never under it.
         if h > 0.75 {
-            assert!((d - 0.08).abs() < 0.01, "gap {d} at {q:?}");
+            assert!(d > 0.07 && d < 0.1, "gap {d} at {q:?}");
             checked += 1;
         } else if h < 0.45 && h > 0.1 {
-            assert!((d - 0.02).abs() < 0.01, "margin gap {d} at {q:?}");
+            assert!(d > 0.01 && d < 0.04, "margin gap {d} at {q:?}");
         }
     }
     assert!(checked > 500, "{checked} intaglio vertices checked");
@@ -362,7 +365,21 @@ fn intaglio_stays_above_its_rim_on_a_steep_wall() {
         spacing: 0.0,
         ramp: 0.2,
     };
-    let inner = intaglio::build(&die, &h, &frame, &gap, 0.05, true).expect("intaglio");
+    let inner = intaglio::build(
+        intaglio::DieView {
+            mesh: &die,
+            h: &h,
+            folds: &[],
+        },
+        &frame,
+        &gap,
+        0.05,
+        intaglio::Untangling {
+            keep_volume: true,
+            relieve: true,
+        },
+    )
+    .expect("intaglio");
     let mut on_rim = vec![false; inner.mesh.positions.len()];
     for &v in &inner.rim {
         on_rim[v as usize] = true;
@@ -529,4 +546,98 @@ fn a_crumpled_pole_is_collapsed_until_nothing_crosses() {
     assert!(check::intersecting_pairs(&collapsed).is_empty());
     assert_manifold_with_the_boundary_of(&collapsed, &mesh);
     assert!(collapsed.faces.len() < mesh.faces.len());
+}
+
+/// The smallest and the median clearance from dense samples of `die` (at least `above` mm over the margin) to
+/// the intaglio `inner`, mm: the distance to the nearest intaglio point, negative where that
+/// point lies behind the sample (against the die's outward face normal: the die stands out
+/// through the intaglio). Read die → intaglio, the other way round from the relief's own
+/// measure.
+fn clearance(
+    die: &TriMesh,
+    inner: &TriMesh,
+    frame: &margin::MarginFrame,
+    above: f64,
+) -> (f64, f64) {
+    let index = SurfaceIndex::new(inner, |_| true);
+    let h = intaglio::die_heights(die, frame);
+    let keep = |f: usize| die.faces[f].iter().all(|&v| h[v as usize] >= above);
+    let mut all: Vec<f64> = crownsmith_mesh::sample::dense_samples(die, 0.03, 4096, keep)
+        .iter()
+        .filter_map(|s| {
+            let t = die.triangle(s.face as usize);
+            let n = crate::linalg::cross(
+                crate::linalg::sub(t[1], t[0]),
+                crate::linalg::sub(t[2], t[0]),
+            );
+            let c = index.closest(s.point)?;
+            let along = crate::linalg::dot(crate::linalg::sub(c.point, s.point), n);
+            Some(if along >= 0.0 {
+                c.distance
+            } else {
+                -c.distance
+            })
+        })
+        .collect();
+    all.sort_by(f64::total_cmp);
+    (all[0], all[all.len() / 2])
+}
+
+#[test]
+fn relief_keeps_a_sharp_preparation_edge_outside_a_coarse_intaglio() {
+    // A flat occlusal table meeting the tapered axial wall at a sharp edge (r 3.6 mm, z 3 mm):
+    // an intaglio coarsened to 0.45 mm edges cuts the offset edge with its chords, so the
+    // die stands out through its faces although every vertex keeps the cement gap.
+    let profile = dense(
+        &[(MARGIN_R, -1.0), (MARGIN_R, 0.0), (3.6, 3.0), (0.0, 3.0)],
+        0.05,
+    );
+    let die = revolve(&profile, 600);
+    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
+    let h = intaglio::die_heights(&die, &frame);
+    let gap = intaglio::GapProfile {
+        cement_gap: 0.08,
+        margin_distance: 0.5,
+        margin_gap: 0.02,
+        spacing: 0.0,
+        ramp: 0.2,
+    };
+    let build = |relieve| {
+        intaglio::build(
+            intaglio::DieView {
+                mesh: &die,
+                h: &h,
+                folds: &[],
+            },
+            &frame,
+            &gap,
+            0.45,
+            intaglio::Untangling {
+                keep_volume: true,
+                relieve,
+            },
+        )
+        .expect("intaglio")
+    };
+    let plain = build(false);
+    let relieved = build(true);
+    // Above the ramp the gap asks for 0.08 mm, QA's bound 0.07 mm.
+    let (before, _) = clearance(&die, &plain.mesh, &frame, 0.8);
+    let (after, median) = clearance(&die, &relieved.mesh, &frame, 0.8);
+    assert!(
+        before < 0.06,
+        "the coarse intaglio keeps {before:.3} mm: the test needs a chord error to fix"
+    );
+    assert!(
+        after >= 0.07,
+        "relieved intaglio: {after:.3} mm (unrelieved {before:.3} mm); relief {:?}",
+        relieved.relief
+    );
+    // Relief opens the gap where it is short, not everywhere: the cement space stays about
+    // the gap asked for.
+    assert!(
+        median < 0.1,
+        "median clearance {median:.3} mm after relief (the gap is 0.08 mm)"
+    );
+    assert_eq!(relieved.crossings_left, 0);
 }
