@@ -9,8 +9,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crownsmith_mesh::ReadLimits;
-use crownsmith_mesh::sample::sample_surface;
+use crownsmith_mesh::{ReadLimits, TriMesh};
 use crownsmith_metrics::closest_point_on_triangle;
 use crownsmith_model::{Model, ModelOptions};
 use crownsmith_pipeline::{Options, Pipeline, load_case};
@@ -52,14 +51,48 @@ fn winding(p: V3, tris: &[[V3; 3]]) -> f64 {
     w / (4.0 * std::f64::consts::PI)
 }
 
-#[test]
-fn die_clearance_agrees_with_a_brute_force_reference_on_the_sample_case() {
-    check_die_clearance(&root().join("tests/data/sample_case"));
+/// `n` points uniformly by area on `mesh` with the face each lies on (faces drawn by area,
+/// uniform barycentric coordinates; a fixed xorshift stream from `seed`).
+fn random_area_samples(mesh: &TriMesh, n: usize, seed: u64) -> Vec<(V3, usize)> {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut cum = Vec::with_capacity(mesh.faces.len());
+    let mut total = 0.0;
+    for f in 0..mesh.faces.len() {
+        let t = mesh.triangle(f);
+        total += 0.5 * norm(cross(sub(t[1], t[0]), sub(t[2], t[0])));
+        cum.push(total);
+    }
+    (0..n)
+        .map(|_| {
+            let f = cum
+                .partition_point(|&c| c < next() * total)
+                .min(cum.len() - 1);
+            let (mut u, mut v) = (next(), next());
+            if u + v > 1.0 {
+                (u, v) = (1.0 - u, 1.0 - v);
+            }
+            let t = mesh.triangle(f);
+            let p = [0, 1, 2].map(|k| t[0][k] + u * (t[1][k] - t[0][k]) + v * (t[2][k] - t[0][k]));
+            (p, f)
+        })
+        .collect()
 }
 
-/// Held-out tooth 11 (set v2, written by `scripts/test.sh` from `../shared/data`): its intaglio
-/// cuts into the die on several % of its area, so QA's minimum and share are checked where they
-/// are not zero.
+#[test]
+fn die_clearance_agrees_with_a_brute_force_reference_on_the_sample_case() {
+    check_die_clearance(&root().join("tests/data/sample_case"), &Options::default());
+}
+
+/// Held-out tooth 11 (set v2, written by `scripts/test.sh` from `../shared/data`), with the
+/// intaglio relieved (the default: next to nothing inside) and without the relief, where the
+/// intaglio cuts into the die on a few % of its area, so QA's minimum and share are also
+/// checked where they are not zero.
 #[test]
 fn die_clearance_agrees_with_a_brute_force_reference_on_a_held_out_incisor() {
     let dir = std::env::var_os("CROWNSMITH_HELDOUT_DIR")
@@ -72,25 +105,34 @@ fn die_clearance_agrees_with_a_brute_force_reference_on_a_held_out_incisor() {
         );
         return;
     }
-    check_die_clearance(&dir);
+    check_die_clearance(&dir, &Options::default());
+    let mut unrelieved = Options::default();
+    unrelieved.finish.relieve_intaglio = false;
+    let share = check_die_clearance(&dir, &unrelieved);
+    assert!(
+        share > 0.005,
+        "without relief the share inside was {share:.4}: the test needs a case that has one"
+    );
 }
 
-fn check_die_clearance(case_dir: &Path) {
+/// Generates the case in `case_dir` with `options` and checks QA's die clearance against the
+/// reference; returns QA's share of the die inside the material.
+fn check_die_clearance(case_dir: &Path, options: &Options) -> f64 {
     let dir = root().join("models/default");
     if !dir.join("manifest.json").is_file() {
         eprintln!("skipped: models/default is not present");
-        return;
+        return 0.0;
     }
     let model = Model::load(&dir, &ModelOptions::default()).expect("models/default");
     let p = Pipeline::new(Arc::new(model));
     let case = load_case(case_dir, &ReadLimits::default()).expect("case");
-    let crown = p.generate(&case, &Options::default()).expect("crown");
+    let crown = p.generate(&case, options).expect("crown");
     let qa = crown.qa.expect("qa");
     let clearance = qa.die_clearance.expect("die clearance on a solid");
 
     // The reference, case frame: the margin plane's normal toward the crown; heights over the
-    // nearest margin point (close to QA's margin frame; the test keeps to the die well above
-    // the margin, where both agree on "above").
+    // nearest margin point (close to QA's margin frame; the test keeps to the die from 0.02 mm
+    // above the margin, where both agree on "above").
     let margin = &case.margin;
     let n = margin.len() as f64;
     let c0 = margin.iter().fold([0.0; 3], |s, q| {
@@ -125,11 +167,39 @@ fn check_die_clearance(case_dir: &Path) {
     let tris: Vec<[V3; 3]> = (0..crown.mesh.faces.len())
         .map(|f| crown.mesh.triangle(f))
         .collect();
-    let samples = sample_surface(&case.die, 6000, 7);
+    // Where the die crosses itself (the generated dies' folded poles and seams) it has no
+    // inside, and QA leaves that area out (`folded_area_mm2`: faces crossing another and the
+    // faces sharing a corner with one): so does the reference, found on its own.
+    let die = &case.die;
+    let mut crossing = vec![false; die.positions.len()];
+    for (a, b) in crownsmith_pipeline::finish::check::intersecting_pairs(die) {
+        for f in [a, b] {
+            for &v in &die.faces[f as usize] {
+                crossing[v as usize] = true;
+            }
+        }
+    }
+    let on_fold: Vec<bool> = die
+        .faces
+        .iter()
+        .map(|f| f.iter().any(|&v| crossing[v as usize]))
+        .collect();
+    let mut fold_vertex = vec![false; die.positions.len()];
+    for (f, &on) in die.faces.iter().zip(&on_fold) {
+        if on {
+            for &v in f {
+                fold_vertex[v as usize] = true;
+            }
+        }
+    }
     let mut values = Vec::new();
-    for q in &samples.positions {
-        let q = q.map(f64::from);
-        if height(q) < 0.3 {
+    let mut on_folds = 0usize;
+    for (q, face) in random_area_samples(die, 6000, 7) {
+        if height(q) < 0.02 {
+            continue;
+        }
+        if die.faces[face].iter().any(|&v| fold_vertex[v as usize]) {
+            on_folds += 1;
             continue;
         }
         let d = tris
@@ -148,15 +218,23 @@ fn check_die_clearance(case_dir: &Path) {
     let ref_min = values.iter().copied().fold(f64::INFINITY, f64::min);
     let ref_inside = values.iter().filter(|&&v| v < -0.01).count() as f64 / values.len() as f64;
     eprintln!(
-        "{}: die clearance: QA min {:.4} mm ({:.2} % inside, {} samples at {:.3} mm), reference min {:.4} mm ({:.2} % inside, {} samples)",
+        "{}: die clearance: QA min {:.4} mm ({:.2} % inside, {} samples at {:.3} mm, {:.2} mm² on folds left out), reference min {:.4} mm ({:.2} % inside, {} samples, {on_folds} near folds left out)",
         case.case_id,
         clearance.min_mm,
         100.0 * clearance.share_inside,
         clearance.count,
         clearance.spacing_mm,
+        clearance.folded_area_mm2,
         ref_min,
         100.0 * ref_inside,
         values.len()
+    );
+    // Both see the folds, or neither does.
+    assert_eq!(
+        clearance.folded_area_mm2 > 0.0,
+        on_folds > 0,
+        "QA left out {:.2} mm² of folds, the reference {on_folds} samples",
+        clearance.folded_area_mm2
     );
     // QA's lattice is denser than the reference's random samples: it finds the deepest point
     // the reference finds, up to the clearance's change over one lattice step.
@@ -166,7 +244,7 @@ fn check_die_clearance(case_dir: &Path) {
         clearance.min_mm
     );
     // The same share of the die inside the material (QA measures from the margin up, the
-    // reference from 0.3 mm: within the margin band the die is clear by the margin gap).
+    // reference from 0.02 mm; QA leaves out only the crop's folds, so it may count a little more).
     let sigma = (ref_inside * (1.0 - ref_inside) / values.len() as f64).sqrt();
     assert!(
         (clearance.share_inside - ref_inside).abs() <= 0.01 + 3.0 * sigma,
@@ -180,4 +258,5 @@ fn check_die_clearance(case_dir: &Path) {
         "{:?}",
         crown.warnings
     );
+    clearance.share_inside
 }

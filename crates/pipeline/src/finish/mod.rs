@@ -254,6 +254,11 @@ pub fn finish(
         }
         None => ([0.0, 0.0, 1.0], None),
     };
+    let die = DieCrop {
+        mesh: die,
+        folds: std::sync::OnceLock::new(),
+    };
+    let die = &die;
     let Some(c) = chosen.1 else {
         return finish_along(surface, margin, die, options, chosen.0, Vec::new());
     };
@@ -268,6 +273,26 @@ pub fn finish(
         finish_along(surface, margin, die, options, c.axis, vec![note]),
         || finish_along(surface, margin, die, options, [0.0, 0.0, 1.0], Vec::new()),
     )
+}
+
+/// The die crop as finishing reads it, with its folds found once for all the attempts
+/// (insertion axes, untangling, relief) of one [`finish`].
+struct DieCrop<'a> {
+    mesh: &'a TriMesh,
+    folds: std::sync::OnceLock<std::sync::Arc<Vec<bool>>>,
+}
+
+impl DieCrop<'_> {
+    /// [`intaglio::die_folds`] of the crop, from the heights `h` of the first attempt (a fold
+    /// is a fold whichever the axis).
+    fn folds(&self, h: &[f64]) -> std::sync::Arc<Vec<bool>> {
+        self.folds
+            .get_or_init(|| {
+                let _g = tracing::info_span!("die_folds").entered();
+                std::sync::Arc::new(intaglio::die_folds(self.mesh, h))
+            })
+            .clone()
+    }
 }
 
 /// `first` when it is a solid without crossing triangles; otherwise the one of `first` and
@@ -296,7 +321,7 @@ fn fewer_crossings_of(
 fn finish_along(
     surface: &TriMesh,
     margin: &[V3],
-    die: &TriMesh,
+    die: &DieCrop<'_>,
     options: &FinishOptions,
     axis: V3,
     warnings: Vec<String>,
@@ -350,12 +375,14 @@ fn finish_along(
 fn finish_with(
     surface: &TriMesh,
     margin: &[V3],
-    die: &TriMesh,
+    die: &DieCrop<'_>,
     options: &FinishOptions,
     axis: V3,
     mut warnings: Vec<String>,
     how: intaglio::Untangling,
 ) -> Result<Finished, FinishError> {
+    let crop = die;
+    let die = crop.mesh;
     if !(axis.iter().all(|v| v.is_finite()) && axis[2] >= 0.3) {
         return Err(FinishError::Margin(format!(
             "insertion axis {axis:?} is more than 72° from the margin plane's normal"
@@ -384,10 +411,9 @@ fn finish_with(
         Vec::new()
     };
     let die_folds = if die_h.is_empty() {
-        Vec::new()
+        std::sync::Arc::default()
     } else {
-        let _g = tracing::info_span!("die_folds").entered();
-        intaglio::die_folds(die, &die_h)
+        crop.folds(&die_h)
     };
     let ((outer, die_index), inner) = rayon::join(
         || {
@@ -624,7 +650,7 @@ fn finish_with(
         intaglio_surface: Some(inner.mesh),
         intaglio_index: Some(intaglio_index),
         die_index,
-        die_folds: std::sync::Arc::new(die_folds),
+        die_folds,
         solid: Some(report),
         crossing_pairs: pairs,
         warnings,
