@@ -373,11 +373,13 @@ fn area_share_below(m: &[Measured], level: impl Fn(&Measured) -> f64) -> f64 {
     if total <= 0.0 {
         return 0.0;
     }
+    // `+ 0.0`: an empty sum of f64 is −0.0, which reports as "-0.00 %".
     m.iter()
         .filter(|x| x.value < level(x))
         .map(|x| x.area)
         .sum::<f64>()
         / total
+        + 0.0
 }
 
 /// Computes the QA report. `margin` is the resampled margin in model-frame mm; `around` holds
@@ -691,7 +693,7 @@ fn die_clearance(
         .map(|x| x.value < full && x.value < required_clearance_mm(finish, frame.locate(x.point).h))
         .collect();
     let area: f64 = m.iter().map(|x| x.area).sum();
-    let share = |a: f64| if area > 0.0 { a / area } else { 0.0 };
+    let share = |a: f64| if area > 0.0 { a / area + 0.0 } else { 0.0 };
     let mut all: Vec<f64> = m.iter().map(|x| x.value).collect();
     all.sort_by(f64::total_cmp);
     Some(DieClearance {
