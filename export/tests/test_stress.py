@@ -104,13 +104,14 @@ def test_stress_data_writes_readable_cases_and_the_table_counts_them(tmp_path: P
             "die_clearance": {"share_inside": 0.0, "min_mm": 0.05},
             "thickness": {"share_below_min": 0.0},
             "solid": {"self_intersections": 0},
+            "outer_roughness": {"ratio": 1.1},
         },
     }
     text = table([{**ok, "case": "tiny--base"}, {"case": "tiny--deep2", "status": "failed", "error": "x"}])
     rows = {line.split("|")[1].strip(): line for line in text.splitlines()[2:]}
     # The neighbour 0.1 mm in fails that check; a refused case fails every check.
     assert "| 1/1 | 1/1 | 0/1 | 1/1 |" in rows["base"]
-    assert rows["deep2"].count("0/1") == 7 and "1/1" not in rows["deep2"]
+    assert rows["deep2"].count("0/1") == 8 and "1/1" not in rows["deep2"]
     reports = tmp_path / "reports" / "cases"
     (reports / "tiny--base").mkdir(parents=True)
     (reports / "tiny--base" / "report.json").write_text(json.dumps({**ok, "case": "tiny--base"}))

@@ -22,6 +22,7 @@
 pub mod anatomy;
 mod distance;
 pub mod near;
+pub mod roughness;
 mod validity;
 
 pub use anatomy::{
@@ -30,6 +31,7 @@ pub use anatomy::{
 };
 pub use distance::{Closest, SurfaceIndex, closest_point_on_triangle, point_polyline_distance};
 pub use near::NearIndex;
+pub use roughness::roughness_deg;
 pub use validity::{MeshValidity, mesh_validity};
 
 use crownsmith_mesh::spatial::PointIndex;

@@ -185,7 +185,27 @@ pub struct Qa {
     /// Die → crown clearance over dense samples of the die above the margin (`None` for an
     /// outer shell or a die without triangles above the margin).
     pub die_clearance: Option<DieClearance>,
+    /// Roughness of the returned outer surface against the model's outer shell before
+    /// finishing (metrics-v1 §9); `None` where either has too few faces.
+    #[serde(default)]
+    pub outer_roughness: Option<Roughness>,
 }
+
+/// How crumpled the outer surface is (metrics-v1 §9: the area-weighted mean angle between a
+/// face's normal and the mean normal of the 40 area samples around it, about 0.3 mm).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Roughness {
+    /// The returned crown's outer surface (after finishing and adaptation), degrees.
+    pub finished_deg: f64,
+    /// The model's outer shell, trimmed at the margin, before thickening, separation and
+    /// adaptation moved it, degrees.
+    pub shell_deg: f64,
+    /// `finished_deg / shell_deg` (issue 23 asks for ≤ [`ROUGHNESS_RATIO_MAX`]).
+    pub ratio: f64,
+}
+
+/// The roughness ratio above which QA warns that finishing crumpled the anatomy.
+pub const ROUGHNESS_RATIO_MAX: f64 = 1.3;
 
 /// The part of `mesh` within `radius` mm of the frame origin, in model-frame mm (faces whose
 /// three vertices are inside).
@@ -562,6 +582,26 @@ pub(crate) fn assess(
             c.folded_area_mm2
         ));
     }
+    let outer_roughness = {
+        let _g = tracing::info_span!("qa_roughness").entered();
+        finished.shell_roughness_deg.and_then(|shell| {
+            let finished_deg =
+                crownsmith_metrics::roughness_deg(&finished.outer_surface, |_| true)?;
+            (shell > 0.0).then_some(Roughness {
+                finished_deg,
+                shell_deg: shell,
+                ratio: finished_deg / shell,
+            })
+        })
+    };
+    if let Some(r) = &outer_roughness
+        && r.ratio > ROUGHNESS_RATIO_MAX
+    {
+        warnings.push(format!(
+            "the finished outer surface is {:.2}× as rough as the model's shell ({:.1}° vs {:.1}°): finishing crumpled the anatomy into facets; smooth it before milling",
+            r.ratio, r.finished_deg, r.shell_deg
+        ));
+    }
     (
         Qa {
             margin_fit: fit,
@@ -572,6 +612,7 @@ pub(crate) fn assess(
             thickness,
             intaglio_gap,
             die_clearance,
+            outer_roughness,
         },
         warnings,
     )

@@ -350,6 +350,11 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
             spacing_mm: c.spacing_mm,
             folded_area_mm2: c.folded_area_mm2,
         }),
+        outer_roughness: qa.outer_roughness.map(|r| proto::Roughness {
+            finished_deg: r.finished_deg,
+            shell_deg: r.shell_deg,
+            ratio: r.ratio,
+        }),
     }
 }
 

@@ -219,6 +219,7 @@ CHECKS: list[Check] = [
     ("die deepest ≥−0.05 mm", lambda r: (r["qa"].get("die_clearance") or {}).get("min_mm", -1.0) >= -0.05),
     ("wall <0.5 mm ≤5 %", lambda r: r["qa"]["thickness"]["share_below_min"] <= 0.05),
     ("no self-crossing", lambda r: r["qa"]["solid"]["self_intersections"] == 0),
+    ("roughness ≤1.3× shell", lambda r: (r["qa"].get("outer_roughness") or {}).get("ratio", 99.0) <= 1.3),
 ]
 
 

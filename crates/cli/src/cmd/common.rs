@@ -112,6 +112,10 @@ pub struct FinishArgs {
     /// Write only the outer anatomy (open at the margin) instead of the closed solid.
     #[arg(long)]
     pub outer_shell: bool,
+    /// Do not relieve the intaglio between its vertices where the die comes closer than the
+    /// cement gap (the intaglio is then exact at its vertices only; see the README's "Relief").
+    #[arg(long)]
+    pub no_relief: bool,
     /// Crown material; sets the minimum wall (zirconia 0.5 mm, lithium-disilicate 1.0, pmma 1.0).
     #[arg(long, default_value = "zirconia", value_name = "MATERIAL", value_parser = Material::parse)]
     pub material: Material,
@@ -202,6 +206,7 @@ impl FinishArgs {
                     OutputKind::Solid
                 },
                 min_thickness_mm: min_thickness,
+                relieve_intaglio: !self.no_relief,
                 ..FinishOptions::default()
             },
             QaOptions {

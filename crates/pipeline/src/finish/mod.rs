@@ -224,6 +224,10 @@ pub struct Finished {
     pub warnings: Vec<String>,
     /// The intaglio was relieved between its vertices ([`FinishOptions::relieve_intaglio`]).
     pub relieved: bool,
+    /// Roughness of the model's outer shell as trimmed at the margin, before thickening,
+    /// separation and adaptation (metrics-v1 §9, degrees): what QA compares the returned outer
+    /// surface with. `None` for too small a shell.
+    pub shell_roughness_deg: Option<f64>,
     /// The insertion axis used, model frame (unit): the options' or, when they give none,
     /// the direction with the least undercut of the die above the margin within 30° of the
     /// margin plane's normal (z for an outer shell or when the normal has next to none).
@@ -415,19 +419,23 @@ fn finish_with(
     } else {
         crop.folds(&die_h)
     };
-    let ((outer, die_index), inner) = rayon::join(
+    let ((outer, die_index, shell_roughness_deg), inner) = rayon::join(
         || {
             let outer = {
                 let _g = tracing::info_span!(parent: &parent, "trim").entered();
                 trim::trim(&crown, edge, &frame, options.emergence_band_mm)
             };
+            let shell_roughness = outer.as_ref().ok().and_then(|o| {
+                let _g = tracing::info_span!(parent: &parent, "shell_roughness").entered();
+                crownsmith_metrics::roughness_deg(&o.mesh, |_| true)
+            });
             // The trim is the shorter branch: QA's die index fits in after it.
             let die_index = (!die_h.is_empty()).then(|| {
                 let _g = tracing::info_span!(parent: &parent, "die_index").entered();
                 let near = intaglio::die_near(die, &die_h);
                 std::sync::Arc::new(crownsmith_metrics::NearIndex::new(die, |f| near[f]))
             });
-            (outer, die_index)
+            (outer, die_index, shell_roughness)
         },
         || {
             solid.then(|| {
@@ -468,6 +476,7 @@ fn finish_with(
             crossing_pairs: Vec::new(),
             warnings,
             relieved: false,
+            shell_roughness_deg,
             axis,
         });
     }
@@ -655,6 +664,7 @@ fn finish_with(
         crossing_pairs: pairs,
         warnings,
         relieved: how.relieve && inner.relief.moved > 0,
+        shell_roughness_deg,
         axis,
     })
 }
