@@ -23,9 +23,9 @@
 //! outer surface is thickened over the relieved intaglio falls back to the unrelieved one
 //! ([`super::FinishOptions::relieve_intaglio`]).
 //!
-//! Held-out set v2 (24 cases, 128³, model 2.4.0): the die's area more than 0.01 mm inside the
-//! crown material fell from a median 3.0 % to 0.2 %, the area short of the cement gap from
-//! 26 % to 1 %; the median cement space rose from 0.066 to 0.096 mm.
+//! Held-out set v2 (24 cases, 128³, model 2.4.0, the same QA): the die's area more than
+//! 0.01 mm inside the crown material fell from a median 1.5 % to 0.2 %, the area short of the
+//! cement gap from 23 % to 0.9 %; the median cement space rose from 0.067 to 0.096 mm.
 
 use crownsmith_mesh::TriMesh;
 use crownsmith_mesh::sample::dense_samples;
