@@ -23,6 +23,8 @@ pub mod anatomy;
 mod distance;
 pub mod near;
 pub mod roughness;
+#[cfg(test)]
+mod test_shapes;
 mod validity;
 
 pub use anatomy::{

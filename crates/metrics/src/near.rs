@@ -337,55 +337,8 @@ mod tests {
     /// A closed, outward icosphere-like surface: an octahedron subdivided `n` times and pushed
     /// onto a sphere of radius `r`, with a dent so that it has concave edges and vertices.
     fn dented_sphere(n: usize, r: f64) -> TriMesh {
-        let mut pos: Vec<[f64; 3]> = vec![
-            [1.0, 0.0, 0.0],
-            [-1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [0.0, -1.0, 0.0],
-            [0.0, 0.0, 1.0],
-            [0.0, 0.0, -1.0],
-        ];
-        let mut faces: Vec<[u32; 3]> = vec![
-            [0, 2, 4],
-            [2, 1, 4],
-            [1, 3, 4],
-            [3, 0, 4],
-            [2, 0, 5],
-            [1, 2, 5],
-            [3, 1, 5],
-            [0, 3, 5],
-        ];
-        for _ in 0..n {
-            let mut mid = std::collections::HashMap::new();
-            let mut next = Vec::new();
-            for f in &faces {
-                let m = [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])].map(|(a, b)| {
-                    *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                        let (pa, pb) = (pos[a as usize], pos[b as usize]);
-                        pos.push([0, 1, 2].map(|k| 0.5 * (pa[k] + pb[k])));
-                        (pos.len() - 1) as u32
-                    })
-                });
-                next.extend([
-                    [f[0], m[0], m[2]],
-                    [m[0], f[1], m[1]],
-                    [m[2], m[1], f[2]],
-                    [m[0], m[1], m[2]],
-                ]);
-            }
-            faces = next;
-        }
-        let positions = pos
-            .iter()
-            .map(|p| {
-                let l = norm(*p);
-                let u = p.map(|x| x / l);
-                // A dent around +z: the surface sinks by up to 40 % of the radius.
-                let dent = 1.0 - 0.4 * (u[2] - 0.7).max(0.0) / 0.3;
-                u.map(|x| (x * r * dent) as f32)
-            })
-            .collect();
-        TriMesh { positions, faces }
+        // A dent around +z: the surface sinks by up to 40 % of the radius.
+        crate::test_shapes::octahedron_sphere(n, |u| r * (1.0 - 0.4 * (u[2] - 0.7).max(0.0) / 0.3))
     }
 
     fn probes(mesh: &TriMesh, offsets: &[f64]) -> Vec<[f64; 3]> {

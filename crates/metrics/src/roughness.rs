@@ -18,17 +18,26 @@ pub const ROUGHNESS_SPACING_MM: f64 = 0.1;
 /// Area samples making a face's neighbourhood (about 0.3 mm across at the spacing).
 pub const ROUGHNESS_NEIGHBOURS: usize = 40;
 
-fn unit_normal(t: [[f64; 3]; 3]) -> Option<[f64; 3]> {
+/// The cross product of a triangle's edges (its normal, twice its area long).
+fn area_normal(t: [[f64; 3]; 3]) -> [f64; 3] {
     let (u, v) = (
         [t[1][0] - t[0][0], t[1][1] - t[0][1], t[1][2] - t[0][2]],
         [t[2][0] - t[0][0], t[2][1] - t[0][1], t[2][2] - t[0][2]],
     );
-    let n = [
+    [
         u[1] * v[2] - u[2] * v[1],
         u[2] * v[0] - u[0] * v[2],
         u[0] * v[1] - u[1] * v[0],
-    ];
-    let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    ]
+}
+
+fn length(n: [f64; 3]) -> f64 {
+    (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt()
+}
+
+fn unit_normal(t: [[f64; 3]; 3]) -> Option<[f64; 3]> {
+    let n = area_normal(t);
+    let l = length(n);
     (l > 1e-12).then(|| n.map(|x| x / l))
 }
 
@@ -69,23 +78,12 @@ pub fn roughness_deg(mesh: &TriMesh, keep: impl Fn(usize) -> bool + Sync) -> Opt
                     m[k] += s.area * sn[k];
                 }
             }
-            let l = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+            let l = length(m);
             if l <= 0.0 {
                 return None;
             }
             let cos = ((n[0] * m[0] + n[1] * m[1] + n[2] * m[2]) / l).clamp(-1.0, 1.0);
-            let a = 0.5 * {
-                let (u, v) = (
-                    [t[1][0] - t[0][0], t[1][1] - t[0][1], t[1][2] - t[0][2]],
-                    [t[2][0] - t[0][0], t[2][1] - t[0][1], t[2][2] - t[0][2]],
-                );
-                let x = [
-                    u[1] * v[2] - u[2] * v[1],
-                    u[2] * v[0] - u[0] * v[2],
-                    u[0] * v[1] - u[1] * v[0],
-                ];
-                (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
-            };
+            let a = 0.5 * length(area_normal(t));
             Some((a * cos.acos().to_degrees(), a))
         })
         .collect();
@@ -99,48 +97,8 @@ pub fn roughness_deg(mesh: &TriMesh, keep: impl Fn(usize) -> bool + Sync) -> Opt
 mod tests {
     use super::*;
 
-    /// A sphere of radius `r` from a subdivided octahedron (`levels` 1 → 4 splits).
     fn sphere(r: f64, levels: usize) -> TriMesh {
-        let mut p: Vec<[f64; 3]> = vec![
-            [1.0, 0.0, 0.0],
-            [-1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [0.0, -1.0, 0.0],
-            [0.0, 0.0, 1.0],
-            [0.0, 0.0, -1.0],
-        ];
-        let mut f: Vec<[u32; 3]> = vec![
-            [0, 2, 4],
-            [2, 1, 4],
-            [1, 3, 4],
-            [3, 0, 4],
-            [2, 0, 5],
-            [1, 2, 5],
-            [3, 1, 5],
-            [0, 3, 5],
-        ];
-        for _ in 0..levels {
-            let mut mid = std::collections::HashMap::new();
-            let mut at = |a: u32, b: u32, p: &mut Vec<[f64; 3]>| -> u32 {
-                *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                    let (x, y) = (p[a as usize], p[b as usize]);
-                    let m = [0, 1, 2].map(|k| 0.5 * (x[k] + y[k]));
-                    let l = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-                    p.push(m.map(|v| v / l));
-                    (p.len() - 1) as u32
-                })
-            };
-            let mut g = Vec::new();
-            for &[a, b, c] in &f {
-                let (ab, bc, ca) = (at(a, b, &mut p), at(b, c, &mut p), at(c, a, &mut p));
-                g.extend([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]);
-            }
-            f = g;
-        }
-        TriMesh {
-            positions: p.iter().map(|v| v.map(|x| (x * r) as f32)).collect(),
-            faces: f,
-        }
+        crate::test_shapes::octahedron_sphere(levels, |_| r)
     }
 
     #[test]

@@ -144,6 +144,22 @@ pub(crate) fn die_folds(die: &TriMesh, h: &[f64]) -> Vec<bool> {
     folds
 }
 
+/// The one-ring of every vertex of `mesh`: its neighbours along edges, each once (vertex
+/// order of first appearance).
+pub(crate) fn vertex_rings(mesh: &TriMesh) -> Vec<Vec<u32>> {
+    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
+    for f in &mesh.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if !nbr[a as usize].contains(&b) {
+                nbr[a as usize].push(b);
+                nbr[b as usize].push(a);
+            }
+        }
+    }
+    nbr
+}
+
 /// Per face of `die`: a vertex at most [`DIE_NEAR_MM`] below the margin (`h`: the vertex
 /// heights from [`die_heights`]) — the part of the die an intaglio vertex can be nearest to.
 pub(crate) fn die_near(die: &TriMesh, h: &[f64]) -> Vec<bool> {
@@ -318,8 +334,9 @@ pub(crate) fn build(
     };
     let mut cap = kept;
     // Between the vertices the die can stand out through the faces (chord error at sharp
-    // edges of the preparation): relieved where dense die samples say so. Untangling and
-    // collapsing may have renumbered the vertices; the rim is the boundary again.
+    // edges of the preparation): relieved where dense samples of it come closer to the die
+    // than the gap. Untangling and collapsing may have renumbered the vertices; the rim is
+    // the boundary again.
     let relief = if !relieve {
         super::relief::Relief::default()
     } else {
@@ -498,16 +515,7 @@ const TAUBIN_MU: f64 = -0.53;
 /// the intaglio of a folded die scan into the die (held-out set v2: the die stood up to
 /// 0.71 mm inside the crown material, 0.14–0.27 mm with these steps).
 pub(crate) fn untangle_with(mesh: &mut TriMesh, fixed: &[bool], taubin: bool) -> (usize, usize) {
-    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); mesh.positions.len()];
-    for f in &mesh.faces {
-        for k in 0..3 {
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            if !nbr[a as usize].contains(&b) {
-                nbr[a as usize].push(b);
-                nbr[b as usize].push(a);
-            }
-        }
-    }
+    let nbr = vertex_rings(mesh);
     let (mut first, mut left) = (None, 0);
     // After the first round only faces with a moved vertex can gain or lose a crossing: those
     // are searched again, the other pairs carried over (the same pairs as a full search).

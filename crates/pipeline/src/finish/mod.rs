@@ -330,49 +330,18 @@ fn finish_along(
     axis: V3,
     warnings: Vec<String>,
 ) -> Result<Finished, FinishError> {
-    let with = |keep_volume, relieve| intaglio::Untangling {
-        keep_volume,
-        relieve,
+    let attempt = |keep_volume, relieve| {
+        let how = intaglio::Untangling {
+            keep_volume,
+            relieve,
+        };
+        finish_with(surface, margin, die, options, axis, warnings.clone(), how)
     };
-    let unrelieved = || {
-        fewer_crossings_of(
-            finish_with(
-                surface,
-                margin,
-                die,
-                options,
-                axis,
-                warnings.clone(),
-                with(true, false),
-            ),
-            || {
-                finish_with(
-                    surface,
-                    margin,
-                    die,
-                    options,
-                    axis,
-                    warnings.clone(),
-                    with(false, false),
-                )
-            },
-        )
-    };
+    let unrelieved = || fewer_crossings_of(attempt(true, false), || attempt(false, false));
     if !options.relieve_intaglio {
         return unrelieved();
     }
-    fewer_crossings_of(
-        finish_with(
-            surface,
-            margin,
-            die,
-            options,
-            axis,
-            warnings.clone(),
-            with(true, true),
-        ),
-        unrelieved,
-    )
+    fewer_crossings_of(attempt(true, true), unrelieved)
 }
 
 /// [`finish_along`] with the intaglio's construction chosen.
@@ -1094,16 +1063,7 @@ fn thicken(
     // Taper the moves into the surrounding surface (a ring of about four edges moves out by
     // a fraction of its neighbours' mean move), so a moved patch does not end in a step: a
     // step turns its faces and would be taken back below. Moving out only thickens.
-    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); old.len()];
-    for f in &outer.faces {
-        for k in 0..3 {
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            if !nbr[a as usize].contains(&b) {
-                nbr[a as usize].push(b);
-                nbr[b as usize].push(a);
-            }
-        }
-    }
+    let nbr = intaglio::vertex_rings(outer);
     let needs = moved.clone();
     taper(&mut new, &old, &nbr, &fixed, &needs, &mut moved, 4, 0.6);
     apply_unfolded(outer, new, &old, &mut moved);

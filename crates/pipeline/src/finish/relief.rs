@@ -64,7 +64,8 @@ pub(crate) struct Relief {
     pub moved: usize,
     /// Largest move of one vertex, mm.
     pub max_move_mm: f64,
-    /// Intaglio samples still short of the aim after the last round.
+    /// Intaglio samples still short of the aim after the last round (before the moves that
+    /// made the intaglio cross itself went back).
     pub short_left: usize,
     /// Deepest shortfall left, mm (0 when none).
     pub worst_left_mm: f64,
@@ -113,20 +114,11 @@ pub(crate) fn relieve(
     if !die_index.is_signed() {
         return out;
     }
-    let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); cap.positions.len()];
-    for f in &cap.faces {
-        for k in 0..3 {
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            if !nbr[a as usize].contains(&b) {
-                nbr[a as usize].push(b);
-                nbr[b as usize].push(a);
-            }
-        }
-    }
+    let nbr = super::intaglio::vertex_rings(cap);
     let original = cap.positions.clone();
     let mut moved = vec![false; cap.positions.len()];
     let mut total = vec![0.0f64; cap.positions.len()];
-    // Faces to measure: every face at first, then those with a corner moved or next to one.
+    // Faces to measure: every face at first, then those that were short and their neighbours.
     let mut watch: Vec<bool> = vec![true; cap.faces.len()];
     // Each round measures, then moves; one more measures what the last move left.
     for round in 0..=RELIEF_ROUNDS {

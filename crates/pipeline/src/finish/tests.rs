@@ -340,6 +340,41 @@ fn crossing_search_restricted_to_a_subset_agrees_with_the_full_one() {
     assert_eq!(check::intersecting_pairs_among(&m, None), all);
 }
 
+/// The intaglio of `die` over the flat margin of [`margin`] with the default gaps (cement gap
+/// 0.08 mm from 0.5 mm up, margin gap 0.02 mm), edges of about `edge` mm, volume-keeping
+/// untangling, relieved or not; with the margin frame it was built in.
+fn intaglio_of(
+    die: &TriMesh,
+    edge: f64,
+    relieve: bool,
+) -> (intaglio::Intaglio, margin::MarginFrame) {
+    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
+    let h = intaglio::die_heights(die, &frame);
+    let gap = intaglio::GapProfile {
+        cement_gap: 0.08,
+        margin_distance: 0.5,
+        margin_gap: 0.02,
+        spacing: 0.0,
+        ramp: 0.2,
+    };
+    let inner = intaglio::build(
+        intaglio::DieView {
+            mesh: die,
+            h: &h,
+            folds: &[],
+        },
+        &frame,
+        &gap,
+        edge,
+        intaglio::Untangling {
+            keep_volume: true,
+            relieve,
+        },
+    )
+    .expect("intaglio");
+    (inner, frame)
+}
+
 #[test]
 fn intaglio_stays_above_its_rim_on_a_steep_wall() {
     // A wall rising straight up from the margin, with a row of vertices 18 µm above the line
@@ -356,30 +391,7 @@ fn intaglio_stays_above_its_rim_on_a_steep_wall() {
     ];
     profile.extend(dense(&upper, 0.04).into_iter().skip(1));
     let die = revolve(&profile, 720);
-    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
-    let h = intaglio::die_heights(&die, &frame);
-    let gap = intaglio::GapProfile {
-        cement_gap: 0.08,
-        margin_distance: 0.5,
-        margin_gap: 0.02,
-        spacing: 0.0,
-        ramp: 0.2,
-    };
-    let inner = intaglio::build(
-        intaglio::DieView {
-            mesh: &die,
-            h: &h,
-            folds: &[],
-        },
-        &frame,
-        &gap,
-        0.05,
-        intaglio::Untangling {
-            keep_volume: true,
-            relieve: true,
-        },
-    )
-    .expect("intaglio");
+    let (inner, frame) = intaglio_of(&die, 0.05, true);
     let mut on_rim = vec![false; inner.mesh.positions.len()];
     for &v in &inner.rim {
         on_rim[v as usize] = true;
@@ -593,34 +605,8 @@ fn relief_keeps_a_sharp_preparation_edge_outside_a_coarse_intaglio() {
         0.05,
     );
     let die = revolve(&profile, 600);
-    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
-    let h = intaglio::die_heights(&die, &frame);
-    let gap = intaglio::GapProfile {
-        cement_gap: 0.08,
-        margin_distance: 0.5,
-        margin_gap: 0.02,
-        spacing: 0.0,
-        ramp: 0.2,
-    };
-    let build = |relieve| {
-        intaglio::build(
-            intaglio::DieView {
-                mesh: &die,
-                h: &h,
-                folds: &[],
-            },
-            &frame,
-            &gap,
-            0.45,
-            intaglio::Untangling {
-                keep_volume: true,
-                relieve,
-            },
-        )
-        .expect("intaglio")
-    };
-    let plain = build(false);
-    let relieved = build(true);
+    let (plain, frame) = intaglio_of(&die, 0.45, false);
+    let (relieved, _) = intaglio_of(&die, 0.45, true);
     // Above the ramp the gap asks for 0.08 mm, QA's bound 0.07 mm.
     let (before, _) = clearance(&die, &plain.mesh, &frame, 0.8);
     let (after, median) = clearance(&die, &relieved.mesh, &frame, 0.8);
