@@ -9,6 +9,7 @@ import trimesh
 from crownsmith_train.data.case_io import Case, Mesh, read_case, write_case
 from crownsmith_train.data.stress import (
     boundary_loops,
+    group_of,
     close_base,
     extrude_base,
     main_data,
@@ -116,3 +117,12 @@ def test_stress_data_writes_readable_cases_and_the_table_counts_them(tmp_path: P
     (reports / "tiny--base").mkdir(parents=True)
     (reports / "tiny--base" / "report.json").write_text(json.dumps({**ok, "case": "tiny--base"}))
     assert main_table(["--reports", str(tmp_path / "reports")]) == 0
+    assert main_table(["--reports", str(tmp_path / "reports"), "--by", "group"]) == 0
+
+
+def test_tooth_groups_come_from_the_case_id() -> None:
+    assert group_of("real-ref1-11--base") == "incisor"
+    assert group_of("real-ref1-43--deep1") == "canine"
+    assert group_of("real-ref1-25") == "premolar"
+    assert group_of("real-ref1-47--fine") == "molar"
+    assert group_of("sample") == "unknown"

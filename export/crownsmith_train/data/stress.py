@@ -19,13 +19,14 @@ Usage::
 
     crownsmith-train stress-data --cases generated/heldout-real-v2 --out generated/stress-v1
     crownsmith batch --cases generated/stress-v1 --out out/stress
-    crownsmith-train stress-table --reports out/stress
+    crownsmith-train stress-table --reports out/stress [--by group] [--failures]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Callable
 from dataclasses import replace
@@ -223,13 +224,27 @@ CHECKS: list[Check] = [
 ]
 
 
-def table(reports: list[dict]) -> str:
-    """A markdown table: per variant, the number of cases passing each check / the cases."""
+def variant_of(case_id: str) -> str:
+    """The stress variant a case id names (``<case>--<variant>``; ``base`` without one)."""
+    return case_id.rpartition("--")[2] if "--" in case_id else "base"
+
+
+def group_of(case_id: str) -> str:
+    """The tooth group of the FDI number in a case id (``…-36--…``): incisor, canine, premolar
+    or molar; ``unknown`` without one."""
+    m = re.search(r"-([1-4][1-8])(?:--|$)", case_id)
+    if not m:
+        return "unknown"
+    return {1: "incisor", 2: "incisor", 3: "canine", 4: "premolar", 5: "premolar"}.get(int(m.group(1)) % 10, "molar")
+
+
+def table(reports: list[dict], by_key: Callable[[str], str] = variant_of, label: str = "variant") -> str:
+    """A markdown table: per variant (or per ``by_key`` of the case id), the number of cases
+    passing each check / the cases."""
     by: dict[str, list[dict]] = {}
     for r in reports:
-        var = r["case"].rpartition("--")[2] if "--" in r["case"] else "base"
-        by.setdefault(var, []).append(r)
-    head = "| variant | cases | " + " | ".join(name for name, _ in CHECKS) + " |"
+        by.setdefault(by_key(r["case"]), []).append(r)
+    head = f"| {label} | cases | " + " | ".join(name for name, _ in CHECKS) + " |"
     rows = [head, "|" + "---|" * (len(CHECKS) + 2)]
     for var, rs in by.items():
         cells = []
@@ -245,13 +260,17 @@ def main_table(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="crownsmith-train stress-table", description="per-check table of a stress batch")
     ap.add_argument("--reports", type=Path, required=True, help="the --out folder of `crownsmith batch`")
     ap.add_argument("--failures", action="store_true", help="also list each failed check with its value")
+    ap.add_argument("--by", choices=("variant", "group"), default="variant", help="rows per stress variant or per tooth group")
     args = ap.parse_args(argv)
     paths = sorted(args.reports.glob("cases/*/report.json")) or sorted(args.reports.glob("*/report.json"))
     if not paths:
         print(f"error: no */report.json under {args.reports}", file=sys.stderr)
         return 2
     reports = [json.loads(p.read_text()) for p in paths]
-    print(table(reports))
+    if args.by == "group":
+        print(table(reports, group_of, "tooth group"))
+    else:
+        print(table(reports))
     if args.failures:
         for r in reports:
             if r.get("status") != "ok":
