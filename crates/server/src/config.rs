@@ -85,7 +85,7 @@ pub struct AdaptConfig {
     pub proximal_target_mm: [f64; 2],
     /// `keep-thickness` (default) or `keep-contact`.
     pub policy: ConflictPolicy,
-    /// Largest move of the anatomy, mm (default 1.0); deeper overlaps are reported.
+    /// Largest move of the anatomy, mm (default 2.5); deeper overlaps are reported.
     pub max_move_mm: f64,
     /// An open occlusal contact at most this far beyond the band is raised into contact, mm
     /// (default 1.5, range 0–2; 0 = never raise); wider gaps are reported.

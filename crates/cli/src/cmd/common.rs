@@ -141,7 +141,7 @@ pub struct FinishArgs {
     #[arg(long, default_value = "keep-thickness", value_name = "POLICY", value_parser = parse_policy)]
     pub conflict_policy: ConflictPolicy,
     /// Largest move of the anatomy by adaptation, mm; deeper overlaps are reported instead.
-    #[arg(long, default_value_t = 1.0, value_name = "MM")]
+    #[arg(long, default_value_t = 2.5, value_name = "MM")]
     pub adapt_max_move: f64,
     /// An open occlusal contact at most this far beyond the target band is raised into contact
     /// (the crown's height scaled up), mm (0–2; 0 = never raise); wider gaps are reported.

@@ -179,8 +179,9 @@ pub struct AdaptOptions {
     pub anterior_occlusal_reach_mm: f64,
     /// An open proximal contact at most this far beyond the band is closed, mm (default 1.5).
     pub proximal_reach_mm: f64,
-    /// Largest move of the anatomy, mm (default 1.0): a crown that sinks deeper into the
-    /// antagonist or a neighbour does not fit the bite and is reported, not bent into place.
+    /// Largest move of the anatomy, mm (default 2.5, issue 23's real bites; 1.0 before
+    /// 2026-12-22): a crown that sinks deeper into the antagonist or a neighbour does not fit
+    /// the bite and is reported, not bent into place.
     pub max_move_mm: f64,
     /// Thickness vs contact.
     pub policy: ConflictPolicy,
@@ -200,7 +201,7 @@ impl Default for AdaptOptions {
             occlusal_reach_mm: 1.5,
             anterior_occlusal_reach_mm: 0.0,
             proximal_reach_mm: 1.5,
-            max_move_mm: 1.0,
+            max_move_mm: 2.5,
             policy: ConflictPolicy::KeepThickness,
             fit_height: true,
         }

@@ -343,6 +343,7 @@ fn an_overlap_deeper_than_the_limit_is_left_as_designed_and_reported() {
     };
     let no_fit = AdaptOptions {
         fit_height: false,
+        max_move_mm: 1.0,
         ..AdaptOptions::default()
     };
     let r = run(&mut f, &s, 0.5, &no_fit);
@@ -356,7 +357,7 @@ fn an_overlap_deeper_than_the_limit_is_left_as_designed_and_reported() {
     );
 }
 
-/// The same crown 1.4 mm too deep, with the height fit on (the default): its anatomy is scaled
+/// The same crown 1.4 mm too deep with a 1 mm move limit, the height fit on (the default): its anatomy is scaled
 /// in height about the margin, then adapted — it ends in the occlusal band, the scale is
 /// reported, and the rim (lowest vertices) does not move.
 #[test]
@@ -367,7 +368,11 @@ fn a_crown_too_tall_for_the_bite_is_scaled_in_height_then_ends_in_the_band() {
         antagonist: Some(index(&plane_facing_down(TIP[2] - 1.4))),
         neighbours: Vec::new(),
     };
-    let r = run(&mut f, &s, 0.5, &AdaptOptions::default());
+    let one_mm = AdaptOptions {
+        max_move_mm: 1.0,
+        ..AdaptOptions::default()
+    };
+    let r = run(&mut f, &s, 0.5, &one_mm);
     let scale = r.height_scale.expect("height fitted");
     assert!((0.6..1.0).contains(&scale), "{scale}");
     let o = r.occlusal.expect("occlusal contact");

@@ -163,11 +163,6 @@ impl MarginFrame {
         (Foot { s, h: dot(d, up) }, dot(d, out), out)
     }
 
-    /// Mean of the margin polyline's vertices, mm.
-    pub(crate) fn centroid(&self) -> V3 {
-        crate::linalg::mean(&self.pts)
-    }
-
     /// Total arc length, mm.
     pub(crate) fn length(&self) -> f64 {
         self.length

@@ -15,10 +15,11 @@
 //!    (`intaglio::trim_lip`), faces turned toward the die. Without an insertion axis in the
 //!    options, the one with the least undercut of the die within 30° of the margin plane's
 //!    normal is used (`axis`).
-//! 3. **Thicken**: a collar of vertices 0.1 mm above the rim first (`collar`), then outer
-//!    vertices nearer than the minimum wall to the intaglio move out, along rays from one
-//!    centre inside the die where the surface faces that centre (at most two walls), with
-//!    every move that would fold or collapse a face taken back (`thicken`).
+//! 3. **Thicken**: a collar of vertices 0.1 mm above the rim first (`collar`), then the outer
+//!    surface is lifted where dense samples of it are nearer than the minimum wall to the
+//!    intaglio: the shortfalls source one smooth displacement field applied along smoothed
+//!    directions (`thicken`, [`push`]), so the anatomy moves as a whole instead of vertex by
+//!    vertex (which crumpled it into facets).
 //! 4. **Stitch** ([`stitch`]): one strip joins the two rims by their parameter along the
 //!    margin line (the margin face, as wide as the margin gap).
 //! 5. **Check** ([`check`]): closed, edge- and vertex-manifold, outward, one component, no
@@ -49,6 +50,7 @@ mod collar;
 mod cut;
 mod intaglio;
 pub(crate) mod margin;
+mod push;
 mod relief;
 mod remesh;
 mod rim;
@@ -471,21 +473,18 @@ fn finish_with(
         std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(&inner.mesh, |_| true));
     let thickened = {
         let _g = tracing::info_span!("thicken").entered();
-        let center = star_center(&inner.mesh, &frame);
         thicken(
             &mut outer.mesh,
             &outer.rim,
-            &inner.mesh,
             &intaglio_index,
             &frame,
-            center,
             options.min_thickness_mm,
         )
     };
-    if thickened > 0 {
+    if thickened.short_vertices > 0 {
         warnings.push(format!(
-            "{thickened} outer vertices were moved out to the {:.2} mm minimum wall over the intaglio",
-            options.min_thickness_mm
+            "{} outer vertices were short of the {:.2} mm minimum wall over the intaglio: the outer surface was lifted out by a smooth field (up to {:.2} mm)",
+            thickened.short_vertices, options.min_thickness_mm, thickened.max_move_mm
         ));
     }
     let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
@@ -708,9 +707,6 @@ fn fewer_crossings(
     (still_valid && p.len() < now).then_some((candidate, r, p))
 }
 
-/// Largest move along a thickening ray, in minimum walls (the local need).
-const RAY_REACH: f64 = 2.0;
-
 /// Height above the margin of the wedge [`open_wedge`] and the intaglio's lip trim keep open, mm.
 pub(crate) const MARGIN_WEDGE_MM: f64 = 0.15;
 
@@ -916,9 +912,6 @@ fn separate(
     best.2.iter().filter(|&&m| m).count()
 }
 
-/// The point the outer surface and the intaglio are seen from: on the insertion axis through
-/// the margin centroid, at 40 % of the intaglio's height above the margin (inside the die cap,
-/// which a preparation is star-shaped around), mm.
 /// Crossing pairs with both faces in `faces` (the outer surface's or the intaglio's range of the
 /// solid's faces).
 fn within(pairs: &[(u32, u32)], faces: std::ops::Range<u32>) -> usize {
@@ -928,146 +921,231 @@ fn within(pairs: &[(u32, u32)], faces: std::ops::Range<u32>) -> usize {
         .count()
 }
 
-fn star_center(intaglio: &TriMesh, frame: &margin::MarginFrame) -> V3 {
-    let c = frame.centroid();
-    let top = intaglio
-        .positions
-        .iter()
-        .map(|p| crate::linalg::dot(crate::linalg::sub(p.map(f64::from), c), frame.axis))
-        .fold(0.0f64, f64::max);
-    let k = 0.4 * top;
-    [
-        c[0] + k * frame.axis[0],
-        c[1] + k * frame.axis[1],
-        c[2] + k * frame.axis[2],
-    ]
+/// Rounds of measuring the wall and pushing the outer surface out in [`thicken`].
+const THICKEN_ROUNDS: usize = 3;
+/// Spacing of the outer surface's samples the wall is measured on, mm.
+const WALL_SAMPLE_MM: f64 = 0.1;
+/// A wall this close to its minimum counts as there, mm.
+const WALL_DONE_MM: f64 = 0.005;
+/// The largest need one sample can ask of a vertex in one round, mm.
+const PUSH_MAX_MM: f64 = 1.5;
+/// The smallest share of a move along its direction counted as gained on the wall (a vertex
+/// whose direction is oblique to the intaglio gets the rest in the next round).
+const PUSH_MIN_GAIN: f64 = 0.5;
+
+/// What [`thicken`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Thickened {
+    /// Outer vertices that were short of the wall in some round (the sources of the field).
+    short_vertices: usize,
+    /// Largest total move of one vertex, mm.
+    max_move_mm: f64,
 }
 
-/// Pushes outer vertices that are nearer than the minimum wall to the intaglio (or behind it)
-/// out until they are that far beyond it; the minimum is `min(min_thickness, 0.6 · h)` at
-/// height `h` above the margin (the rim stays on the line). A vertex moves along the ray from
-/// the star centre `center` through it where its faces face away from the centre (moving every
-/// vertex of a surface that is star-shaped around one point along its own ray keeps it free of
-/// folds), else along the direction from its closest intaglio point; a ring around each moved
-/// patch follows with a tapering share. `idx` indexes `intaglio`. Moves are then shortened (halved, at last taken back)
-/// wherever a face would turn by more than 60° or shrink under 10 µm², so thickening never
-/// creates a fold or a sliver (where it has to stop short, QA reports the thin wall).
-/// Returns the vertices moved.
+/// Pushes the outer surface out where it is nearer than the minimum wall to the intaglio (or
+/// behind it) until it is that far beyond it; the minimum is `min(min_thickness, 0.6 · h)` at
+/// height `h` above the margin (the rim stays on the line). The wall is measured on dense
+/// samples of the outer faces (every [`WALL_SAMPLE_MM`], so a face over a sharp edge of the
+/// intaglio counts, not only its corners); each short sample asks the corners of its face to go
+/// out by its shortfall (divided by the share of the move that gains on the wall), and the
+/// surface moves by the smooth field that covers those needs ([`push::envelope`]) along smooth
+/// directions ([`push_directions`]), so the anatomy is lifted, not crumpled. Up to
+/// [`THICKEN_ROUNDS`] rounds. Where a face would still flip, the moves around it are evened
+/// out ([`push::settle`]). `idx` indexes the intaglio.
 fn thicken(
     outer: &mut TriMesh,
     rim: &[u32],
-    intaglio: &TriMesh,
     idx: &crownsmith_metrics::SurfaceIndex,
     frame: &margin::MarginFrame,
-    center: V3,
     min_thickness: f64,
-) -> usize {
-    use crate::linalg::{cross, dot, sub};
+) -> Thickened {
+    use crate::linalg::{dot, sub};
     use rayon::prelude::*;
-    if min_thickness <= 0.0 {
-        return 0;
-    }
-    if !idx.is_signed() {
-        return 0;
+    let mut out = Thickened::default();
+    if min_thickness <= 0.0 || !idx.is_signed() {
+        return out;
     }
     let mut fixed = vec![false; outer.positions.len()];
     for &v in rim {
         fixed[v as usize] = true;
     }
-    let old: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
-    // Vertices whose faces all face away from the centre (seen from it, front faces).
-    let mut front = vec![true; old.len()];
-    for f in &outer.faces {
-        let t = f.map(|i| old[i as usize]);
-        let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
-        let c = scale([0, 1, 2].map(|k| t[0][k] + t[1][k] + t[2][k]), 1.0 / 3.0);
-        if dot(n, sub(c, center)) <= 0.0 {
-            for &i in f {
-                front[i as usize] = false;
-            }
-        }
-    }
-    // Farther than any intaglio point from the centre.
-    let far = 2.0
-        * intaglio
-            .positions
-            .iter()
-            .map(|p| norm(sub(p.map(f64::from), center)))
-            .fold(1.0f64, f64::max);
-    // Each vertex's target is independent of the others': computed in parallel, the rays
-    // first, then one warm-started closest-point pass over the ray targets.
-    let need_at = |i: usize| -> Option<f64> {
-        if fixed[i] {
-            return None;
-        }
-        let h = frame.locate(old[i]).h;
-        (h > 0.0).then(|| min_thickness.min(0.6 * h))
-    };
-    let needs_of: Vec<Option<f64>> = (0..old.len()).into_par_iter().map(need_at).collect();
-    // Along the ray first (front vertices), then out from the closest intaglio point where
-    // that is still too near (a concave corner of the intaglio, another sheet).
-    let ray_targets: Vec<V3> = (0..old.len())
-        .into_par_iter()
-        .map(|i| {
-            let q = old[i];
-            let (Some(need), true) = (needs_of[i], front[i]) else {
-                return q;
-            };
-            let v = sub(q, center);
-            let r = norm(v);
-            if r <= 1e-9 {
-                return q;
-            }
-            let d = scale(v, 1.0 / r);
-            // From outside inward: the first hit is the intaglio's outermost crossing.
-            let origin = [0, 1, 2].map(|k| center[k] + far * d[k]);
-            if let Some((toi, n)) = idx.cast_ray(origin, scale(d, -1.0), far) {
-                let ri = far - toi;
-                // At most [`RAY_REACH`] walls (+ 0.02 mm) out: a ray that grazes the
-                // intaglio (over a sharp ridge of the die, near the rim) would throw the
-                // vertex far out, a spike or a tent that folds its neighbours; separation
-                // below takes a vertex still inside the intaglio the rest of the way.
-                let want = (ri + need / dot(n, d).abs().max(0.25)).min(r + RAY_REACH * need + 0.02);
-                if r < want {
-                    return [0, 1, 2].map(|k| center[k] + want * d[k]);
-                }
-            }
-            q
-        })
-        .collect();
-    let closest = idx.closest_many(&ray_targets);
-    let targets: Vec<Option<V3>> = (0..old.len())
-        .map(|i| {
-            let need = needs_of[i]?;
-            let mut target = ray_targets[i];
-            if let Some(c) = closest[i] {
-                // The intaglio faces the die: "inside" it is the crown material.
-                let dd = if c.inside { c.distance } else { -c.distance };
-                if dd < 0.95 * need && c.distance > 1e-9 {
-                    let dir = scale(sub(target, c.point), 1.0 / c.distance);
-                    let dir = if c.inside { dir } else { scale(dir, -1.0) };
-                    target = [0, 1, 2].map(|k| c.point[k] + need * dir[k]);
-                }
-            }
-            (target != old[i]).then_some(target)
-        })
-        .collect();
-    let mut new = old.clone();
-    let mut moved = vec![false; old.len()];
-    for (i, t) in targets.into_iter().enumerate() {
-        if let Some(t) = t {
-            new[i] = t;
-            moved[i] = true;
-        }
-    }
-    // Taper the moves into the surrounding surface (a ring of about four edges moves out by
-    // a fraction of its neighbours' mean move), so a moved patch does not end in a step: a
-    // step turns its faces and would be taken back below. Moving out only thickens.
     let nbr = intaglio::vertex_rings(outer);
-    let needs = moved.clone();
-    taper(&mut new, &old, &nbr, &fixed, &needs, &mut moved, 4, 0.6);
-    apply_unfolded(outer, new, &old, &mut moved);
-    moved.iter().zip(&needs).filter(|&(&m, &n)| m && n).count()
+    let start: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
+    let mut short_ever = vec![false; start.len()];
+    for round in 0..THICKEN_ROUNDS {
+        let _g = tracing::debug_span!("thicken_round", round).entered();
+        let old: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
+        // Only faces with a corner nearer to the intaglio than the wall plus the face's
+        // longest edge can have a thin point.
+        let closest = idx.closest_many(&old);
+        let corner_dd: Vec<f64> = closest
+            .iter()
+            .map(|c| {
+                c.map_or(f64::INFINITY, |c| {
+                    if c.inside { c.distance } else { -c.distance }
+                })
+            })
+            .collect();
+        let maybe_thin: Vec<bool> = outer
+            .faces
+            .iter()
+            .map(|f| {
+                let t = f.map(|i| old[i as usize]);
+                let longest = (0..3)
+                    .map(|k| norm(sub(t[k], t[(k + 1) % 3])))
+                    .fold(0.0, f64::max);
+                f.iter()
+                    .any(|&i| corner_dd[i as usize] < min_thickness + longest)
+            })
+            .collect();
+        let samples =
+            crownsmith_mesh::sample::dense_samples(outer, WALL_SAMPLE_MM, 64, |f| maybe_thin[f]);
+        // (face, shortfall, the way out of the intaglio on the material side)
+        let short: Vec<(u32, f64, Option<V3>)> = samples
+            .par_iter()
+            .filter_map(|s| {
+                let h = frame.locate(s.point).h;
+                if h <= 0.0 {
+                    return None;
+                }
+                let want = min_thickness.min(0.6 * h);
+                // Farther than the minimum + 1 mm from the intaglio counts as thick.
+                let c = idx.closest_within(s.point, min_thickness + 1.0)?;
+                let dd = if c.inside { c.distance } else { -c.distance };
+                let shortfall = want - dd;
+                if shortfall <= WALL_DONE_MM {
+                    return None;
+                }
+                let away = (c.distance > 1e-9).then(|| {
+                    let d = scale(sub(s.point, c.point), 1.0 / c.distance);
+                    if c.inside { d } else { scale(d, -1.0) }
+                });
+                Some((s.face, shortfall, away))
+            })
+            .collect();
+        tracing::debug!(
+            short = short.len(),
+            samples = samples.len(),
+            "wall measured"
+        );
+        if short.is_empty() {
+            break;
+        }
+        let dirs = {
+            let _g = tracing::debug_span!("push_directions").entered();
+            push_directions(outer, &old, &nbr, &closest, frame, min_thickness)
+        };
+        let mut need = vec![0.0f64; old.len()];
+        for &(f, shortfall, away) in &short {
+            for &v in &outer.faces[f as usize] {
+                let v = v as usize;
+                if fixed[v] {
+                    continue;
+                }
+                let gain = away.map_or(1.0, |a| dot(dirs[v], a)).max(PUSH_MIN_GAIN);
+                need[v] = need[v].max((shortfall / gain).min(PUSH_MAX_MM));
+                short_ever[v] = true;
+            }
+        }
+        let h: Vec<f64> = old.par_iter().map(|&p| frame.locate(p).h).collect();
+        let d = {
+            let _g = tracing::debug_span!("push_envelope").entered();
+            push::envelope(&old, &outer.faces, &nbr, &need, &h, &fixed)
+        };
+        let mut new: Vec<V3> = (0..old.len())
+            .map(|i| [0, 1, 2].map(|k| old[i][k] + d[i] * dirs[i][k]))
+            .collect();
+        let flipped = push::settle(&mut new, &old, &nbr, &outer.faces, &fixed);
+        if flipped > 0 {
+            tracing::debug!(flipped, "faces still flipped after evening out the moves");
+        }
+        for (p, q) in outer.positions.iter_mut().zip(&new) {
+            *p = q.map(|x| x as f32);
+        }
+    }
+    out.short_vertices = short_ever.iter().filter(|&&m| m).count();
+    out.max_move_mm = outer
+        .positions
+        .iter()
+        .zip(&start)
+        .map(|(p, q)| norm(sub(p.map(f64::from), *q)))
+        .fold(0.0, f64::max);
+    out
+}
+
+/// The directions (unit, per vertex of `outer` at `old`) [`thicken`] moves along:
+/// 1. each vertex's way out of the intaglio (from its `closest` intaglio point, on the material
+///    side; the vertex normal where the intaglio is farther than the wall + 1 mm), smoothed over
+///    [`push::NORMAL_RADIUS_MM`] along the surface — over a flat die top that is "up" for the
+///    whole occlusal table, which lifts it as it is;
+/// 2. below [`push::RIM_DIRECTION_MM`] above the margin, turned level (the component along the
+///    margin frame's "up" faded out: a vertex there moves across the margin line at its own
+///    height — lifted, it would stretch the faces from the rim over the intaglio's margin), and
+///    smoothed again over [`push::LEVEL_RADIUS_MM`];
+/// 3. below [`push::RIM_OWN_MM`], where that smooth direction gains less than
+///    [`push::OBLIQUE_GAIN`] on the wall (an intaglio that flares out over the margin, as a
+///    relieved one can), blended toward the vertex's own way out: the smooth field alone left
+///    the emergence's first faces crossing such an intaglio (held-out teeth 11, 13, 32).
+fn push_directions(
+    outer: &TriMesh,
+    old: &[V3],
+    nbr: &[Vec<u32>],
+    closest: &[Option<crownsmith_metrics::Closest>],
+    frame: &margin::MarginFrame,
+    min_thickness: f64,
+) -> Vec<V3> {
+    use crate::linalg::{dot, sub};
+    // `w · a + (1 − w) · b`, normalised (`a` when that vanishes).
+    let blend = |a: V3, b: V3, w: f64| {
+        let m = [0, 1, 2].map(|k| w * a[k] + (1.0 - w) * b[k]);
+        let l = norm(m);
+        if l > 1e-9 { scale(m, 1.0 / l) } else { a }
+    };
+    let smoothstep = |x: f64| {
+        let t = x.clamp(0.0, 1.0);
+        t * t * (3.0 - 2.0 * t)
+    };
+    let normals = intaglio::vertex_normals(outer);
+    let away: Vec<V3> = (0..old.len())
+        .map(|i| match closest[i] {
+            Some(c) if c.distance > 1e-9 && c.distance < min_thickness + 1.0 => {
+                let d = scale(sub(old[i], c.point), 1.0 / c.distance);
+                if c.inside { d } else { scale(d, -1.0) }
+            }
+            _ => normals[i],
+        })
+        .collect();
+    let feet: Vec<margin::Foot> = old.iter().map(|&p| frame.locate(p)).collect();
+    let smooth = push::smooth_directions(old, &outer.faces, nbr, &away, push::NORMAL_RADIUS_MM);
+    let level: Vec<V3> = smooth
+        .iter()
+        .zip(&feet)
+        .map(|(&s, foot)| {
+            if foot.h >= push::RIM_DIRECTION_MM {
+                return s;
+            }
+            let up = frame.up_at(foot.s);
+            let flat = sub(s, scale(up, dot(s, up)));
+            blend(s, flat, smoothstep(foot.h / push::RIM_DIRECTION_MM))
+        })
+        .collect();
+    let level = push::smooth_directions(old, &outer.faces, nbr, &level, push::LEVEL_RADIUS_MM);
+    level
+        .iter()
+        .zip(&feet)
+        .zip(&away)
+        .map(|((&s, foot), &a)| {
+            if foot.h >= push::RIM_OWN_MM {
+                return s;
+            }
+            let oblique = ((push::OBLIQUE_GAIN - dot(s, a)) / 0.4).clamp(0.0, 1.0);
+            blend(
+                s,
+                a,
+                1.0 - (1.0 - smoothstep(foot.h / push::RIM_OWN_MM)) * oblique,
+            )
+        })
+        .collect()
 }
 
 /// Tapers moves into the surrounding surface, so a moved patch does not end in a step (a step
@@ -1108,8 +1186,12 @@ fn taper(
     }
 }
 
+/// Faces smaller than this are slivers to [`unfold`], mm² (10 µm²).
+const SLIVER_MM2: f64 = 1e-5;
+
 /// Halves the moves (`old` → `new`) of the vertices of every face of `faces` that would turn by
-/// more than 60° or shrink under 10 µm², until none does; a vertex halved 12 times is put back,
+/// more than 60° (flip, for a sliver under [`SLIVER_MM2`]) or shrink to half its area and under
+/// [`SLIVER_MM2`], until none does; a vertex halved 12 times is put back,
 /// and whatever still folds after 40 rounds goes back whole (taking a move back whole at once
 /// leaves a step that folds the next face, and so on over the whole patch). `moved` is cleared
 /// for the vertices put back.
@@ -1125,7 +1207,14 @@ fn unfold(new: &mut [V3], old: &[V3], moved: &mut [bool], faces: &[[u32; 3]]) {
             let n0 = normal(f.map(|i| old[i as usize]));
             let n1 = normal(f.map(|i| new[i as usize]));
             let (l0, l1) = (norm(n0), norm(n1));
-            if dot(n0, n1) < 0.5 * l0 * l1 || 0.5 * l1 < 1e-5 {
+            // A sliver's normal means little: it may turn, not flip; a face may not shrink
+            // to a sliver (a face that already is one may not shrink further).
+            let turned = if 0.5 * l0 >= SLIVER_MM2 {
+                dot(n0, n1) < 0.5 * l0 * l1
+            } else {
+                dot(n0, n1) <= 0.0
+            };
+            if turned || (0.5 * l1 < SLIVER_MM2 && l1 < 0.5 * l0) {
                 bad.extend(f.iter().copied().filter(|&i| moved[i as usize]));
             }
         }
