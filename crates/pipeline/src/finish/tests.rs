@@ -627,3 +627,63 @@ fn relief_keeps_a_sharp_preparation_edge_outside_a_coarse_intaglio() {
     );
     assert_eq!(relieved.crossings_left, 0);
 }
+
+/// A crown whose occlusal anatomy (four cusps and the fissures between them, ±0.25 mm) sits
+/// only 0.15–0.65 mm over a flat-topped die: thickening must lift it to the 0.5 mm wall on
+/// dense samples and keep its anatomy — the outer surface more than 1.5 mm above the margin
+/// no rougher than the model's shell there (metrics-v1 §9), within 15 % (2026-12-22: wall 0.496
+/// mm, 2.26° against 2.08°). The per-vertex moves thickening made before `finish::push` left the
+/// thinnest wall here at 0.131 mm and crumpled such tables into facets.
+#[test]
+fn thickening_lifts_a_thin_occlusal_table_without_crumpling_it() {
+    let die = revolve(&dense(&die_profile(false), 0.1), 160);
+    // The crown profile lowered so the occlusal table is about 0.4 mm over the die's top,
+    // then cusps: z += 0.25 · cos(4θ) · (r / 3.5) over the table (r < 3.5 mm).
+    let mut crown = revolve(&dense(&crown_profile(), 0.2), 128);
+    for p in &mut crown.positions {
+        let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        let r = x.hypot(y);
+        let mut z2 = if z > 4.0 {
+            z - 1.8 * ((z - 4.0) / 3.2).min(1.0)
+        } else {
+            z
+        };
+        if r < 3.5 && z > 4.0 {
+            z2 += 0.25 * (4.0 * y.atan2(x)).cos() * (r / 3.5);
+        }
+        p[2] = z2 as f32;
+    }
+    let f = finish(&crown, &margin(), &die, &FinishOptions::default()).expect("solid");
+    let solid = f.solid.expect("report");
+    assert!(
+        solid.is_valid() && solid.self_intersections == 0,
+        "{solid:?}"
+    );
+    let inner = f.intaglio_surface.as_ref().expect("intaglio");
+    let idx = SurfaceIndex::new(inner, |_| true);
+    // The wall on dense samples of the outer faces wholly above 1 mm.
+    let outer = &f.outer_surface;
+    let high = |m: &TriMesh, fi: usize, z: f64| {
+        m.faces[fi]
+            .iter()
+            .all(|&v| f64::from(m.positions[v as usize][2]) > z)
+    };
+    let samples = crownsmith_mesh::sample::dense_samples(outer, 0.1, 64, |fi| high(outer, fi, 1.0));
+    assert!(samples.len() > 1000, "{} samples", samples.len());
+    let thinnest = samples
+        .iter()
+        .filter_map(|s| idx.closest(s.point))
+        .map(|c| if c.inside { c.distance } else { -c.distance })
+        .fold(f64::INFINITY, f64::min);
+    eprintln!("thinnest wall {thinnest:.3} mm");
+    assert!(thinnest > 0.47, "thinnest wall {thinnest:.3} mm");
+    let shell =
+        crownsmith_metrics::roughness_deg(&crown, |fi| high(&crown, fi, 1.5)).expect("shell");
+    let lifted =
+        crownsmith_metrics::roughness_deg(outer, |fi| high(outer, fi, 1.5)).expect("outer");
+    eprintln!("roughness above 1.5 mm: outer {lifted:.2}°, shell {shell:.2}°");
+    assert!(
+        lifted <= 1.15 * shell,
+        "outer surface {lifted:.2}° against the shell's {shell:.2}°"
+    );
+}
