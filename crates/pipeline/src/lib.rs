@@ -336,6 +336,10 @@ impl Pipeline {
             warnings.extend(w);
             Some(report)
         };
+        let mut adaptation = adaptation;
+        if let (Some(a), Some(q)) = (adaptation.as_mut(), qa.as_ref()) {
+            after_as_returned(a, q);
+        }
         let mut crown = assemble(finished, qa, t, warnings, &surf, &ctx.frame, options);
         crown.adaptation = adaptation;
         Ok(crown)
@@ -563,6 +567,29 @@ fn adapt_stage(
     report.moved_area_mm2 = 0.0;
     report.height_scale = None;
     (report, warnings, true)
+}
+
+/// The adaptation report's "after" figures set to the crown as returned, as QA measured it (the
+/// same metric): a separation pass after adaptation (new crossings of the outer surface moved
+/// out to the wall, [`adapt_checked`]) moves outer vertices after the report was measured.
+fn after_as_returned(report: &mut AdaptReport, qa: &qa::Qa) {
+    let set = |c: &mut adapt::ContactChange, after: f64| {
+        if (c.after_mm - after).abs() > 1e-9 {
+            c.after_mm = after;
+            c.penetration_after_mm = (-after).max(0.0);
+            c.met = after >= c.target_mm[0] && after <= c.target_mm[1];
+        }
+    };
+    if let (Some(o), Some(q)) = (report.occlusal.as_mut(), qa.occlusal.as_ref()) {
+        set(o, q.min_signed_distance_mm);
+        report.occlusal_class = Some(crownsmith_metrics::OcclusalClass::of(o.after_mm));
+    }
+    for p in &mut report.proximal {
+        if let Some(q) = qa.proximal.iter().find(|q| q.side == p.side) {
+            set(&mut p.contact, q.min_signed_distance_mm);
+            p.class = crownsmith_metrics::ProximalClass::of(p.contact.after_mm);
+        }
+    }
 }
 
 /// Why an adapted solid was refused, with the adaptation's report.
