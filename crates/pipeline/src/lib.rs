@@ -338,7 +338,7 @@ impl Pipeline {
         };
         let mut adaptation = adaptation;
         if let (Some(a), Some(q)) = (adaptation.as_mut(), qa.as_ref()) {
-            after_as_returned(a, q);
+            after_as_returned(a, q, &mut warnings);
         }
         let mut crown = assemble(finished, qa, t, warnings, &surf, &ctx.frame, options);
         crown.adaptation = adaptation;
@@ -571,25 +571,45 @@ fn adapt_stage(
 
 /// The adaptation report's "after" figures set to the crown as returned, as QA measured it (the
 /// same metric): a separation pass after adaptation (new crossings of the outer surface moved
-/// out to the wall, [`adapt_checked`]) moves outer vertices after the report was measured.
-fn after_as_returned(report: &mut AdaptReport, qa: &qa::Qa) {
-    let set = |c: &mut adapt::ContactChange, after: f64| {
-        if (c.after_mm - after).abs() > 1e-9 {
-            c.after_mm = after;
-            c.penetration_after_mm = (-after).max(0.0);
-            c.met = after >= c.target_mm[0] && after <= c.target_mm[1];
+/// out to the wall, [`adapt_checked`]) moves outer vertices after the report was measured. A
+/// contact that this leaves outside its band gets a conflict (and its warning) saying so. An
+/// undone adaptation's report already describes the crown as designed and stays.
+fn after_as_returned(report: &mut AdaptReport, qa: &qa::Qa, warnings: &mut Vec<String>) {
+    if report.conflicts.iter().any(|c| c.starts_with("undone")) {
+        return;
+    }
+    let mut added = Vec::new();
+    let mut set = |what: String, c: &mut adapt::ContactChange, after: f64| {
+        if (c.after_mm - after).abs() <= 1e-9 {
+            return;
+        }
+        let was_met = c.met;
+        c.after_mm = after;
+        c.penetration_after_mm = (-after).max(0.0);
+        c.met = after >= c.target_mm[0] && after <= c.target_mm[1];
+        if was_met && !c.met {
+            added.push(format!(
+                "{what} contact {after:.3} mm is outside the target {:.3}…{:.3} mm as returned (the outer surface was moved out of the intaglio after adaptation)",
+                c.target_mm[0], c.target_mm[1]
+            ));
         }
     };
     if let (Some(o), Some(q)) = (report.occlusal.as_mut(), qa.occlusal.as_ref()) {
-        set(o, q.min_signed_distance_mm);
+        set("occlusal".to_string(), o, q.min_signed_distance_mm);
         report.occlusal_class = Some(crownsmith_metrics::OcclusalClass::of(o.after_mm));
     }
     for p in &mut report.proximal {
         if let Some(q) = qa.proximal.iter().find(|q| q.side == p.side) {
-            set(&mut p.contact, q.min_signed_distance_mm);
+            set(
+                format!("{:?} proximal", p.side),
+                &mut p.contact,
+                q.min_signed_distance_mm,
+            );
             p.class = crownsmith_metrics::ProximalClass::of(p.contact.after_mm);
         }
     }
+    warnings.extend(added.iter().map(|c| format!("adaptation: {c}")));
+    report.conflicts.extend(added);
 }
 
 /// Why an adapted solid was refused, with the adaptation's report.
