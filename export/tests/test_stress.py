@@ -108,11 +108,21 @@ def test_stress_data_writes_readable_cases_and_the_table_counts_them(tmp_path: P
             "outer_roughness": {"ratio": 1.1},
         },
     }
-    text = table([{**ok, "case": "tiny--base"}, {"case": "tiny--deep2", "status": "failed", "error": "x"}])
+    high = {**ok, "qa": {**ok["qa"], "occlusal": {"penetration_depth_mm": 0.3}, "preparation": {"deepest_short_mm": 0.2}}}
+    text = table(
+        [
+            {**ok, "case": "tiny--base"},
+            {"case": "tiny--deep2", "status": "failed", "error": "x"},
+            {**high, "case": "tiny--deep1"},
+        ]
+    )
     rows = {line.split("|")[1].strip(): line for line in text.splitlines()[2:]}
     # The neighbour 0.1 mm in fails that check; a refused case fails every check.
-    assert "| 1/1 | 1/1 | 0/1 | 1/1 |" in rows["base"]
-    assert rows["deep2"].count("0/1") == 8 and "1/1" not in rows["deep2"]
+    assert "| 1/1 | 1/1 | 1/1 | 1/1 | 0/1 | 1/1 |" in rows["base"]
+    assert rows["deep2"].count("0/1") == 10 and "1/1" not in rows["deep2"]
+    # High in the bite on a preparation QA reports short: the antagonist check fails, the
+    # "or reported" one passes, and the preparation column says why.
+    assert "| 1/1 | 0/1 | 0/1 | 1/1 | 0/1 |" in rows["deep1"]
     reports = tmp_path / "reports" / "cases"
     (reports / "tiny--base").mkdir(parents=True)
     (reports / "tiny--base" / "report.json").write_text(json.dumps({**ok, "case": "tiny--base"}))

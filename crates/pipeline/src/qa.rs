@@ -131,6 +131,35 @@ pub struct DieClearance {
     pub folded_area_mm2: f64,
 }
 
+/// Whether the preparation leaves room for the material under the antagonist (issue 23 part 4,
+/// what exocad calls "insufficient reduction"): over dense samples of the die above the margin
+/// (its folds included), the signed distance to the antagonist against
+/// the room a crown needs there — the gap profile's clearance plus the minimum wall. Where the
+/// die comes closer than that, no crown can both keep its wall and stay out of the bite: QA
+/// says where and by how much, and adaptation's conflict (a contact kept high at the minimum
+/// wall) is the preparation's, not the design's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PreparationReport {
+    /// Room asked for above the margin distance: cement gap + spacing + minimum wall, mm.
+    pub required_mm: f64,
+    /// Smallest room found (die → antagonist, negative = the die inside the antagonist), mm;
+    /// `None` where the antagonist is farther than the room asked for + [`PREPARATION_REACH_MM`]
+    /// from every die sample.
+    pub min_room_mm: Option<f64>,
+    /// Die area above the margin with less room than asked for, mm² (0: the reduction is
+    /// sufficient for the material).
+    pub short_area_mm2: f64,
+    /// Largest shortfall, mm (0 when none): how much more the die should be reduced there.
+    pub deepest_short_mm: f64,
+    /// Where: the die sample, model-frame mm (origin at the margin centroid).
+    pub deepest_location_model_mm: [f64; 3],
+    /// Its height above the margin line, mm.
+    pub deepest_height_mm: f64,
+}
+
+/// How much farther than the room asked for the antagonist is searched from each die sample, mm.
+pub const PREPARATION_REACH_MM: f64 = 0.3;
+
 /// The clearance the options ask for between die and crown at height `h` mm above the margin,
 /// less the tolerance: cement gap + spacing − 0.01 above the margin distance, −0.01 within it.
 pub fn required_clearance_mm(finish: &crate::FinishOptions, h: f64) -> f64 {
@@ -189,6 +218,10 @@ pub struct Qa {
     /// finishing (metrics-v1 §9); `None` where either has too few faces.
     #[serde(default)]
     pub outer_roughness: Option<Roughness>,
+    /// Room the preparation leaves for the material under the antagonist (`None` without an
+    /// antagonist with faces near the die, or without die faces above the margin).
+    #[serde(default)]
+    pub preparation: Option<PreparationReport>,
 }
 
 /// How crumpled the outer surface is (metrics-v1 §9: the area-weighted mean angle between a
@@ -582,6 +615,31 @@ pub(crate) fn assess(
             c.folded_area_mm2
         ));
     }
+    let preparation = {
+        let _g = tracing::info_span!("qa_preparation").entered();
+        around
+            .antagonist
+            .as_ref()
+            .filter(|a| a.is_signed())
+            .and_then(|ant| preparation(finished, margin, die, ant, options, finish))
+    };
+    if let Some(p) = &preparation
+        && p.deepest_short_mm > DIE_INSIDE_TOLERANCE_MM
+    {
+        warnings.push(format!(
+            "the preparation leaves less than {:.2} mm (the cement gap and the {:.2} mm minimum wall) to the antagonist over {} of the die, up to {:.2} mm short {:.2} mm above the margin at model-frame {:.2?}: reduce the preparation there, or the crown is thinner or high there",
+            p.required_mm,
+            finish.min_thickness_mm,
+            if p.short_area_mm2 >= 0.01 {
+                format!("{:.2} mm²", p.short_area_mm2)
+            } else {
+                "less than 0.01 mm²".into()
+            },
+            p.deepest_short_mm,
+            p.deepest_height_mm,
+            p.deepest_location_model_mm
+        ));
+    }
     let outer_roughness = {
         let _g = tracing::info_span!("qa_roughness").entered();
         finished.shell_roughness_deg.and_then(|shell| {
@@ -613,6 +671,7 @@ pub(crate) fn assess(
             intaglio_gap,
             die_clearance,
             outer_roughness,
+            preparation,
         },
         warnings,
     )
@@ -759,6 +818,66 @@ fn die_clearance(
         count: m.len(),
         spacing_mm: spacing,
         folded_area_mm2,
+    })
+}
+
+/// The room between the die above the margin and the antagonist `ant` over dense die samples
+/// (see [`PreparationReport`]); `None` for a die without faces above the margin or when no
+/// antagonist face is within reach of any.
+fn preparation(
+    finished: &Finished,
+    margin: &[V3],
+    die: &TriMesh,
+    ant: &SurfaceIndex,
+    options: &QaOptions,
+    finish: &crate::FinishOptions,
+) -> Option<PreparationReport> {
+    if die.faces.is_empty() {
+        return None;
+    }
+    let frame = crate::finish::margin::MarginFrame::new(margin, finished.axis)?;
+    let h: Vec<f64> = die
+        .positions
+        .par_iter()
+        .map(|p| frame.locate(p.map(f64::from)).h)
+        .collect();
+    // Folds count here: a distance to the antagonist needs no inside of the die, and a fold's
+    // flap standing into the bite leaves the crown no more room than real material would.
+    let above = |fi: usize| die.faces[fi].iter().any(|&v| h[v as usize] > 0.0);
+    let wall = finish.min_thickness_mm;
+    let room_at = |hp: f64| required_clearance_mm(finish, hp) + DIE_INSIDE_TOLERANCE_MM + wall;
+    let required = room_at(f64::INFINITY);
+    let reach = required + PREPARATION_REACH_MM;
+    let m = measure_dense(die, above, &[required], options.sample_spacing_mm, |p| {
+        ant.signed_distance_within(p, reach)
+    });
+    let finite: Vec<&Measured> = m.iter().filter(|x| x.value.is_finite()).collect();
+    let min_room = finite.iter().map(|x| x.value).fold(f64::INFINITY, f64::min);
+    let mut short_area = 0.0;
+    let mut deepest: Option<(f64, V3, f64)> = None;
+    for x in &finite {
+        if x.value >= required {
+            continue;
+        }
+        let hp = frame.locate(x.point).h;
+        let lack = room_at(hp) - x.value;
+        if lack <= 0.0 {
+            continue;
+        }
+        short_area += x.area;
+        if deepest.is_none_or(|d| lack > d.0) {
+            deepest = Some((lack, x.point, hp));
+        }
+    }
+    let (deepest_short_mm, deepest_location_model_mm, deepest_height_mm) =
+        deepest.unwrap_or((0.0, [0.0; 3], 0.0));
+    Some(PreparationReport {
+        required_mm: required,
+        min_room_mm: min_room.is_finite().then_some(min_room),
+        short_area_mm2: short_area + 0.0,
+        deepest_short_mm,
+        deepest_location_model_mm,
+        deepest_height_mm,
     })
 }
 

@@ -63,6 +63,7 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
     };
     let (mut occ_ok, mut occ_n, mut prox_ok, mut prox_n, mut pen_ok) = (0, 0, 0, 0, 0);
     let mut pen_depths: Vec<f64> = Vec::new();
+    let mut prep_short_cases: Vec<String> = Vec::new();
     let mut adapted = 0;
     let mut failures = Vec::new();
     for d in &dirs {
@@ -138,8 +139,33 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
         if let Some(o) = qa.occlusal {
             occ_n += 1;
             pen_depths.push(o.penetration_depth_mm);
+            // Where the preparation leaves less than the cement gap + the minimum wall to the
+            // antagonist (QA's preparation report), keeping the wall leaves the crown high: that
+            // is allowed when adaptation says so (a conflict at the minimum wall) and QA warns
+            // of the preparation.
+            let prep_short = qa.preparation.is_some_and(|p| {
+                p.deepest_short_mm > crownsmith_pipeline::qa::DIE_INSIDE_TOLERANCE_MM
+            });
             if o.penetration_depth_mm <= 0.005 {
                 pen_ok += 1;
+            } else if prep_short {
+                assert!(
+                    a.conflicts
+                        .iter()
+                        .any(|c| c.contains("occlusal") && c.contains("minimum wall")),
+                    "{name}: high on a short preparation without the wall conflict: {:?}",
+                    a.conflicts
+                );
+                assert!(
+                    crown
+                        .warnings
+                        .iter()
+                        .any(|w| w.contains("the preparation leaves less than")),
+                    "{name}: short preparation not reported: {:?}",
+                    crown.warnings
+                );
+                pen_ok += 1;
+                prep_short_cases.push(name.clone());
             }
             let reported_open = o.class == OcclusalClass::NoContact
                 && a.conflicts.iter().any(|c| c.contains("occlusal"));
@@ -175,7 +201,7 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
         );
     }
     eprintln!(
-        "adapted {adapted} of {} cases (finish refused {}: {failures:#?}); occlusal planned or reported open {occ_ok}/{occ_n}, penetration ≤ 0.005 mm {pen_ok}/{occ_n}, proximal optimal {prox_ok}/{prox_n}",
+        "adapted {adapted} of {} cases (finish refused {}: {failures:#?}); occlusal planned or reported open {occ_ok}/{occ_n}, penetration ≤ 0.005 mm or on a short preparation {pen_ok}/{occ_n} (short: {prep_short_cases:?}), proximal optimal {prox_ok}/{prox_n}",
         dirs.len(),
         failures.len()
     );

@@ -133,37 +133,7 @@ fn check_die_clearance(case_dir: &Path, options: &Options) -> f64 {
     // The reference, case frame: the margin plane's normal toward the crown; heights over the
     // nearest margin point (close to QA's margin frame; the test keeps to the die from 0.02 mm
     // above the margin, where both agree on "above").
-    let margin = &case.margin;
-    let n = margin.len() as f64;
-    let c0 = margin.iter().fold([0.0; 3], |s, q| {
-        [s[0] + q[0] / n, s[1] + q[1] / n, s[2] + q[2] / n]
-    });
-    let mut normal = [0.0; 3];
-    for k in 0..margin.len() {
-        let (a, b) = (sub(margin[k], c0), sub(margin[(k + 1) % margin.len()], c0));
-        let c = cross(a, b);
-        normal = [normal[0] + c[0], normal[1] + c[1], normal[2] + c[2]];
-    }
-    let crown_c = crown.mesh.positions.iter().fold([0.0; 3], |s, q| {
-        let m = crown.mesh.positions.len() as f64;
-        [
-            s[0] + f64::from(q[0]) / m,
-            s[1] + f64::from(q[1]) / m,
-            s[2] + f64::from(q[2]) / m,
-        ]
-    });
-    if dot(normal, sub(crown_c, c0)) < 0.0 {
-        normal = normal.map(|v| -v);
-    }
-    let normal = normal.map(|v| v / norm(normal));
-    let height = |q: V3| {
-        let m = margin
-            .iter()
-            .min_by(|a, b| norm(sub(q, **a)).total_cmp(&norm(sub(q, **b))))
-            .copied()
-            .unwrap_or(c0);
-        dot(sub(q, m), normal)
-    };
+    let height = margin_height(&case.margin, &crown.mesh);
     let tris: Vec<[V3; 3]> = (0..crown.mesh.faces.len())
         .map(|f| crown.mesh.triangle(f))
         .collect();
@@ -259,4 +229,174 @@ fn check_die_clearance(case_dir: &Path, options: &Options) -> f64 {
         crown.warnings
     );
     clearance.share_inside
+}
+
+/// The margin line's centroid and its plane's unit normal, pointing toward `toward`'s centroid.
+fn margin_plane(margin: &[V3], toward: &TriMesh) -> (V3, V3) {
+    let n = margin.len() as f64;
+    let c0 = margin.iter().fold([0.0; 3], |s, q| {
+        [s[0] + q[0] / n, s[1] + q[1] / n, s[2] + q[2] / n]
+    });
+    let mut normal = [0.0; 3];
+    for k in 0..margin.len() {
+        let (a, b) = (sub(margin[k], c0), sub(margin[(k + 1) % margin.len()], c0));
+        let c = cross(a, b);
+        normal = [normal[0] + c[0], normal[1] + c[1], normal[2] + c[2]];
+    }
+    let m = toward.positions.len() as f64;
+    let centre = toward.positions.iter().fold([0.0; 3], |s, q| {
+        [
+            s[0] + f64::from(q[0]) / m,
+            s[1] + f64::from(q[1]) / m,
+            s[2] + f64::from(q[2]) / m,
+        ]
+    });
+    if dot(normal, sub(centre, c0)) < 0.0 {
+        normal = normal.map(|v| -v);
+    }
+    (c0, normal.map(|v| v / norm(normal)))
+}
+
+/// Heights over the nearest margin point along the margin plane's normal toward `crown`, as
+/// the die-clearance reference measures them.
+fn margin_height<'a>(margin: &'a [V3], crown: &TriMesh) -> impl Fn(V3) -> f64 + 'a {
+    let (c0, normal) = margin_plane(margin, crown);
+    move |q: V3| {
+        let m = margin
+            .iter()
+            .min_by(|a, b| norm(sub(q, **a)).total_cmp(&norm(sub(q, **b))))
+            .copied()
+            .unwrap_or(c0);
+        dot(sub(q, m), normal)
+    }
+}
+
+/// QA's preparation report (the room between the die and the antagonist) against exhaustive
+/// closest-point search over every antagonist triangle near the die, from every die vertex and
+/// random die area samples above the margin: the smallest room agrees, and a die closer to the
+/// antagonist than the cement gap + the minimum wall is reported short by what the reference
+/// finds, with a warning. Held-out tooth 26 as it is and with the antagonist 1 mm deeper in the
+/// bite (the stress set's `deep1`), where the reduction is short.
+#[test]
+fn preparation_report_agrees_with_a_brute_force_reference() {
+    let dir = std::env::var_os("CROWNSMITH_HELDOUT_DIR")
+        .map_or_else(|| root().join("generated/heldout-real-v2"), PathBuf::from)
+        .join("real-ref1-26");
+    let model_dir = root().join("models/default");
+    if !dir.join("case.json").is_file() || !model_dir.join("manifest.json").is_file() {
+        eprintln!(
+            "skipped: {} or models/default is missing (scripts/test.sh writes the held-out set when ../shared/data is present)",
+            dir.display()
+        );
+        return;
+    }
+    let model = Model::load(&model_dir, &ModelOptions::default()).expect("models/default");
+    let p = Pipeline::new(Arc::new(model));
+    let case = load_case(&dir, &ReadLimits::default()).expect("case");
+    let mut deep = case.clone();
+    let (_, normal) = margin_plane(&case.margin, &case.die);
+    for p in &mut deep.antagonist.positions {
+        *p = [0, 1, 2].map(|k| p[k] - normal[k] as f32);
+    }
+    let mut shorts = Vec::new();
+    for (what, case) in [("as scanned", &case), ("1 mm deeper", &deep)] {
+        let crown = p.generate(case, &Options::default()).expect("crown");
+        let prep = crown
+            .qa
+            .as_ref()
+            .and_then(|q| q.preparation)
+            .expect("preparation report");
+        let height = margin_height(&case.margin, &crown.mesh);
+        let (lo, hi) = case.die.positions.iter().fold(
+            ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+            |(lo, hi), q| {
+                (
+                    [0, 1, 2].map(|k| lo[k].min(f64::from(q[k]))),
+                    [0, 1, 2].map(|k| hi[k].max(f64::from(q[k]))),
+                )
+            },
+        );
+        let reach = prep.required_mm + 0.5;
+        let tris: Vec<[V3; 3]> = (0..case.antagonist.faces.len())
+            .map(|f| case.antagonist.triangle(f))
+            .filter(|t| {
+                t.iter()
+                    .any(|v| (0..3).all(|k| v[k] > lo[k] - reach && v[k] < hi[k] + reach))
+            })
+            .collect();
+        let die = &case.die;
+        let points: Vec<V3> = die
+            .positions
+            .iter()
+            .map(|q| q.map(f64::from))
+            .chain(
+                random_area_samples(die, 4000, 11)
+                    .into_iter()
+                    .map(|(q, _)| q),
+            )
+            .filter(|&q| height(q) > 0.02)
+            .collect();
+        let room = |q: V3| {
+            tris.iter()
+                .map(|t| norm(sub(q, closest_point_on_triangle(q, t[0], t[1], t[2]))))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let ref_min = points
+            .iter()
+            .map(|&q| room(q))
+            .fold(f64::INFINITY, f64::min);
+        eprintln!(
+            "{} {what}: QA room {:?} (short {:.3} mm over {:.3} mm², required {:.3}), reference {ref_min:.4} mm over {} points",
+            case.case_id,
+            prep.min_room_mm,
+            prep.deepest_short_mm,
+            prep.short_area_mm2,
+            prep.required_mm,
+            points.len()
+        );
+        if ref_min < prep.required_mm + 0.25 {
+            let q = prep.min_room_mm.expect("a room within reach");
+            if q > 0.0 {
+                // QA's lattice is at least as dense as the reference's points (every vertex is
+                // in both): it finds what the reference finds, and no more than one die edge
+                // (0.1 mm) closer.
+                assert!(
+                    q <= ref_min + 0.01,
+                    "QA room {q:.4}, reference {ref_min:.4}"
+                );
+                assert!(q >= ref_min - 0.1, "QA room {q:.4}, reference {ref_min:.4}");
+            } else {
+                // The die inside the antagonist (QA's signed room below 0): the reference's
+                // unsigned search finds the die crossing the antagonist's surface.
+                assert!(ref_min < 0.02, "QA room {q:.4}, reference {ref_min:.4}");
+            }
+        }
+        if ref_min < prep.required_mm - 0.02 {
+            assert!(
+                prep.deepest_short_mm >= prep.required_mm - ref_min - 0.01,
+                "QA short {:.4}, the reference sees {:.4}",
+                prep.deepest_short_mm,
+                prep.required_mm - ref_min
+            );
+            assert!(
+                crown
+                    .warnings
+                    .iter()
+                    .any(|w| w.contains("the preparation leaves less than")),
+                "{:?}",
+                crown.warnings
+            );
+        }
+        if ref_min > prep.required_mm + 0.1 {
+            assert_eq!(
+                prep.deepest_short_mm, 0.0,
+                "short where the reference finds room"
+            );
+        }
+        shorts.push(prep.deepest_short_mm);
+    }
+    assert!(
+        shorts[1] > shorts[0] + 0.5,
+        "1 mm deeper in the bite should leave the preparation short by most of that: {shorts:?}"
+    );
 }

@@ -355,6 +355,14 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
             shell_deg: r.shell_deg,
             ratio: r.ratio,
         }),
+        preparation: qa.preparation.map(|p| proto::PreparationReport {
+            required_mm: p.required_mm,
+            min_room_mm: p.min_room_mm,
+            short_area_mm2: p.short_area_mm2,
+            deepest_short_mm: p.deepest_short_mm,
+            deepest_location: Some(scanner_point(frame, p.deepest_location_model_mm)),
+            deepest_height_mm: p.deepest_height_mm,
+        }),
     }
 }
 

@@ -212,9 +212,22 @@ def _proximal_penetration(r: dict) -> float:
     return max((-p["min_signed_distance_mm"] for p in r["qa"].get("proximal", [])), default=0.0)
 
 
+def preparation_short(r: dict) -> bool:
+    """QA's preparation report says the die leaves less than the cement gap + the minimum wall
+    to the antagonist somewhere (by more than 0.01 mm): no crown can keep its wall and stay out of
+    the bite there."""
+    p = r["qa"].get("preparation") or {}
+    return p.get("deepest_short_mm", 0.0) > 0.01
+
+
 CHECKS: list[Check] = [
     ("accepted", lambda r: True),
+    ("preparation leaves room", lambda r: not preparation_short(r)),
     ("antagonist ≤0.05 mm in", lambda r: r["qa"]["occlusal"]["penetration_depth_mm"] <= 0.05),
+    (
+        "antagonist ≤0.05 mm in or prep. reported",
+        lambda r: r["qa"]["occlusal"]["penetration_depth_mm"] <= 0.05 or preparation_short(r),
+    ),
     ("neighbours ≤0.05 mm in", lambda r: _proximal_penetration(r) <= 0.05),
     ("die inside share ≤1 %", lambda r: (r["qa"].get("die_clearance") or {}).get("share_inside", 1.0) <= 0.01),
     ("die deepest ≥−0.05 mm", lambda r: (r["qa"].get("die_clearance") or {}).get("min_mm", -1.0) >= -0.05),

@@ -39,6 +39,11 @@ pub(crate) struct Intaglio {
     pub rim: Vec<u32>,
     /// What the relief between the vertices did ([`super::relief::relieve`]).
     pub relief: super::relief::Relief,
+    /// What tenting over die peaks did ([`super::tent::tent`]).
+    pub tent: super::tent::Tent,
+    /// The positions before the relief and the tent (per vertex of `mesh`), mm: finishing
+    /// takes the relief back where the solid crosses itself.
+    pub unrelieved: Vec<[f32; 3]>,
     /// Vertices moved by the undercut block-out.
     pub blocked_vertices: usize,
     /// Crossing triangle pairs the offset die cap had before untangling (folds of the scan).
@@ -337,10 +342,10 @@ pub(crate) fn build(
     // edges of the preparation): relieved where dense samples of it come closer to the die
     // than the gap. Untangling and collapsing may have renumbered the vertices; the rim is
     // the boundary again.
-    let relief = if !relieve {
-        super::relief::Relief::default()
+    let unrelieved = cap.positions.clone();
+    let (relief, tent) = if !relieve {
+        Default::default()
     } else {
-        let _g = tracing::info_span!("relief").entered();
         let mut fixed = vec![false; cap.positions.len()];
         for l in boundary_loops_strict(&cap).map_err(FinishError::Die)? {
             for v in l {
@@ -348,9 +353,19 @@ pub(crate) fn build(
             }
         }
         let spacing = (0.5 * edge).clamp(0.05, 0.1);
-        super::relief::relieve(&mut cap, &fixed, die, h, folds, gap, spacing)
+        let relief = {
+            let _g = tracing::info_span!("relief").entered();
+            super::relief::relieve(&mut cap, &fixed, die, h, folds, gap, spacing)
+        };
+        // What relief cannot see or must leave alone (a peak of the die no intaglio sample is
+        // near, a fold): tented over along the axis.
+        let tent = {
+            let _g = tracing::info_span!("tent").entered();
+            super::tent::tent(&mut cap, &fixed, die, h, folds, gap, frame)
+        };
+        (relief, tent)
     };
-    tracing::debug!(?relief, "intaglio relief");
+    tracing::debug!(?relief, ?tent, "intaglio relief");
     cap.flip();
     let rim = boundary_loops_strict(&cap)
         .map_err(FinishError::Die)?
@@ -365,6 +380,8 @@ pub(crate) fn build(
         inherited_crossings,
         crossings_left,
         relief,
+        tent,
+        unrelieved,
     })
 }
 

@@ -55,6 +55,7 @@ mod relief;
 mod remesh;
 mod rim;
 mod stitch;
+mod tent;
 mod trim;
 
 use crownsmith_mesh::TriMesh;
@@ -301,6 +302,69 @@ impl DieCrop<'_> {
     }
 }
 
+/// `mesh` (outer faces, then the intaglio's `intaglio` faces on vertices from `base`) with the
+/// intaglio's relief taken back around the crossing `pairs`: the corners of crossing intaglio
+/// faces and `rings` rings around them to their `unrelieved` positions (per intaglio vertex),
+/// the next two rings half and a quarter of the way. `None` when nothing would move.
+fn take_back_relief(
+    mesh: &TriMesh,
+    intaglio: std::ops::Range<usize>,
+    base: u32,
+    pairs: &[(u32, u32)],
+    unrelieved: &[[f32; 3]],
+    rings: usize,
+) -> Option<TriMesh> {
+    let b = base as usize;
+    let n = unrelieved.len();
+    let faces = &mesh.faces[intaglio.clone()];
+    let local = TriMesh {
+        positions: mesh.positions[b..b + n].to_vec(),
+        faces: faces.iter().map(|f| f.map(|v| v - base)).collect(),
+    };
+    let nbr = intaglio::vertex_rings(&local);
+    let mut weight = vec![0.0f32; n];
+    let mut front: Vec<usize> = Vec::new();
+    for &(x, y) in pairs {
+        for f in [x as usize, y as usize] {
+            if intaglio.contains(&f) {
+                for &v in &local.faces[f - intaglio.start] {
+                    if weight[v as usize] == 0.0 {
+                        weight[v as usize] = 1.0;
+                        front.push(v as usize);
+                    }
+                }
+            }
+        }
+    }
+    for step in 0..rings + 2 {
+        let w = if step < rings {
+            1.0
+        } else {
+            0.5f32.powi((step + 1 - rings) as i32)
+        };
+        let mut next = Vec::new();
+        for &v in &front {
+            for &u in &nbr[v] {
+                if weight[u as usize] == 0.0 {
+                    weight[u as usize] = w;
+                    next.push(u as usize);
+                }
+            }
+        }
+        front = next;
+    }
+    let mut out = mesh.clone();
+    let mut moved = false;
+    for (v, &w) in weight.iter().enumerate() {
+        if w > 0.0 && local.positions[v] != unrelieved[v] {
+            let (p, q) = (local.positions[v], unrelieved[v]);
+            out.positions[b + v] = [0, 1, 2].map(|k| p[k] + w * (q[k] - p[k]));
+            moved = true;
+        }
+    }
+    moved.then_some(out)
+}
+
 /// `first` when it is a solid without crossing triangles; otherwise the one of `first` and
 /// `second()` with fewer crossing pairs (`first` on a tie), or the one that succeeded.
 fn fewer_crossings_of(
@@ -451,11 +515,27 @@ fn finish_with(
             axis,
         });
     }
-    let inner = inner.ok_or_else(|| FinishError::Die("no intaglio was built".into()))??;
+    let mut inner = inner.ok_or_else(|| FinishError::Die("no intaglio was built".into()))??;
     if inner.lip_vertices > 0 {
         warnings.push(format!(
             "{} intaglio vertices within {MARGIN_WEDGE_MM} mm above the margin were moved in over a lip of the die outside the margin line (the crown bears on it there; check the margin line is on the die's outer edge)",
             inner.lip_vertices
+        ));
+    }
+    if inner.tent.lifted > 0 {
+        let what = if inner.tent.through > 0 {
+            format!(
+                "the die stood through the intaglio over {:.2} mm²",
+                inner.tent.through_area_mm2
+            )
+        } else {
+            "the die came closer to the intaglio than the cement gap along the insertion axis"
+                .into()
+        };
+        warnings.push(format!(
+            "{what} more than {} mm above the margin (a peak or fin of the die scan): the intaglio was tented over it along the insertion axis, by up to {:.2} mm; check the die scan there",
+            tent::TENT_FLOOR_MM,
+            inner.tent.max_lift_mm
         ));
     }
     if inner.blocked_vertices > 0 {
@@ -469,7 +549,7 @@ fn finish_with(
         let _g = tracing::info_span!("collar").entered();
         collar::refine(&mut outer.mesh, &outer.rim, collar::COLLAR_MM);
     }
-    let intaglio_index =
+    let mut intaglio_index =
         std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(&inner.mesh, |_| true));
     let thickened = {
         let _g = tracing::info_span!("thicken").entered();
@@ -593,6 +673,45 @@ fn finish_with(
             (mesh, report, pairs) = (candidate, r, p);
             outer.mesh = trial;
         }
+    }
+    // Relief can push the intaglio out through the emergence's first faces next to the rim
+    // (held-out teeth 11, 12, 32, 42: outer faces 0.1–0.3 mm above the margin across intaglio
+    // faces below 0.3 mm), which used to send the whole crown back to the unrelieved intaglio.
+    // The relief is taken back only there: on the crossing intaglio faces' corners and their
+    // ring fully, faded out over two more rings; kept when the solid has fewer crossing pairs.
+    if how.relieve
+        && pairs
+            .iter()
+            .any(|&(a, b)| (lo..hi).contains(&(a as usize)) || (lo..hi).contains(&(b as usize)))
+    {
+        let _g = tracing::info_span!("take_back_relief").entered();
+        for rings in [1usize, 2, 4] {
+            let Some(trial) =
+                take_back_relief(&mesh, lo..hi, base, &pairs, &inner.unrelieved, rings)
+            else {
+                break;
+            };
+            let (r, p) = check::solid_report_and_pairs_among(&trial, Some(&marked));
+            if p.len() < pairs.len() {
+                (mesh, report, pairs) = (trial, r, p);
+                let (b, n) = (base as usize, inner.mesh.positions.len());
+                inner
+                    .mesh
+                    .positions
+                    .copy_from_slice(&mesh.positions[b..b + n]);
+                intaglio_index =
+                    std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(&inner.mesh, |_| {
+                        true
+                    }));
+            }
+            if pairs.is_empty() {
+                break;
+            }
+        }
+        tracing::debug!(
+            pairs = pairs.len(),
+            "relief taken back where the solid crossed"
+        );
     }
     let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
     let crossing_only = SolidReport {

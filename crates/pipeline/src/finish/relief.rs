@@ -39,11 +39,11 @@ use crate::linalg::{V3, cross, dot, norm, sub};
 pub(crate) const RELIEF_ROUNDS: usize = 8;
 
 /// Safety over QA's bound, mm: relief aims at the gap profile less QA's tolerance plus this.
-const RELIEF_MARGIN_MM: f64 = 0.01;
+pub(super) const RELIEF_MARGIN_MM: f64 = 0.01;
 
 /// Die faces with a corner lower than this above the margin are not relieved, mm (the rim and
 /// the lip logic own the first tenth of a millimetre).
-const RELIEF_FLOOR_MM: f64 = 0.1;
+pub(super) const RELIEF_FLOOR_MM: f64 = 0.1;
 
 /// The largest single move, mm (a die that stands deeper in the crown than this is a
 /// preparation problem, not a chord error).
@@ -55,7 +55,7 @@ const RELIEF_STEP_MM: f64 = 0.1;
 
 /// A sample this close to its aim counts as there, mm (the rounds close a shortfall
 /// geometrically and would otherwise never stop).
-const RELIEF_DONE_MM: f64 = 0.002;
+pub(super) const RELIEF_DONE_MM: f64 = 0.002;
 
 /// What [`relieve`] did.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -290,7 +290,7 @@ pub(crate) fn relieve(
 
 /// The value at `p` of the linear interpolant of `vals` at the corners `t` of a triangle
 /// (barycentric coordinates from sub-triangle areas; the mean for a degenerate triangle).
-fn interpolate(p: V3, t: [V3; 3], vals: [f64; 3]) -> f64 {
+pub(super) fn interpolate(p: V3, t: [V3; 3], vals: [f64; 3]) -> f64 {
     let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
     let nn = dot(n, n);
     if nn <= 1e-24 || norm(n) <= 0.0 {
