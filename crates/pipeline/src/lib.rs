@@ -259,9 +259,10 @@ impl Pipeline {
         let (mut finished, axis) = stage!("finish", options, t.finish, {
             finish_stage(&surf.mesh, &local, &options.finish, &ctx.frame)
         })?;
-        let around = local.surroundings(case, &ctx.frame);
+        let mut around = local.surroundings(case, &ctx.frame);
         let adaptation = if options.adapt.enabled {
-            let (mut report, mut w, undone) = stage!(
+            let relieved = finished.relieved;
+            let (mut report, mut w, mut undone) = stage!(
                 "adapt",
                 options,
                 t.adapt,
@@ -271,12 +272,16 @@ impl Pipeline {
                     axis,
                     &around,
                     options,
-                    case.tooth_fdi
+                    case.tooth_fdi,
+                    // A relieved crown whose adaptation fails is finished again without the
+                    // relief (below) before a local repair is tried on it.
+                    !relieved,
                 ))
             )?;
             // A relieved intaglio thins the wall where it moved out; where no adaptation of
             // that solid stays valid, the crown is finished again without the relief (a
-            // tighter intaglio, adapted contacts) and kept when its adaptation holds.
+            // tighter intaglio, adapted contacts) and kept when its adaptation holds; when that
+            // fails too, the relieved one is adapted again with the local repair.
             if undone && finished.relieved {
                 let plain = finish::FinishOptions {
                     relieve_intaglio: false,
@@ -296,7 +301,8 @@ impl Pipeline {
                         a2,
                         &around,
                         options,
-                        case.tooth_fdi
+                        case.tooth_fdi,
+                        false,
                     ))
                 )?;
                 t.finish += again_finish;
@@ -307,6 +313,69 @@ impl Pipeline {
                             .to_string(),
                     );
                     (finished, report, w) = (f2, r2, w2);
+                    undone = false;
+                } else {
+                    // Neither adapts as a whole: the relieved crown (it seats) adapted again
+                    // and repaired where it crosses itself.
+                    let again_repair;
+                    let (r3, w3, undone3) = stage!(
+                        "adapt",
+                        options,
+                        again_repair,
+                        Ok::<_, PipelineError>(adapt_stage(
+                            &mut finished,
+                            &local,
+                            axis,
+                            &around,
+                            options,
+                            case.tooth_fdi,
+                            true,
+                        ))
+                    )?;
+                    t.adapt += again_repair;
+                    if !undone3 {
+                        (report, w) = (r3, w3);
+                        undone = false;
+                    }
+                }
+            }
+            // Still undone: the bite is what folds the solid, so the neighbours are adapted
+            // alone (issue 23: proximal contacts adapted whatever the occlusal outcome) and
+            // the occlusal surface stays as designed, reported so.
+            if undone && around.antagonist.is_some() && !around.neighbours.is_empty() {
+                let antagonist = around.antagonist.take();
+                let again_proximal;
+                let (mut rp, mut wp, undone_p) = stage!(
+                    "adapt",
+                    options,
+                    again_proximal,
+                    Ok::<_, PipelineError>(adapt_stage(
+                        &mut finished,
+                        &local,
+                        axis,
+                        &around,
+                        options,
+                        case.tooth_fdi,
+                        true,
+                    ))
+                )?;
+                around.antagonist = antagonist;
+                t.adapt += again_proximal;
+                if !undone_p {
+                    let why = report
+                        .conflicts
+                        .iter()
+                        .find_map(|c| c.strip_prefix("undone: "))
+                        .unwrap_or("not a valid solid")
+                        .to_string();
+                    rp.occlusal = report.occlusal;
+                    rp.occlusal_class = report.occlusal_class;
+                    let said = format!(
+                        "occlusal contact left as designed: adapting the bite gave no valid solid ({why}); the neighbours were adapted alone"
+                    );
+                    wp.insert(0, format!("adaptation: {said}"));
+                    rp.conflicts.insert(0, said);
+                    (report, w) = (rp, wp);
                 }
             }
             warnings.extend(finished.warnings.iter().cloned());
@@ -484,9 +553,12 @@ fn finish_stage(
 
 /// Adapts the finished crown; the solid is re-checked and, should the deformed one fail a
 /// check, adaptation runs again without the height fit, then with the cautious reaches
-/// ([`adapt::AdaptOptions::cautious`]); should those fail too, the unadapted solid is kept with
-/// a warning (never an invalid solid) and the third value is true. `fdi` (0 = unknown) picks
+/// ([`adapt::AdaptOptions::cautious`]); should those fail too, the first attempt is repaired
+/// where it crossed itself when `repair` is set and that is in few places
+/// ([`repair_adapted`]), and failing that the unadapted solid is kept with a warning (never an
+/// invalid solid) and the third value is true. `fdi` (0 = unknown) picks
 /// the occlusal reach ([`adapt::AdaptOptions::for_tooth`]).
+#[allow(clippy::too_many_arguments)]
 fn adapt_stage(
     finished: &mut finish::Finished,
     local: &Local,
@@ -494,6 +566,7 @@ fn adapt_stage(
     around: &adapt::Surroundings,
     options: &Options,
     fdi: u32,
+    repair: bool,
 ) -> (AdaptReport, Vec<String>, bool) {
     let adapt_options = options.adapt.for_tooth(fdi);
     let before = finished.clone();
@@ -510,6 +583,7 @@ fn adapt_stage(
         Ok((r, w)) => return (r, w, false),
         Err(e) => *e,
     };
+    let first_failed = repair.then(|| finished.clone());
     // First without the height fit (scaling the anatomy can fold a steep wall), then with
     // the cautious reaches.
     let no_fit = adapt::AdaptOptions {
@@ -540,6 +614,34 @@ fn adapt_stage(
                 "adaptation: the full reach gave an invalid solid ({why}); adapted again {what}"
             ));
             return (report, warnings, false);
+        }
+    }
+    // The first attempt repaired where it crossed itself, when it crossed itself in few places:
+    // the moves smoothed around the new crossings, then taken back there, half of them first,
+    // then all over more and more rings (the crown stays adapted elsewhere; QA's figures of the
+    // returned crown go into the report).
+    if let Some(first) = first_failed {
+        *finished = first;
+        let (_, pairs) = recheck(finished, &before);
+        let mut old = before.crossing_pairs.clone();
+        old.sort_unstable();
+        let new_pairs = pairs
+            .iter()
+            .filter(|p| old.binary_search(p).is_err())
+            .count();
+        // Only an adaptation that reached the bite (within 0.05 mm) is worth repairing: one the
+        // minimum wall held in the antagonist needs the preparation's room (QA's preparation
+        // report), and the crown stays as designed.
+        let reached = report
+            .occlusal
+            .as_ref()
+            .is_none_or(|o| o.after_mm >= o.target_mm[0] - 0.05);
+        if reached
+            && new_pairs <= MAX_REPAIRED_CROSSINGS
+            && let Some(done) =
+                repair_adapted(finished, &before, local, axis, options, &report, &why)
+        {
+            return done;
         }
     }
     *finished = before;
@@ -589,7 +691,7 @@ fn after_as_returned(report: &mut AdaptReport, qa: &qa::Qa, warnings: &mut Vec<S
         c.met = after >= c.target_mm[0] && after <= c.target_mm[1];
         if was_met && !c.met {
             added.push(format!(
-                "{what} contact {after:.3} mm is outside the target {:.3}…{:.3} mm as returned (the outer surface was moved out of the intaglio after adaptation)",
+                "{what} contact {after:.3} mm is outside the target {:.3}…{:.3} mm as returned (the outer surface was moved after adaptation: out of the intaglio, or where the adaptation crossed itself)",
                 c.target_mm[0], c.target_mm[1]
             ));
         }
@@ -610,6 +712,117 @@ fn after_as_returned(report: &mut AdaptReport, qa: &qa::Qa, warnings: &mut Vec<S
     }
     warnings.extend(added.iter().map(|c| format!("adaptation: {c}")));
     report.conflicts.extend(added);
+}
+
+/// The most new crossing pairs an adaptation may have for [`repair_adapted`] to try: more
+/// means a fold over a whole region (a deep bite pushed into a steep wall), which a local
+/// repair only crumples.
+const MAX_REPAIRED_CROSSINGS: usize = 32;
+
+/// Repairs an adapted solid `finished` that crossed itself (`why`) locally around its new
+/// crossings ([`Repair`], step after step, each re-checked): the adaptation's report and
+/// warnings once one gives a valid solid, `None` when none did (`finished` is then the last
+/// try: the caller restores it).
+fn repair_adapted(
+    finished: &mut finish::Finished,
+    before: &finish::Finished,
+    local: &Local,
+    axis: [f64; 3],
+    options: &Options,
+    report: &AdaptReport,
+    why: &str,
+) -> Option<(AdaptReport, Vec<String>, bool)> {
+    let steps = [
+        (Repair::Smooth(20), 3usize),
+        (Repair::Smooth(40), 6),
+        (Repair::Back(0.5), 1),
+        (Repair::Back(0.5), 2),
+        (Repair::Back(1.0), 2),
+        (Repair::Back(1.0), 4),
+        (Repair::Back(1.0), 8),
+    ];
+    for (repair, rings) in steps {
+        let (_, pairs) = recheck(finished, before);
+        let moved = match repair {
+            Repair::Smooth(n) => finish::smooth_moves(
+                finished,
+                before,
+                &pairs,
+                rings,
+                n,
+                options.finish.min_thickness_mm,
+            ),
+            Repair::Back(share) => finish::take_back_moves(finished, before, &pairs, rings, share),
+        };
+        if !moved {
+            continue;
+        }
+        if let Ok((report, mut warnings)) =
+            validate_adapted(finished, before, local, axis, options, report.clone())
+        {
+            let thinned = thinned_share(finished, before, options.finish.min_thickness_mm);
+            tracing::debug!(?repair, rings, thinned, "adaptation repaired");
+            if thinned > MAX_REPAIR_THINNED {
+                // A repair that takes the wall is no repair: the bite needs the preparation's
+                // room (QA's preparation report says where), not a thinner crown.
+                return None;
+            }
+            let how = match repair {
+                Repair::Smooth(_) => "smoothed",
+                Repair::Back(_) => "taken back",
+            };
+            warnings.push(format!(
+                "adaptation: the deformed crown crossed itself ({why}); the moves were {how} there (within {rings} ring{} of those faces)",
+                if rings == 1 { "" } else { "s" }
+            ));
+            return Some((report, warnings, false));
+        }
+    }
+    None
+}
+
+/// The largest share of the outer surface's vertices a repaired adaptation may have moved
+/// under the minimum wall ([`thinned_share`]).
+const MAX_REPAIR_THINNED: f64 = 0.005;
+
+/// The share of the outer vertices of `finished` that lie nearer the intaglio than
+/// `min_wall_mm` (less 0.01 mm) and nearer than in `before` by more than 0.01 mm: what its
+/// moves since `before` took of the wall. 0 without an intaglio index.
+fn thinned_share(finished: &finish::Finished, before: &finish::Finished, min_wall_mm: f64) -> f64 {
+    let Some(index) = finished.intaglio_index.as_ref() else {
+        return 0.0;
+    };
+    let n = finished.outer_surface.positions.len();
+    if n == 0 || before.outer_surface.positions.len() != n {
+        return 0.0;
+    }
+    let wall = |p: [f32; 3]| {
+        index
+            .closest_within(p.map(f64::from), min_wall_mm)
+            .map_or(f64::INFINITY, |c| c.distance)
+    };
+    let thinned = (0..n)
+        .filter(|&v| {
+            let (p, q) = (
+                finished.outer_surface.positions[v],
+                before.outer_surface.positions[v],
+            );
+            p != q && {
+                let now = wall(p);
+                now < min_wall_mm - 0.01 && now < wall(q) - 0.01
+            }
+        })
+        .count();
+    thinned as f64 / n as f64
+}
+
+/// A local repair of an adaptation that crossed itself, around the new crossings.
+#[derive(Clone, Copy, Debug)]
+enum Repair {
+    /// The moves smoothed by that many steps ([`finish::smooth_moves`]).
+    Smooth(usize),
+    /// That share of the moves taken back ([`finish::take_back_moves`]).
+    Back(f64),
 }
 
 /// Why an adapted solid was refused, with the adaptation's report.
@@ -636,6 +849,19 @@ fn adapt_checked(
         options.finish.min_thickness_mm,
         adapt_options,
     );
+    validate_adapted(finished, before, local, axis, options, report)
+}
+
+/// The re-check of an adapted solid (see [`adapt_checked`]): the report and warnings, or why
+/// the moved solid is invalid.
+fn validate_adapted(
+    finished: &mut finish::Finished,
+    before: &finish::Finished,
+    local: &Local,
+    axis: [f64; 3],
+    options: &Options,
+    report: AdaptReport,
+) -> Result<(AdaptReport, Vec<String>), Box<Invalid>> {
     let warnings: Vec<String> = report
         .conflicts
         .iter()

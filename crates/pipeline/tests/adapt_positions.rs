@@ -236,3 +236,64 @@ fn every_tooth_position_ends_without_penetration_and_in_the_contact_bands() {
         "proximal optimal {prox_ok}/{prox_n} < 85 %"
     );
 }
+
+/// A bite 2 mm deeper than the preparation allows (held-out tooth 26 with its antagonist moved
+/// 2 mm toward the die, the stress set's `deep2`): the occlusal adaptation of such a crown folds
+/// the solid, but the neighbours are adapted whatever the bite's outcome (issue 23) — no part of
+/// the returned crown more than 0.05 mm inside a neighbour by QA, a valid solid, the adaptation
+/// not undone, and the preparation report saying the die leaves too little room.
+#[test]
+fn neighbours_are_adapted_when_the_bite_cannot_be() {
+    let dir = cases_dir().map(|d| d.join("real-ref1-26"));
+    let model_dir = root().join("models/default");
+    let Some(dir) = dir.filter(|d| d.join("case.json").is_file()) else {
+        eprintln!("skipped: no generated/heldout-real-v2/real-ref1-26 (needs ../shared/data)");
+        return;
+    };
+    let model = Model::load(&model_dir, &ModelOptions::default()).expect("models/default");
+    let p = Pipeline::new(Arc::new(model));
+    let mut case = load_case(&dir, &ReadLimits::default()).expect("case");
+    // Into the bite: from the margin's centroid toward the die's.
+    let mean = |pts: &mut dyn Iterator<Item = [f64; 3]>| {
+        let (mut s, mut n) = ([0.0; 3], 0.0);
+        for q in pts {
+            (0..3).for_each(|k| s[k] += q[k]);
+            n += 1.0;
+        }
+        s.map(|x| x / n)
+    };
+    let m = mean(&mut case.margin.iter().copied());
+    let d = mean(&mut case.die.positions.iter().map(|q| q.map(f64::from)));
+    let up = [d[0] - m[0], d[1] - m[1], d[2] - m[2]];
+    let l = (up[0] * up[0] + up[1] * up[1] + up[2] * up[2]).sqrt();
+    for q in &mut case.antagonist.positions {
+        for k in 0..3 {
+            q[k] -= (2.0 * up[k] / l) as f32;
+        }
+    }
+    let crown = p.generate(&case, &Options::default()).expect("crown");
+    let qa = crown.qa.as_ref().expect("qa");
+    let a = crown.adaptation.as_ref().expect("adaptation");
+    let solid = qa.solid.expect("solid report");
+    assert!(
+        solid.is_valid() && solid.self_intersections == 0,
+        "{solid:?}"
+    );
+    assert!(
+        !a.conflicts.iter().any(|c| c.starts_with("undone")),
+        "adaptation undone: {:?}",
+        a.conflicts
+    );
+    assert!(!qa.proximal.is_empty(), "tooth 26 has neighbours");
+    for c in &qa.proximal {
+        assert!(
+            c.min_signed_distance_mm >= -0.05,
+            "{:?} neighbour {:.3} mm; warnings {:#?}",
+            c.side,
+            c.min_signed_distance_mm,
+            crown.warnings
+        );
+    }
+    let prep = qa.preparation.expect("preparation report");
+    assert!(prep.deepest_short_mm > 0.5, "{prep:?}");
+}

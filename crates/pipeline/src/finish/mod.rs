@@ -58,6 +58,8 @@ mod stitch;
 mod tent;
 mod trim;
 
+use std::collections::HashMap;
+
 use crownsmith_mesh::TriMesh;
 use serde::{Deserialize, Serialize};
 
@@ -561,6 +563,18 @@ fn finish_with(
             options.min_thickness_mm,
         )
     };
+    let uneven = outer.mesh.positions.clone();
+    if options.min_thickness_mm > 0.0 {
+        let _g = tracing::info_span!("even_emergence").entered();
+        let moved = even_emergence(
+            &mut outer.mesh,
+            &outer.rim,
+            &intaglio_index,
+            &frame,
+            options.min_thickness_mm,
+        );
+        tracing::debug!(moved, "emergence evened");
+    }
     if thickened.short_vertices > 0 {
         warnings.push(format!(
             "{} outer vertices were short of the {:.2} mm minimum wall over the intaglio: the outer surface was lifted out by a smooth field (up to {:.2} mm)",
@@ -592,6 +606,28 @@ fn finish_with(
         let _g = tracing::info_span!("check").entered();
         check::solid_report_and_pairs_among(&mesh, Some(&marked))
     };
+    // Evening the emergence moved outer vertices in toward the intaglio by a wall measured at
+    // vertices; should an outer face now cut the intaglio between its corners, the solid
+    // without the evening is checked too and the one with fewer crossing pairs kept.
+    if uneven != outer.mesh.positions
+        && pairs
+            .iter()
+            .any(|&(a, b)| (a as usize) < lo && (lo..hi).contains(&(b as usize)))
+    {
+        let _g = tracing::info_span!("check_uneven").entered();
+        let mut trial = mesh.clone();
+        trial.positions[..uneven.len()].copy_from_slice(&uneven);
+        let (r, p) = check::solid_report_and_pairs_among(&trial, Some(&marked));
+        tracing::debug!(
+            evened = pairs.len(),
+            uneven = p.len(),
+            "emergence evening checked"
+        );
+        if p.len() < pairs.len() {
+            (mesh, report, pairs) = (trial, r, p);
+            outer.mesh.positions = uneven;
+        }
+    }
     // Where the predicted outer surface still runs through the intaglio, the crossing outer
     // faces move out to the wall (as thickening does, from their own closest intaglio points);
     // where the outer surface then crosses itself (a fold where a crown top that sank into the
@@ -754,6 +790,191 @@ fn finish_with(
         shell_roughness_deg,
         axis,
     })
+}
+
+/// The outer vertices around the crossing `pairs` of `finished` that `before` did not have,
+/// weighted: 1 on the vertices of those faces and `rings` rings around them, a half and a
+/// quarter over two more rings, 0 elsewhere (per outer vertex); `None` when there is no new
+/// crossing or the two solids do not share their outer surface's vertices.
+fn crossing_region(
+    finished: &Finished,
+    before: &Finished,
+    pairs: &[(u32, u32)],
+    rings: usize,
+) -> Option<(Vec<f64>, Vec<Vec<u32>>)> {
+    let nv = finished.outer_surface.positions.len();
+    if before.outer_surface.positions.len() != nv || before.mesh.positions.len() < nv {
+        return None;
+    }
+    let mut old = before.crossing_pairs.clone();
+    old.sort_unstable();
+    let mut weight = vec![0.0f64; nv];
+    let mut front: Vec<usize> = Vec::new();
+    for &(a, b) in pairs.iter().filter(|p| old.binary_search(p).is_err()) {
+        for f in [a, b] {
+            for &v in &finished.mesh.faces[f as usize] {
+                let v = v as usize;
+                if v < nv && weight[v] == 0.0 {
+                    weight[v] = 1.0;
+                    front.push(v);
+                }
+            }
+        }
+    }
+    if front.is_empty() {
+        return None;
+    }
+    let nbr = intaglio::vertex_rings(&finished.outer_surface);
+    for step in 0..rings + 2 {
+        let w = if step < rings {
+            1.0
+        } else {
+            0.5f64.powi((step + 1 - rings) as i32)
+        };
+        let mut next = Vec::new();
+        for &v in &front {
+            for &u in &nbr[v] {
+                if weight[u as usize] == 0.0 {
+                    weight[u as usize] = w;
+                    next.push(u as usize);
+                }
+            }
+        }
+        front = next;
+    }
+    Some((weight, nbr))
+}
+
+/// Sets outer vertex `v` of `finished` (mesh, outer surface, outer points) to `r`.
+fn set_outer(finished: &mut Finished, v: usize, r: V3) {
+    let r32 = r.map(|x| x as f32);
+    finished.outer_surface.positions[v] = r32;
+    finished.mesh.positions[v] = r32;
+    if let Some(o) = finished.outer.get_mut(v) {
+        *o = r;
+    }
+}
+
+/// Takes the moves of the outer surface since `before` (adaptation's) back around the crossing
+/// `pairs` of `finished` that `before` did not have ([`crossing_region`] with `rings`), by
+/// `share` (0–1) of what is left of them times the region's weight. Returns whether anything
+/// moved. A crossing at a steep wall the bite moved is then left (partly) as designed there
+/// while the rest of the adaptation stands, instead of the whole crown going back.
+pub(crate) fn take_back_moves(
+    finished: &mut Finished,
+    before: &Finished,
+    pairs: &[(u32, u32)],
+    rings: usize,
+    share: f64,
+) -> bool {
+    let Some((weight, _)) = crossing_region(finished, before, pairs, rings) else {
+        return false;
+    };
+    let mut moved = false;
+    for (v, &w) in weight.iter().enumerate() {
+        let (p, q) = (
+            finished.outer_surface.positions[v].map(f64::from),
+            before.outer_surface.positions[v].map(f64::from),
+        );
+        if w == 0.0 || p == q {
+            continue;
+        }
+        set_outer(
+            finished,
+            v,
+            [0, 1, 2].map(|k| p[k] + share * w * (q[k] - p[k])),
+        );
+        moved = true;
+    }
+    moved
+}
+
+/// Smooths the moves of the outer surface since `before` (adaptation's) around the crossing
+/// `pairs` of `finished` that `before` did not have ([`crossing_region`] with `rings`):
+/// `iterations` Jacobi steps of the displacement toward its neighbours' mean, by the region's
+/// weight; the outer surface's boundary (the rim) keeps its own. The surface keeps about the
+/// depth adaptation gave it while a fold from too steep a change of the move between
+/// neighbours (a cusp wall moved more than the fissure beside it) opens out. A vertex the
+/// smoothed move would take nearer the intaglio than `min_wall_mm` (mm, and nearer than the
+/// adaptation took it) keeps the adaptation's move. Returns whether anything moved.
+pub(crate) fn smooth_moves(
+    finished: &mut Finished,
+    before: &Finished,
+    pairs: &[(u32, u32)],
+    rings: usize,
+    iterations: usize,
+    min_wall_mm: f64,
+) -> bool {
+    let Some((weight, nbr)) = crossing_region(finished, before, pairs, rings) else {
+        return false;
+    };
+    let nv = weight.len();
+    let mut edge_count: HashMap<(u32, u32), u32> = HashMap::new();
+    for f in &finished.outer_surface.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            *edge_count.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    let mut rim = vec![false; nv];
+    for (&(a, b), &n) in &edge_count {
+        if n == 1 {
+            rim[a as usize] = true;
+            rim[b as usize] = true;
+        }
+    }
+    let q = |v: usize| before.outer_surface.positions[v].map(f64::from);
+    let mut d: Vec<V3> = (0..nv)
+        .map(|v| {
+            let p = finished.outer_surface.positions[v].map(f64::from);
+            let q = q(v);
+            [p[0] - q[0], p[1] - q[1], p[2] - q[2]]
+        })
+        .collect();
+    let region: Vec<usize> = (0..nv).filter(|&v| weight[v] > 0.0 && !rim[v]).collect();
+    for _ in 0..iterations {
+        let prev = d.clone();
+        for &v in &region {
+            if nbr[v].is_empty() {
+                continue;
+            }
+            let mut m = [0.0; 3];
+            for &u in &nbr[v] {
+                for k in 0..3 {
+                    m[k] += prev[u as usize][k];
+                }
+            }
+            let n = nbr[v].len() as f64;
+            for k in 0..3 {
+                d[v][k] = prev[v][k] + weight[v] * (m[k] / n - prev[v][k]);
+            }
+        }
+    }
+    // Where the smoothed move would take the wall under `min_wall_mm` (and more than the
+    // adaptation did), the vertex keeps the adaptation's move: smoothing must not thin.
+    let index = finished.intaglio_index.clone();
+    let wall = |p: V3| {
+        index.as_ref().map_or(f64::INFINITY, |i| {
+            i.closest_within(p, min_wall_mm)
+                .map_or(f64::INFINITY, |c| c.distance)
+        })
+    };
+    let mut moved = false;
+    for &v in &region {
+        let q = q(v);
+        let r = [q[0] + d[v][0], q[1] + d[v][1], q[2] + d[v][2]];
+        let now = wall(r);
+        if now < min_wall_mm - 0.01
+            && now < wall(finished.outer_surface.positions[v].map(f64::from)) - 0.005
+        {
+            continue;
+        }
+        if r.map(|x| x as f32) != finished.outer_surface.positions[v] {
+            set_outer(finished, v, r);
+            moved = true;
+        }
+    }
+    moved
 }
 
 /// [`separate`] on a finished (and adapted) solid whose `pairs` (indices into its faces)
@@ -1059,6 +1280,127 @@ struct Thickened {
     short_vertices: usize,
     /// Largest total move of one vertex, mm.
     max_move_mm: f64,
+}
+
+/// Height above the margin up to which [`even_emergence`] evens the outer surface fully, mm.
+const EMERGENCE_EVEN_MM: f64 = 0.5;
+/// Height above the margin where [`even_emergence`] has faded out, mm.
+const EMERGENCE_EVEN_TO_MM: f64 = 1.0;
+/// How much farther from the intaglio than thickening left it [`even_emergence`] may take a
+/// vertex, mm.
+const EMERGENCE_OUT_MM: f64 = 0.03;
+/// Taubin steps of [`even_emergence`] (each a smoothing and an inflating half).
+const EMERGENCE_EVEN_STEPS: usize = 8;
+
+/// Evens out the emergence band of the thickened outer surface (model-frame mm): the rim stays
+/// on the margin line while the collar just above it ([`collar::COLLAR_MM`]) and the next ring
+/// went out by their own shortfalls, a crease of slivers along the margin that made the first
+/// 0.5 mm of the crown 2–4.6× as rough as the model's shell (metrics-v1 §9). Taubin steps
+/// (λ = 0.5, μ = −0.53: smoothing without shrinking) of the one-ring mean, along the vertex
+/// normal, on the vertices below
+/// [`EMERGENCE_EVEN_TO_MM`], fully below [`EMERGENCE_EVEN_MM`]; the rim is fixed, and a vertex
+/// keeps its place where the step would take it under the wall thickening asks there
+/// (`min(min_thickness, 0.6 h)` from the intaglio `idx`) or more than [`EMERGENCE_OUT_MM`]
+/// farther out than thickening left it (toward a neighbour). Returns the vertices moved.
+fn even_emergence(
+    outer: &mut TriMesh,
+    rim: &[u32],
+    idx: &crownsmith_metrics::SurfaceIndex,
+    frame: &margin::MarginFrame,
+    min_thickness: f64,
+) -> usize {
+    use rayon::prelude::*;
+    if !idx.is_signed() {
+        return 0;
+    }
+    let n = outer.positions.len();
+    let mut fixed = vec![false; n];
+    for &v in rim {
+        fixed[v as usize] = true;
+    }
+    let nbr = intaglio::vertex_rings(outer);
+    let mut pos: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
+    let weight = |h: f64| {
+        if h <= 0.0 {
+            0.0
+        } else {
+            let t = ((h - EMERGENCE_EVEN_MM) / (EMERGENCE_EVEN_TO_MM - EMERGENCE_EVEN_MM))
+                .clamp(0.0, 1.0);
+            1.0 - t * t * (3.0 - 2.0 * t)
+        }
+    };
+    let band: Vec<(usize, f64)> = (0..n)
+        .filter(|&v| !fixed[v] && !nbr[v].is_empty())
+        .map(|v| (v, weight(frame.locate(pos[v]).h)))
+        .filter(|&(_, w)| w > 0.0)
+        .collect();
+    // The wall at `p` (signed distance to the intaglio, material side positive; `None` over
+    // the minimum + 0.5 mm) and the wall wanted there.
+    let wall = |p: V3| -> (Option<f64>, f64) {
+        let h = frame.locate(p).h;
+        let want = min_thickness.min(0.6 * h.max(0.0));
+        let dd = idx
+            .closest_within(p, min_thickness + 0.5)
+            .map(|c| if c.inside { c.distance } else { -c.distance });
+        (dd, want)
+    };
+    let short = |(dd, want): (Option<f64>, f64)| dd.map_or(f64::NEG_INFINITY, |d| want - d);
+    // How far out each vertex stood after thickening: evening may take it at most
+    // EMERGENCE_OUT_MM farther (out is toward the neighbours, below adaptation's reach).
+    let start: Vec<Option<f64>> = band.par_iter().map(|&(v, _)| wall(pos[v]).0).collect();
+    let mut moved = vec![false; n];
+    for _ in 0..EMERGENCE_EVEN_STEPS {
+        // A vertex whose smoothing half was refused skips the inflating half too (alone, it
+        // would bulge the surface out).
+        let mut took = vec![false; n];
+        for lambda in [0.5, -0.53] {
+            let normals = {
+                let now = TriMesh {
+                    positions: pos.iter().map(|p| p.map(|x| x as f32)).collect(),
+                    faces: outer.faces.clone(),
+                };
+                intaglio::vertex_normals(&now)
+            };
+            let step: Vec<(usize, V3)> = band
+                .par_iter()
+                .zip(&start)
+                .filter(|&(&(v, _), _)| lambda > 0.0 || took[v])
+                .filter_map(|(&(v, w), &out0)| {
+                    let k = nbr[v].len() as f64;
+                    let mut m = [0.0; 3];
+                    for &u in &nbr[v] {
+                        for (a, b) in m.iter_mut().zip(pos[u as usize]) {
+                            *a += b / k;
+                        }
+                    }
+                    // Along the vertex normal only: a tangential step slides the collar up
+                    // the emergence toward its far ring, reshaping it.
+                    let p = pos[v];
+                    let nv = normals[v];
+                    let along = crate::linalg::dot(crate::linalg::sub(m, p), nv);
+                    let q = [0, 1, 2].map(|i| p[i] + lambda * w * along * nv[i]);
+                    let now = wall(q);
+                    let too_far = match (now.0, out0) {
+                        (Some(d), Some(d0)) => d > d0 + EMERGENCE_OUT_MM,
+                        (None, Some(_)) => true,
+                        _ => false,
+                    };
+                    (!too_far && (short(now) <= 0.005 || short(now) <= short(wall(p))))
+                        .then_some((v, q))
+                })
+                .collect();
+            took.fill(false);
+            for (v, q) in step {
+                pos[v] = q;
+                moved[v] = true;
+                took[v] = true;
+            }
+        }
+    }
+    for (o, p) in outer.positions.iter_mut().zip(&pos) {
+        *o = p.map(|x| x as f32);
+    }
+    moved.iter().filter(|&&m| m).count()
 }
 
 /// Pushes the outer surface out where it is nearer than the minimum wall to the intaglio (or

@@ -3,6 +3,7 @@
 
 use super::*;
 use crownsmith_metrics::{SurfaceIndex, point_polyline_distance};
+use std::collections::HashMap;
 
 /// A surface of revolution about z from a profile `(r, z)` (bottom → top); an end with r = 0
 /// becomes a pole. Faces outward.
@@ -686,4 +687,167 @@ fn thickening_lifts_a_thin_occlusal_table_without_crumpling_it() {
         lifted <= 1.15 * shell,
         "outer surface {lifted:.2}° against the shell's {shell:.2}°"
     );
+}
+
+/// A solid of the revolved case with one outer vertex near the top of the crown (2 mm off the
+/// axis) moved 0.6 mm sideways and 0.3 mm down, as a steep adaptation move can: the faces
+/// around it fold over their neighbours. Returns the designed solid, the folded one, the
+/// folded vertex and its move.
+fn folded_solid() -> (Finished, Finished, usize, V3) {
+    let (crown, die, _) = case(false);
+    let before = finish(&crown, &margin(), &die, &FinishOptions::default()).expect("solid");
+    let v = (0..before.outer.len())
+        .min_by(|&a, &b| {
+            let d = |p: V3| (p[0] - 2.0).hypot(p[1]) + (p[2] - 6.0).abs();
+            d(before.outer[a]).total_cmp(&d(before.outer[b]))
+        })
+        .expect("outer vertices");
+    let step = [0.6, 0.0, -0.3];
+    let mut folded = before.clone();
+    let p = folded.outer[v];
+    set_outer(
+        &mut folded,
+        v,
+        [p[0] + step[0], p[1] + step[1], p[2] + step[2]],
+    );
+    (before, folded, v, step)
+}
+
+#[test]
+fn a_fold_of_an_adaptation_move_is_smoothed_out_keeping_the_move() {
+    let (before, mut folded, v, step) = folded_solid();
+    let pairs = check::intersecting_pairs(&folded.mesh);
+    assert!(
+        pairs.len() > before.crossing_pairs.len(),
+        "the test move must fold the surface: {} pairs",
+        pairs.len()
+    );
+    assert!(smooth_moves(&mut folded, &before, &pairs, 3, 20, 0.5));
+    let after = check::intersecting_pairs(&folded.mesh);
+    assert!(
+        after.len() <= before.crossing_pairs.len(),
+        "{} crossing pairs left (designed {})",
+        after.len(),
+        before.crossing_pairs.len()
+    );
+    // The move is spread over the region, not dropped: its sum over the outer vertices
+    // stays (Jacobi steps of a mean only move it around, the rim and beyond stay fixed).
+    let moved: Vec<V3> = (0..folded.outer.len())
+        .map(|u| {
+            let (p, q) = (folded.outer[u], before.outer[u]);
+            [p[0] - q[0], p[1] - q[1], p[2] - q[2]]
+        })
+        .collect();
+    let sum_x: f64 = moved.iter().map(|d| d[0]).sum();
+    assert!(
+        sum_x > 0.3 * step[0],
+        "sideways move kept {sum_x:.3} of {}",
+        step[0]
+    );
+    let here = moved[v];
+    assert!(
+        here[0] < 0.5 * step[0],
+        "the folded vertex still moves {here:?}"
+    );
+    // Outer points, outer surface and mesh agree.
+    for u in 0..folded.outer.len() {
+        assert_eq!(
+            folded.outer_surface.positions[u],
+            folded.outer[u].map(|x| x as f32)
+        );
+        assert_eq!(folded.mesh.positions[u], folded.outer_surface.positions[u]);
+    }
+}
+
+#[test]
+fn a_fold_of_an_adaptation_move_is_taken_back_by_its_share() {
+    let (before, folded, v, step) = folded_solid();
+    let pairs = check::intersecting_pairs(&folded.mesh);
+    let mut half = folded.clone();
+    assert!(take_back_moves(&mut half, &before, &pairs, 1, 0.5));
+    let left = half.outer[v][0] - before.outer[v][0];
+    assert!(
+        (left - 0.5 * step[0]).abs() < 1e-6,
+        "half taken back: {left}"
+    );
+    let mut all = folded.clone();
+    assert!(take_back_moves(&mut all, &before, &pairs, 1, 1.0));
+    assert_eq!(all.outer[v], before.outer[v]);
+    assert!(check::intersecting_pairs(&all.mesh).len() <= before.crossing_pairs.len());
+    // Nothing new crosses in the designed solid: nothing to take back.
+    let mut same = before.clone();
+    assert!(!take_back_moves(
+        &mut same,
+        &before,
+        &before.crossing_pairs,
+        1,
+        1.0
+    ));
+}
+
+/// The outer surface of the revolved case with a zigzag crease in its emergence (every other
+/// vertex between 0.05 and 0.6 mm above the margin pushed 0.06 mm out, as the collar's own
+/// shortfalls push it) comes out of [`even_emergence`] smoother, with the rim where it was and
+/// no vertex under the wall thickening wants there.
+#[test]
+fn evening_the_emergence_smooths_a_crease_above_the_rim_keeping_rim_and_wall() {
+    let (crown, die, _) = case(false);
+    let f = finish(&crown, &margin(), &die, &FinishOptions::default()).expect("solid");
+    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
+    let inner = f.intaglio_surface.as_ref().expect("intaglio");
+    let idx = crownsmith_metrics::SurfaceIndex::new(inner, |_| true);
+    let mut outer = f.outer_surface.clone();
+    let mut edges: HashMap<(u32, u32), u32> = HashMap::new();
+    for t in &outer.faces {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *edges.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    let mut rim: Vec<u32> = edges
+        .iter()
+        .filter(|&(_, &n)| n == 1)
+        .flat_map(|(&(a, b), _)| [a, b])
+        .collect();
+    rim.sort_unstable();
+    rim.dedup();
+    let h = |p: [f32; 3]| frame.locate(p.map(f64::from)).h;
+    for (v, p) in outer.positions.iter_mut().enumerate() {
+        let hv = h(*p);
+        if v % 2 == 0 && hv > 0.05 && hv < 0.6 {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            let r = x.hypot(y);
+            p[0] = (x + 0.06 * x / r) as f32;
+            p[1] = (y + 0.06 * y / r) as f32;
+        }
+    }
+    let band = |m: &TriMesh, fi: usize| {
+        m.faces[fi]
+            .iter()
+            .all(|&v| h(m.positions[v as usize]) < 0.8)
+    };
+    let creased = outer.clone();
+    let before =
+        crownsmith_metrics::roughness_deg(&creased, |fi| band(&creased, fi)).expect("band");
+    let moved = even_emergence(&mut outer, &rim, &idx, &frame, 0.5);
+    let after = crownsmith_metrics::roughness_deg(&outer, |fi| band(&outer, fi)).expect("band");
+    eprintln!("emergence roughness {before:.2}° → {after:.2}°, {moved} vertices moved");
+    assert!(moved > 0);
+    assert!(after < 0.7 * before, "roughness {before:.2}° → {after:.2}°");
+    for &v in &rim {
+        assert_eq!(outer.positions[v as usize], creased.positions[v as usize]);
+    }
+    for (p, q) in outer.positions.iter().zip(&creased.positions) {
+        if p == q {
+            continue;
+        }
+        let want = 0.5f64.min(0.6 * h(*p).max(0.0));
+        if let Some(c) = idx.closest_within(p.map(f64::from), 1.0) {
+            let wall = if c.inside { c.distance } else { -c.distance };
+            assert!(
+                wall >= want - 0.006,
+                "wall {wall:.3} mm where {want:.3} is wanted"
+            );
+        }
+    }
 }
