@@ -478,8 +478,15 @@ pub(crate) fn assess(
     if let Some((o, at)) = &occlusal
         && o.penetration
     {
+        // Inside answers deeper than metrics-v1's sign trust (scans are open surfaces) are not
+        // taken: a depth at that bound is a lower bound.
+        let at_least = if o.penetration_depth_mm >= crownsmith_metrics::tol::SIGN_TRUST_MM - 1e-3 {
+            "at least "
+        } else {
+            ""
+        };
         warnings.push(format!(
-            "crown penetrates the antagonist by {:.3} mm (deepest at model-frame {:.2?}): adjust the occlusal surface",
+            "crown penetrates the antagonist by {at_least}{:.3} mm (deepest at model-frame {:.2?}): adjust the occlusal surface",
             o.penetration_depth_mm, at
         ));
     }

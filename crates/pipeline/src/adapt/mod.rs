@@ -1313,3 +1313,4 @@ fn conflicts(report: &mut AdaptReport, options: &AdaptOptions) {
 mod tests;
 
 mod height;
+pub(crate) mod retry;
