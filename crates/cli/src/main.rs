@@ -14,6 +14,10 @@ struct Cli {
     /// Log as JSON lines instead of text.
     #[arg(long, global = true)]
     log_json: bool,
+    /// Also log when each stage span closes, with its busy and idle time (profiling a case:
+    /// `--log crownsmith_pipeline=debug --log-spans`).
+    #[arg(long, global = true)]
+    log_spans: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -38,12 +42,17 @@ enum Command {
     Health(cmd::health::Args),
 }
 
-fn init_logging(filter: &str, json: bool) {
+fn init_logging(filter: &str, json: bool, spans: bool) {
     let env = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(filter));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(env)
-        .with_writer(std::io::stderr);
+        .with_writer(std::io::stderr)
+        .with_span_events(if spans {
+            tracing_subscriber::fmt::format::FmtSpan::CLOSE
+        } else {
+            tracing_subscriber::fmt::format::FmtSpan::NONE
+        });
     if json {
         builder.json().init();
     } else {
@@ -53,7 +62,7 @@ fn init_logging(filter: &str, json: bool) {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    init_logging(&cli.log, cli.log_json);
+    init_logging(&cli.log, cli.log_json, cli.log_spans);
     let result = match cli.command {
         Command::Reconstruct(args) => cmd::reconstruct::run(&args),
         Command::Generate(args) => cmd::generate::run(&args),

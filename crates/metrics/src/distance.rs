@@ -134,7 +134,7 @@ pub(crate) enum At {
 }
 
 /// A surface prepared for distance queries: a triangle mesh in a bounding-volume hierarchy
-/// (`parry3d-f64`) with angle-weighted pseudo-normals, or — when the input has no faces — its
+/// (`crate::bvh`) with angle-weighted pseudo-normals, or — when the input has no faces — its
 /// vertices as a point cloud.
 ///
 /// The closest point is exact (BVH descent, point–triangle projection in f64). The inside test
@@ -145,7 +145,7 @@ pub(crate) enum At {
 /// A point cloud (no faces) gives unsigned distances to its nearest vertex; callers check
 /// [`SurfaceIndex::is_signed`] and warn.
 pub struct SurfaceIndex {
-    mesh: Option<parry3d_f64::shape::TriMesh>,
+    mesh: Option<Indexed>,
     /// Faces of each vertex (CSR over the indexed faces: `vf_faces[vf_start[v]..vf_start[v + 1]]`).
     vf_start: Vec<u32>,
     vf_faces: Vec<u32>,
@@ -203,8 +203,21 @@ pub(crate) fn usable_face_normal(f: &[u32; 3], positions: &[[f32; 3]]) -> Option
     (l > 1e-12).then(|| n.map(|x| x / l))
 }
 
-fn dvec(p: [f64; 3]) -> parry3d_f64::math::Vector {
-    parry3d_f64::math::Vector::new(p[0], p[1], p[2])
+/// The indexed triangles of a [`SurfaceIndex`]: the mesh's vertices (never renumbered), the
+/// usable kept faces, their unit normals, each vertex's angle-weighted normal sum (direction
+/// only) and the tree.
+struct Indexed {
+    positions: Vec<[f64; 3]>,
+    faces: Vec<[u32; 3]>,
+    face_normals: Vec<[f64; 3]>,
+    vertex_normals: Vec<[f64; 3]>,
+    bvh: crate::bvh::FaceBvh,
+}
+
+impl Indexed {
+    fn indices(&self) -> &[[u32; 3]] {
+        &self.faces
+    }
 }
 
 impl SurfaceIndex {
@@ -240,21 +253,36 @@ impl SurfaceIndex {
             };
         }
         let len = indices.len();
-        let vertices = mesh
-            .positions
-            .iter()
-            .map(|p| dvec(p.map(f64::from)))
-            .collect();
-        let tri = if indices.is_empty() {
-            None
-        } else {
-            parry3d_f64::shape::TriMesh::with_flags(
-                vertices,
-                indices,
-                parry3d_f64::shape::TriMeshFlags::ORIENTED,
-            )
-            .ok()
-        };
+        let tri = (!indices.is_empty()).then(|| {
+            let positions: Vec<[f64; 3]> =
+                mesh.positions.iter().map(|p| p.map(f64::from)).collect();
+            let mut face_normals = Vec::with_capacity(indices.len());
+            let mut vertex_normals = vec![[0.0f64; 3]; nv];
+            let mut corners = Vec::with_capacity(indices.len());
+            for f in &indices {
+                let t = f.map(|i| positions[i as usize]);
+                let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
+                let l = norm(n);
+                let n = n.map(|x| x / l);
+                for k in 0..3 {
+                    let (u, v) = (sub(t[(k + 1) % 3], t[k]), sub(t[(k + 2) % 3], t[k]));
+                    let angle = norm(cross(u, v)).atan2(dot(u, v));
+                    let vn = &mut vertex_normals[f[k] as usize];
+                    for j in 0..3 {
+                        vn[j] += angle * n[j];
+                    }
+                }
+                face_normals.push(n);
+                corners.push(t);
+            }
+            Indexed {
+                bvh: crate::bvh::FaceBvh::new(&corners),
+                positions,
+                faces: indices,
+                face_normals,
+                vertex_normals,
+            }
+        });
         let len = if tri.is_some() { len } else { 0 };
         let (vf_start, vf_faces) = match &tri {
             Some(t) => vertex_faces(t.indices(), nv),
@@ -311,9 +339,8 @@ impl SurfaceIndex {
             return None;
         }
         if let Some(m) = &self.mesh {
-            use parry3d_f64::query::PointQueryWithLocation;
-            let (proj, (face, loc)) = m.project_local_point_and_get_location(dvec(p), false);
-            return Some(self.answer(p, &proj, face, loc));
+            let (face, q, at, d2) = m.bvh.closest_within(p, f64::INFINITY)?;
+            return Some(self.answer(m, p, face, q, at, d2));
         }
         let (i, _) = self.cloud.nearest(p.map(|v| v as f32))?;
         let q = self.cloud_points[i].map(f64::from);
@@ -325,26 +352,39 @@ impl SurfaceIndex {
         })
     }
 
-    fn answer(
-        &self,
-        p: [f64; 3],
-        proj: &parry3d_f64::query::PointProjection,
-        face: u32,
-        loc: parry3d_f64::shape::TrianglePointLocation,
-    ) -> Closest {
-        let q = [proj.point.x, proj.point.y, proj.point.z];
+    /// The answer for query `p` whose closest point `q` (squared distance `d2`) lies at `at`
+    /// on indexed face `face`: inside when `p − q` points against the feature's pseudo-normal
+    /// (a query on the surface counts as inside).
+    fn answer(&self, m: &Indexed, p: [f64; 3], face: u32, q: [f64; 3], at: At, d2: f64) -> Closest {
         Closest {
             point: q,
-            distance: norm(sub(p, q)),
-            inside: proj.is_inside,
-            feature: Some((
-                face,
-                match loc {
-                    parry3d_f64::shape::TrianglePointLocation::OnVertex(i) => At::Vertex(i),
-                    parry3d_f64::shape::TrianglePointLocation::OnEdge(i, _) => At::Edge(i),
-                    _ => At::Face,
-                },
-            )),
+            distance: d2.sqrt(),
+            inside: dot(sub(p, q), self.pseudo_normal(m, face, at)) <= 0.0,
+            feature: Some((face, at)),
+        }
+    }
+
+    /// The pseudo-normal (direction only) of feature `at` of indexed face `face`: the face's
+    /// normal, the sum of the unit normals of an edge's faces, or a vertex's angle-weighted sum.
+    fn pseudo_normal(&self, m: &Indexed, face: u32, at: At) -> [f64; 3] {
+        let f = m.faces[face as usize];
+        match at {
+            At::Face => m.face_normals[face as usize],
+            At::Vertex(i) => m.vertex_normals[f[i as usize % 3] as usize],
+            At::Edge(i) => {
+                let (a, b) = match i {
+                    0 => (f[0], f[1]),
+                    1 => (f[1], f[2]),
+                    _ => (f[0], f[2]),
+                };
+                self.faces_of(a)
+                    .iter()
+                    .filter(|&&g| m.faces[g as usize].contains(&b))
+                    .fold([0.0; 3], |acc, &g| {
+                        let n = m.face_normals[g as usize];
+                        [acc[0] + n[0], acc[1] + n[1], acc[2] + n[2]]
+                    })
+            }
         }
     }
 
@@ -431,7 +471,7 @@ impl SurfaceIndex {
     }
 
     /// How many indexed faces hold the edge `a`–`b`.
-    fn edge_faces(&self, m: &parry3d_f64::shape::TriMesh, a: u32, b: u32) -> usize {
+    fn edge_faces(&self, m: &Indexed, a: u32, b: u32) -> usize {
         self.faces_of(a)
             .iter()
             .filter(|&&f| m.indices().get(f as usize).is_some_and(|t| t.contains(&b)))
@@ -460,9 +500,9 @@ impl SurfaceIndex {
     /// [`crate::tol::FOLD_COS`] apart: the surface folds there. `feature` lists `(v, None)`
     /// for the faces of vertex `v` or `(v, Some(w))` for the faces of edge `v`–`w`; a face is
     /// its three edges (itself and its edge neighbours).
-    fn folded_at(&self, m: &parry3d_f64::shape::TriMesh, feature: &[(u32, Option<u32>)]) -> bool {
+    fn folded_at(&self, m: &Indexed, feature: &[(u32, Option<u32>)]) -> bool {
         let idx = m.indices();
-        let verts = m.vertices();
+        let verts = &m.positions;
         let mut faces: Vec<u32> = Vec::new();
         for &(v, w) in feature {
             let v = v as usize;
@@ -483,10 +523,7 @@ impl SurfaceIndex {
             .iter()
             .filter_map(|&f| idx.get(f as usize))
             .filter_map(|t| {
-                let c = t.map(|i| {
-                    let x = verts[i as usize];
-                    [x.x, x.y, x.z]
-                });
+                let c = t.map(|i| verts[i as usize]);
                 let n = cross(sub(c[1], c[0]), sub(c[2], c[0]));
                 let l = norm(n);
                 (l > 1e-12).then(|| n.map(|x| x / l))
@@ -538,12 +575,29 @@ impl SurfaceIndex {
             return None;
         }
         if let Some(m) = &self.mesh {
-            use parry3d_f64::query::PointQueryWithLocation;
-            let (proj, (face, loc)) =
-                m.project_local_point_and_get_location_with_max_dist(dvec(p), false, max_distance)?;
-            return Some(self.answer(p, &proj, face, loc));
+            let (face, q, at, d2) = m.bvh.closest_within(p, max_distance)?;
+            return Some(self.answer(m, p, face, q, at, d2));
         }
         self.closest(p).filter(|c| c.distance <= max_distance)
+    }
+
+    /// Whether `p` lies inside a **closed** indexed surface by ray parity: the number of faces
+    /// crossed by rays from `p` along two fixed, skew directions (to 100 mm), read where both
+    /// agree; `None` when they disagree (a ray grazed an edge or a vertex), for a point cloud
+    /// or a non-finite `p`. Independent of the faces' orientation and normals, so it settles
+    /// an answer of the pseudo-normal test next to a defect (a tiny fold, a flipped face) of
+    /// an otherwise closed solid; meaningless for an open scan.
+    pub fn inside_by_parity(&self, p: [f64; 3]) -> Option<bool> {
+        let m = self.mesh.as_ref()?;
+        if !p.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        const DIRS: [[f64; 3]; 2] = [
+            [0.267_261_24, 0.534_522_48, 0.801_783_73],
+            [-0.424_264_07, 0.424_264_07, -0.8],
+        ];
+        let [a, b] = DIRS.map(|d| m.bvh.count_hits(p, d, 100.0) % 2 == 1);
+        (a == b).then_some(a)
     }
 
     /// Whether a ray from `origin` along `dir` (unit) first meets the surface from behind within
@@ -552,21 +606,16 @@ impl SurfaceIndex {
     /// is outside); `None`: no hit, or the index is a point cloud. Used to confirm an inside
     /// answer of the pseudo-normal test, which an open scan can fool far from its surface.
     pub fn ray_leaves(&self, origin: [f64; 3], dir: [f64; 3], max_distance: f64) -> Option<bool> {
-        use parry3d_f64::query::{Ray, RayCast};
         let m = self.mesh.as_ref()?;
         if !(origin.iter().chain(&dir).all(|v| v.is_finite()) && max_distance > 0.0) {
             return None;
         }
-        let hit = m.cast_local_ray_and_get_normal(
-            &Ray::new(dvec(origin), dvec(dir)),
-            max_distance,
-            false,
-        )?;
-        Some(m.is_backface(hit.feature))
+        let (_, _, back) = m.bvh.first_hit(origin, dir, max_distance)?;
+        Some(back)
     }
 
     /// The first hit of the ray from `origin` along `dir` (unit) within `max_distance` mm: the
-    /// distance along the ray, mm, and the hit face's outward unit normal. `None` without a
+    /// distance along the ray, mm, and the hit face's unit normal turned toward the origin (its outward normal when met from outside). `None` without a
     /// hit, for a non-finite ray, or for a point cloud.
     pub fn cast_ray(
         &self,
@@ -574,20 +623,13 @@ impl SurfaceIndex {
         dir: [f64; 3],
         max_distance: f64,
     ) -> Option<(f64, [f64; 3])> {
-        use parry3d_f64::query::{Ray, RayCast};
         let m = self.mesh.as_ref()?;
         if !(origin.iter().chain(&dir).all(|v| v.is_finite()) && max_distance > 0.0) {
             return None;
         }
-        let hit = m.cast_local_ray_and_get_normal(
-            &Ray::new(dvec(origin), dvec(dir)),
-            max_distance,
-            false,
-        )?;
-        Some((
-            hit.time_of_impact,
-            [hit.normal.x, hit.normal.y, hit.normal.z],
-        ))
+        let (face, t, back) = m.bvh.first_hit(origin, dir, max_distance)?;
+        let n = m.face_normals[face as usize];
+        Some((t, if back { n.map(|x| -x) } else { n }))
     }
 
     /// Signed distance from `p` to the surface, mm: `+` outside (in front of the surface),
@@ -958,5 +1000,91 @@ mod tests {
         check(&m, &anchors, |p| {
             p[0] > 0.0 && p[1] > 0.0 && p[2] > 0.0 && p[0] + p[1] + p[2] < 1.5
         });
+    }
+}
+
+/// Parity with parry's BVH and pseudo-normals, the index this one replaced: same distances and
+/// sides on a dented, wavy closed surface and an open sheet, bounded and unbounded.
+#[cfg(test)]
+mod parity {
+    use super::*;
+    use parry3d_f64::math::Vector;
+    use parry3d_f64::query::PointQueryWithLocation;
+
+    fn parry_of(mesh: &TriMesh) -> parry3d_f64::shape::TriMesh {
+        parry3d_f64::shape::TriMesh::with_flags(
+            mesh.positions
+                .iter()
+                .map(|p| Vector::new(p[0].into(), p[1].into(), p[2].into()))
+                .collect(),
+            mesh.faces.clone(),
+            parry3d_f64::shape::TriMeshFlags::ORIENTED,
+        )
+        .expect("parry mesh")
+    }
+
+    fn check(mesh: &TriMesh, probes: impl Iterator<Item = [f64; 3]>) -> usize {
+        let ours = SurfaceIndex::new(mesh, |_| true);
+        let theirs = parry_of(mesh);
+        let mut n = 0;
+        for p in probes {
+            let c = ours.closest(p).expect("closest");
+            let (proj, _) =
+                theirs.project_local_point_and_get_location(Vector::new(p[0], p[1], p[2]), false);
+            let q = [proj.point.x, proj.point.y, proj.point.z];
+            let d = norm(sub(p, q));
+            assert!(
+                (c.distance - d).abs() < 1e-9,
+                "{p:?}: {} vs {d}",
+                c.distance
+            );
+            if d > 1e-6 {
+                assert_eq!(c.inside, proj.is_inside, "{p:?} at {d}");
+            }
+            for r in [0.1, 0.5] {
+                let w = ours.closest_within(p, r);
+                assert_eq!(w.is_some(), d <= r, "{p:?} within {r}: {d}");
+            }
+            n += 1;
+        }
+        n
+    }
+
+    fn scatter(i: usize, half: f64) -> [f64; 3] {
+        let h = |k: usize| ((i * 2_654_435_761 + k * 40_503) % 10_007) as f64 / 10_007.0;
+        [0, 1, 2].map(|k| half * (2.0 * h(k + 1) - 1.0))
+    }
+
+    #[test]
+    fn same_answers_as_parry_on_a_closed_and_an_open_surface() {
+        let closed = crate::test_shapes::octahedron_sphere(4, |u| {
+            3.0 * (1.0 - 0.4 * (u[2] - 0.7).max(0.0) / 0.3) + 0.3 * (5.0 * u[0]).sin()
+        });
+        assert_eq!(check(&closed, (0..4000).map(|i| scatter(i, 4.5))), 4000);
+        // Ray parity agrees with the pseudo-normal side of a clean closed surface.
+        let index = SurfaceIndex::new(&closed, |_| true);
+        let mut agreed = 0;
+        for i in 0..2000 {
+            let p = scatter(i, 4.5);
+            let c = index.closest(p).expect("closest");
+            if c.distance > 1e-6
+                && let Some(inside) = index.inside_by_parity(p)
+            {
+                assert_eq!(inside, c.inside, "{p:?}");
+                agreed += 1;
+            }
+        }
+        assert!(agreed > 1900, "{agreed}");
+        // Its top half only: an open scan-like surface.
+        let open = TriMesh {
+            positions: closed.positions.clone(),
+            faces: closed
+                .faces
+                .iter()
+                .copied()
+                .filter(|f| f.iter().all(|&v| closed.positions[v as usize][2] >= -0.2))
+                .collect(),
+        };
+        assert_eq!(check(&open, (0..4000).map(|i| scatter(i, 4.5))), 4000);
     }
 }

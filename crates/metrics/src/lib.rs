@@ -20,6 +20,7 @@
 #![warn(missing_docs)]
 
 pub mod anatomy;
+mod bvh;
 mod distance;
 pub mod near;
 pub mod roughness;

@@ -133,9 +133,9 @@ pub struct Timings {
     pub mesh: Duration,
     /// Finishing.
     pub finish: Duration,
-    /// Adaptation.
+    /// Adaptation, with indexing the antagonist and the neighbours (shared with QA).
     pub adapt: Duration,
-    /// QA.
+    /// QA (with indexing the antagonist and the neighbours when adaptation is off).
     pub qa: Duration,
 }
 
@@ -260,7 +260,15 @@ impl Pipeline {
         let (mut finished, axis) = stage!("finish", options, t.finish, {
             finish_stage(&surf.mesh, &local, &options.finish, &ctx.frame)
         })?;
+        // Indexing the antagonist and the neighbours serves adaptation and QA: its time counts
+        // in the first of them that runs.
+        let indexed = Instant::now();
         let mut around = local.surroundings(case, &ctx.frame);
+        if options.adapt.enabled {
+            t.adapt += indexed.elapsed();
+        } else if !options.skip_qa {
+            t.qa += indexed.elapsed();
+        }
         let adaptation = if options.adapt.enabled {
             // One adaptation of `f` (timed into `spent`: the tries below add up in t.adapt).
             let adapt_try =
@@ -351,10 +359,11 @@ impl Pipeline {
         let qa = if options.skip_qa {
             None
         } else {
+            let took;
             let (report, w) = stage!(
                 "qa",
                 options,
-                t.qa,
+                took,
                 Ok::<_, PipelineError>(qa::assess(
                     &finished,
                     &local.margin,
@@ -365,6 +374,7 @@ impl Pipeline {
                     &options.finish,
                 ))
             )?;
+            t.qa += took;
             warnings.extend(w);
             Some(report)
         };
@@ -476,11 +486,20 @@ impl Local {
 
     /// The antagonist and the neighbours around the tooth, indexed once for adaptation and QA.
     fn surroundings(&self, case: &Case, frame: &context::Frame) -> adapt::Surroundings {
-        let master = qa::local_crop(&case.master, frame, self.crop_radius);
-        let antagonist = qa::local_crop(&case.antagonist, frame, self.crop_radius);
+        let _g = tracing::info_span!("surroundings").entered();
+        let (antagonist, neighbours) = rayon::join(
+            || {
+                let antagonist = qa::local_crop(&case.antagonist, frame, self.crop_radius);
+                qa::antagonist_index(&antagonist)
+            },
+            || {
+                let master = qa::local_crop(&case.master, frame, self.crop_radius);
+                qa::neighbours(&master, &self.die)
+            },
+        );
         adapt::Surroundings {
-            antagonist: qa::antagonist_index(&antagonist),
-            neighbours: qa::neighbours(&master, &self.die),
+            antagonist,
+            neighbours,
         }
     }
 }

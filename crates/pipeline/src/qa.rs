@@ -271,6 +271,7 @@ pub fn local_crop(mesh: &TriMesh, frame: &Frame, radius: f64) -> TriMesh {
 /// unsigned indices (see [`SurfaceIndex::is_signed`]). Each index knows its way out (∓x, toward
 /// the crown; metrics-v1 §4.3).
 pub(crate) fn neighbours(master: &TriMesh, die: &TriMesh) -> Vec<(Side, SurfaceIndex)> {
+    let _g = tracing::debug_span!("neighbours").entered();
     let die_index = PointIndex::new(&die.positions);
     let centroid = |f: &[u32; 3]| -> V3 {
         let p = f.map(|i| master.positions[i as usize].map(f64::from));
@@ -282,30 +283,39 @@ pub(crate) fn neighbours(master: &TriMesh, die: &TriMesh) -> Vec<(Side, SurfaceI
     };
     // Side of each master face: Some(true) = +x neighbour, Some(false) = −x, None = not a
     // neighbour. Computed once (one nearest-die query per face).
+    // Only a centroid within 1 mm of the die's box can be within 1 mm of a die vertex.
+    let near_box = crownsmith_mesh::Aabb::from_points(&die.positions).map(|b| {
+        let lo = b.min.map(|v| v - 1.0);
+        let hi = b.max.map(|v| v + 1.0);
+        move |c: &V3| (0..3).all(|k| c[k] >= lo[k] && c[k] <= hi[k])
+    });
     let side_of: Vec<Option<bool>> = master
         .faces
-        .iter()
+        .par_iter()
         .map(|f| {
             let c = centroid(f);
             if c[2] <= 0.5 || c[0].abs() <= 2.0 {
                 return None;
             }
-            let far_from_die = die_index
-                .nearest(c.map(|v| v as f32))
-                .is_none_or(|(_, d)| f64::from(d) > 1.0);
+            let far_from_die = !near_box.as_ref().is_some_and(|inside| inside(&c))
+                || die_index
+                    .nearest(c.map(|v| v as f32))
+                    .is_none_or(|(_, d)| f64::from(d) > 1.0);
             far_from_die.then_some(c[0] > 0.0)
         })
         .collect();
-    [(Side::NegativeX, false), (Side::PositiveX, true)]
-        .into_iter()
-        .filter_map(|(side, positive)| {
-            // Out of the neighbour on the +x side is −x (toward the crown), and vice versa.
-            let out = if positive { -1.0 } else { 1.0 };
-            let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive))
-                .with_way_out([out, 0.0, 0.0]);
-            (surf.len() >= 10).then_some((side, surf))
-        })
-        .collect()
+    // Out of the neighbour on the +x side is −x (toward the crown), and vice versa.
+    let side = |side: Side, positive: bool| {
+        let out = if positive { -1.0 } else { 1.0 };
+        let surf = SurfaceIndex::new(master, |fi| side_of[fi] == Some(positive))
+            .with_way_out([out, 0.0, 0.0]);
+        (surf.len() >= 10).then_some((side, surf))
+    };
+    let (negative, positive) = rayon::join(
+        || side(Side::NegativeX, false),
+        || side(Side::PositiveX, true),
+    );
+    negative.into_iter().chain(positive).collect()
 }
 
 /// The antagonist crop (from [`local_crop`]) indexed for distance queries; `None` when it has
@@ -784,7 +794,14 @@ fn die_clearance(
         let _g = tracing::debug_span!("die_samples").entered();
         measure_dense(die, above, &levels, spacing, |p| {
             let c = solid.closest_within(p, 1.0)?;
-            Some(if c.inside { -c.distance } else { c.distance })
+            // The solid is closed: an inside answer of the pseudo-normal test is confirmed by
+            // ray parity, which a tiny fold or flipped face next to the closest point cannot
+            // fool (held-out tooth 26: 0.23 mm "inside" at a tented fin that a brute-force
+            // winding number put outside).
+            let inside = c.inside
+                && (c.distance <= DIE_INSIDE_TOLERANCE_MM
+                    || solid.inside_by_parity(p).unwrap_or(true));
+            Some(if inside { -c.distance } else { c.distance })
         })
     };
     let _g = tracing::debug_span!("die_shares").entered();

@@ -1433,11 +1433,15 @@ fn thicken(
     let nbr = intaglio::vertex_rings(outer);
     let start: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
     let mut short_ever = vec![false; start.len()];
+    // Per face: the least slack (wall − want, mm) it was last measured with, and how far its
+    // corners moved since (mm). The wall is 1-Lipschitz in the point and the want 0.6-Lipschitz
+    // in the height, so a face whose slack exceeds twice its move cannot have become short:
+    // later rounds measure only the others (the same result, a fraction of the queries).
+    let mut slack = vec![f64::NEG_INFINITY; outer.faces.len()];
+    let mut drift = vec![0.0f64; outer.faces.len()];
     for round in 0..THICKEN_ROUNDS {
         let _g = tracing::debug_span!("thicken_round", round).entered();
         let old: Vec<V3> = outer.positions.iter().map(|p| p.map(f64::from)).collect();
-        // Only faces with a corner nearer to the intaglio than the wall plus the face's
-        // longest edge can have a thin point.
         let closest = idx.closest_many(&old);
         let corner_dd: Vec<f64> = closest
             .iter()
@@ -1447,42 +1451,79 @@ fn thicken(
                 })
             })
             .collect();
-        let maybe_thin: Vec<bool> = outer
-            .faces
-            .iter()
-            .map(|f| {
-                let t = f.map(|i| old[i as usize]);
-                let longest = (0..3)
-                    .map(|k| norm(sub(t[k], t[(k + 1) % 3])))
-                    .fold(0.0, f64::max);
-                f.iter()
-                    .any(|&i| corner_dd[i as usize] < min_thickness + longest)
-            })
-            .collect();
+        // Only faces with a corner nearer to the intaglio than the wall plus the face's
+        // longest edge can have a thin point (the others have at least that slack).
+        let mut measure = vec![false; outer.faces.len()];
+        for (fi, f) in outer.faces.iter().enumerate() {
+            let t = f.map(|i| old[i as usize]);
+            let longest = (0..3)
+                .map(|k| norm(sub(t[k], t[(k + 1) % 3])))
+                .fold(0.0, f64::max);
+            let nearest = f
+                .iter()
+                .map(|&i| corner_dd[i as usize])
+                .fold(f64::INFINITY, f64::min);
+            if nearest >= min_thickness + longest {
+                (slack[fi], drift[fi]) = (nearest - longest - min_thickness, 0.0);
+            } else {
+                measure[fi] = slack[fi] - 2.0 * drift[fi] <= WALL_DONE_MM;
+            }
+        }
         let samples =
-            crownsmith_mesh::sample::dense_samples(outer, WALL_SAMPLE_MM, 64, |f| maybe_thin[f]);
-        // (face, shortfall, the way out of the intaglio on the material side)
-        let short: Vec<(u32, f64, Option<V3>)> = samples
+            crownsmith_mesh::sample::dense_samples(outer, WALL_SAMPLE_MM, 64, |f| measure[f]);
+        // Per sample: (face, shortfall (want − wall; ≤ WALL_DONE_MM is not short), the way out
+        // of the intaglio on the material side).
+        let measured: Vec<(u32, f64, Option<V3>)> = samples
             .par_iter()
-            .filter_map(|s| {
+            .map(|s| {
                 let h = frame.locate(s.point).h;
-                if h <= 0.0 {
-                    return None;
-                }
-                let want = min_thickness.min(0.6 * h);
+                let want = min_thickness.min(0.6 * h.max(0.0));
                 // Farther than the minimum + 1 mm from the intaglio counts as thick.
-                let c = idx.closest_within(s.point, min_thickness + 1.0)?;
+                let Some(c) = idx.closest_within(s.point, min_thickness + 1.0) else {
+                    return (s.face, want - (min_thickness + 1.0), None);
+                };
                 let dd = if c.inside { c.distance } else { -c.distance };
-                let shortfall = want - dd;
-                if shortfall <= WALL_DONE_MM {
-                    return None;
-                }
+                // Below the margin plane nothing is short (the slack still counts).
+                let shortfall = if h <= 0.0 {
+                    (want - dd).min(0.0)
+                } else {
+                    want - dd
+                };
                 let away = (c.distance > 1e-9).then(|| {
                     let d = scale(sub(s.point, c.point), 1.0 / c.distance);
                     if c.inside { d } else { scale(d, -1.0) }
                 });
-                Some((s.face, shortfall, away))
+                (s.face, shortfall, away)
             })
+            .collect();
+        {
+            // The measured faces' slack, lowered by that of the faces around their corners
+            // (a corner's sample is on one of its faces).
+            let mut face_slack = vec![f64::INFINITY; outer.faces.len()];
+            for &(f, shortfall, _) in &measured {
+                let x = &mut face_slack[f as usize];
+                *x = x.min(-shortfall);
+            }
+            let mut vertex_slack = vec![f64::INFINITY; old.len()];
+            for (f, &x) in outer.faces.iter().zip(&face_slack) {
+                for &v in f {
+                    let y = &mut vertex_slack[v as usize];
+                    *y = y.min(x);
+                }
+            }
+            for (fi, f) in outer.faces.iter().enumerate() {
+                if measure[fi] {
+                    let corners = f
+                        .iter()
+                        .map(|&v| vertex_slack[v as usize])
+                        .fold(f64::INFINITY, f64::min);
+                    (slack[fi], drift[fi]) = (face_slack[fi].min(corners), 0.0);
+                }
+            }
+        }
+        let short: Vec<(u32, f64, Option<V3>)> = measured
+            .into_iter()
+            .filter(|m| m.1 > WALL_DONE_MM)
             .collect();
         tracing::debug!(
             short = short.len(),
@@ -1522,6 +1563,12 @@ fn thicken(
         }
         for (p, q) in outer.positions.iter_mut().zip(&new) {
             *p = q.map(|x| x as f32);
+        }
+        for (f, d) in outer.faces.iter().zip(drift.iter_mut()) {
+            *d += f
+                .iter()
+                .map(|&v| norm(sub(new[v as usize], old[v as usize])))
+                .fold(0.0, f64::max);
         }
     }
     out.short_vertices = short_ever.iter().filter(|&&m| m).count();
