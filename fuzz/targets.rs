@@ -140,6 +140,7 @@ pub fn request_validation(data: &[u8]) {
         antagonist,
         die,
         margin,
+        margin_source: Default::default(),
         crown_gt: None,
     };
     if let Err(e) = validate_case_with(&case, &Options::default()) {

@@ -34,6 +34,8 @@ enum Command {
     Batch(cmd::batch::Args),
     /// Generate cases that have crown_gt and compare (Chamfer, F-score, margin fit).
     Eval(cmd::eval::Args),
+    /// Detect the margin line on a die mesh → .xyz (with its confidence; optional PNG).
+    Margin(cmd::margin::Args),
     /// Model commands (`model info`).
     Model(cmd::model::Args),
     /// Check the runtime library, the model, the config and a sample crown; say what to fix.
@@ -69,6 +71,7 @@ fn main() -> std::process::ExitCode {
         Command::Serve(args) => cmd::serve::run(&args),
         Command::Batch(args) => cmd::batch::run(&args),
         Command::Eval(args) => cmd::eval::run(&args),
+        Command::Margin(args) => cmd::margin::run(&args),
         Command::Model(args) => cmd::model::run(&args),
         Command::Doctor(args) => cmd::doctor::run(&args),
         Command::Health(args) => cmd::health::run(&args),
@@ -115,6 +118,49 @@ mod tests {
         assert!(
             Cli::try_parse_from(["crownsmith", "reconstruct", "--points", "a.ply"]).is_err(),
             "-o is required"
+        );
+    }
+
+    #[test]
+    fn margin_flags_parse() {
+        let cli = Cli::try_parse_from([
+            "crownsmith",
+            "margin",
+            "--die",
+            "d.ply",
+            "--tooth",
+            "36",
+            "--master",
+            "m.ply",
+            "-o",
+            "m.xyz",
+            "--png",
+            "m.png",
+        ])
+        .unwrap();
+        let Command::Margin(a) = cli.command else {
+            panic!("expected margin");
+        };
+        assert_eq!(a.tooth, Some(36));
+        assert_eq!(a.output, std::path::PathBuf::from("m.xyz"));
+        assert!(a.png.is_some() && a.master.is_some());
+        assert!(
+            Cli::try_parse_from(["crownsmith", "margin", "--die", "d.ply"]).is_err(),
+            "-o is required"
+        );
+        assert!(
+            Cli::try_parse_from([
+                "crownsmith",
+                "margin",
+                "--die",
+                "d",
+                "-o",
+                "m",
+                "--tooth",
+                "9"
+            ])
+            .is_err(),
+            "--tooth is an FDI number"
         );
     }
 }

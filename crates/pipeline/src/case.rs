@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh, io};
+use serde::{Deserialize, Serialize};
 
 use crate::PipelineError;
 
@@ -19,10 +20,89 @@ pub struct Case {
     pub antagonist: TriMesh,
     /// The prepared tooth.
     pub die: TriMesh,
-    /// The margin line: ordered, implicitly closed, `#N × 3` mm.
+    /// The margin line: ordered, implicitly closed, `#N × 3` mm, scanner frame. Empty = not
+    /// given: [`crate::Pipeline::generate`] then detects it on the die first (see
+    /// [`Case::detect_margin`]).
     pub margin: Vec<[f64; 3]>,
+    /// Where [`Case::margin`] came from: given with the case, or detected on the die.
+    pub margin_source: MarginSource,
     /// The ground-truth crown, when the case has one.
     pub crown_gt: Option<TriMesh>,
+}
+
+/// Confidence below which a detected margin line is reported as a warning (issue 22).
+pub const LOW_MARGIN_CONFIDENCE: f64 = 0.7;
+
+/// Where a case's margin line came from.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "source", rename_all = "snake_case")]
+pub enum MarginSource {
+    /// Given with the case (`margin_line.xyz`, `--margin`, the request's `margin_line`).
+    #[default]
+    Given,
+    /// Detected on the die by [`crownsmith_margin::detect_margin`] because none was given.
+    Detected {
+        /// 0 (a guess) to 1 (a clear crest all around the loop); below
+        /// [`LOW_MARGIN_CONFIDENCE`] the pipeline warns.
+        confidence: f64,
+        /// Unit insertion axis the detector assumed, scanner frame, pointing occlusally.
+        axis: [f64; 3],
+        /// Why the confidence is low (`None` when it is 0.7 or more).
+        reason: Option<String>,
+    },
+}
+
+impl MarginSource {
+    /// One line for reports: "margin given" or "margin detected (confidence 0.94)".
+    pub fn summary(&self) -> String {
+        match self {
+            MarginSource::Given => "margin given".to_string(),
+            MarginSource::Detected { confidence, .. } => {
+                format!("margin detected (confidence {confidence:.2})")
+            }
+        }
+    }
+
+    /// The warning for a detected margin of low confidence (`None` otherwise).
+    pub fn warning(&self) -> Option<String> {
+        match self {
+            MarginSource::Detected {
+                confidence, reason, ..
+            } if *confidence < LOW_MARGIN_CONFIDENCE => Some(format!(
+                "margin detected on the die with low confidence {confidence:.2} (below {LOW_MARGIN_CONFIDENCE}){}; check the margin line in CAD or give it (margin_line.xyz / margin_line)",
+                reason
+                    .as_deref()
+                    .map_or(String::new(), |r| format!(": {r}"))
+            )),
+            _ => None,
+        }
+    }
+}
+
+impl Case {
+    /// Detects the margin line on [`Case::die`] (with [`Case::tooth_fdi`] when known) and
+    /// stores it in [`Case::margin`] (mm, scanner frame) with [`MarginSource::Detected`];
+    /// the previous margin is replaced. Default [`crownsmith_margin::DetectOptions`].
+    ///
+    /// # Errors
+    /// [`crownsmith_margin::MarginError`]: the die is invalid, too small or too large, or has
+    /// no closed crest around its axis (the message says why and what to do); the case is left
+    /// unchanged.
+    pub fn detect_margin(&mut self) -> Result<(), crownsmith_margin::MarginError> {
+        let fdi = u8::try_from(self.tooth_fdi).ok().filter(|&f| f != 0);
+        let d = crownsmith_margin::detect_margin(
+            &self.die,
+            fdi,
+            &crownsmith_margin::DetectOptions::default(),
+        )?;
+        self.margin = d.points;
+        self.margin_source = MarginSource::Detected {
+            confidence: d.confidence,
+            axis: d.axis,
+            reason: d.reason,
+        };
+        Ok(())
+    }
 }
 
 fn case_err(path: &Path, reason: impl Into<String>) -> PipelineError {
@@ -207,12 +287,16 @@ pub fn parse_margin(bytes: &[u8], path: &Path) -> Result<Vec<[f64; 3]>, Pipeline
 
 /// Reads `DIR/case.json` and the files it names — only regular files inside `DIR` (see
 /// [`case_file`] and [`read_capped`]), each at most `limits.max_bytes`. Meshes are checked by
-/// [`crate::validate_case`] later; this only reads. Error messages name files and lines, never
-/// quote their content.
+/// [`crate::validate_case`] later; this only reads — except that a case.json without a
+/// `margin_line` entry has the margin detected on the die ([`Case::detect_margin`], issue 22;
+/// [`Case::margin_source`] says so, with the confidence). Error messages name files and lines,
+/// never quote their content.
 ///
 /// # Errors
 /// [`PipelineError::Case`] naming the file: missing, unreadable, outside the folder, not a
-/// regular file, too large, wrong format or units.
+/// regular file, too large, wrong format or units; a `margin_line` entry naming a missing or
+/// empty file; without the entry, a die on which no margin could be detected (the die file is
+/// named, with why).
 pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError> {
     let meta_path = dir.join("case.json");
     let raw = read_capped(&meta_path, MAX_CASE_JSON_BYTES).map_err(|e| match e {
@@ -282,8 +366,28 @@ pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError>
     let master = mesh("master_arch")?;
     let antagonist = mesh("antagonist_arch")?;
     let die = mesh("die")?;
-    let margin_path = file("margin_line", true)?.unwrap_or_default();
-    let margin = read_margin(&margin_path)?;
+    // No `margin_line` entry: the margin is detected on the die below (issue 22). An entry
+    // naming a missing file stays an error (a typo must not silently turn into a detection).
+    let margin = match file("margin_line", false)? {
+        Some(p) => match read_margin(&p) {
+            Err(PipelineError::Case { path, reason }) if !p.exists() => {
+                return Err(PipelineError::Case {
+                    path,
+                    reason: format!(
+                        "{reason}; or remove the \"margin_line\" entry from case.json to detect the margin on the die"
+                    ),
+                });
+            }
+            Ok(m) if m.is_empty() => {
+                return Err(case_err(
+                    &p,
+                    "holds no point; write one \"x y z\" per line, or remove the \"margin_line\" entry from case.json to detect the margin on the die",
+                ));
+            }
+            other => Some(other?),
+        },
+        None => None,
+    };
     let crown_gt = match file("crown_gt", false)? {
         Some(p) if p.exists() => Some(read_mesh(&p)?),
         _ => None,
@@ -298,15 +402,29 @@ pub fn load_case(dir: &Path, limits: &ReadLimits) -> Result<Case, PipelineError>
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default()
         });
-    Ok(Case {
+    let given = margin.is_some();
+    let mut case = Case {
         case_id,
         tooth_fdi,
         master,
         antagonist,
         die,
-        margin,
+        margin: margin.unwrap_or_default(),
+        margin_source: MarginSource::Given,
         crown_gt,
-    })
+    };
+    if !given {
+        let die_path = file("die", true)?.unwrap_or_default();
+        case.detect_margin().map_err(|e| {
+            case_err(
+                &die_path,
+                format!(
+                    "case.json has no \"margin_line\" entry and the margin could not be detected on this die: {e}; or add margin_line.xyz (one \"x y z\" per line, mm) to the case"
+                ),
+            )
+        })?;
+    }
+    Ok(case)
 }
 
 /// A mesh reader's message without its leading source name (the case error names the file),

@@ -58,7 +58,7 @@ use serde::{Deserialize, Serialize};
 
 use adapt::retry::{adapt_stage, after_as_returned};
 pub use adapt::{AdaptOptions, AdaptReport, ConflictPolicy, Material};
-pub use case::{Case, load_case};
+pub use case::{Case, LOW_MARGIN_CONFIDENCE, MarginSource, load_case};
 pub use error::{ErrorKind, PipelineError};
 pub use finish::{FinishError, FinishOptions, OutputKind, SolidReport};
 pub use qa::{ProximalReport, Qa, QaOptions, Side, ThicknessReport};
@@ -119,7 +119,7 @@ impl Options {
 /// Wall-clock time per stage.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Timings {
-    /// Validation.
+    /// Validation (with detecting the margin line on the die when the case has none).
     pub validate: Duration,
     /// Context building.
     pub context: Duration,
@@ -171,6 +171,9 @@ pub struct Crown {
     pub predicted: Option<PointCloud>,
     /// The model frame used.
     pub frame: context::Frame,
+    /// Where the margin line came from: given, or detected on the die (with its confidence)
+    /// because the case had none.
+    pub margin_source: MarginSource,
 }
 
 /// The pipeline around one loaded model; `Sync`, share behind an `Arc`.
@@ -242,7 +245,27 @@ impl Pipeline {
         let manifest = self.model.manifest();
         let mut t = Timings::default();
         let (res, sigma, step) = surface_params(options, manifest)?;
+        // Issue 22: a case without a margin line has it detected on the die first (on a copy;
+        // callers that want the detected line call `Case::detect_margin` themselves first).
+        let detected;
+        let (case, detect_time) = if case.margin.is_empty() {
+            check_deadline(options, "margin")?;
+            let _g = tracing::info_span!("margin").entered();
+            let s = Instant::now();
+            let mut c = case.clone();
+            c.detect_margin().map_err(|e| {
+                PipelineError::invalid(
+                    "margin_line",
+                    format!("is empty and could not be detected on the die: {e}"),
+                )
+            })?;
+            detected = c;
+            (&detected, s.elapsed())
+        } else {
+            (case, Duration::ZERO)
+        };
         let plausibility = stage!("validate", options, t.validate, validate_all(case, options))?;
+        t.validate += detect_time;
         let ctx = stage!("context", options, t.context, {
             context::build_context(case, manifest)
         })?;
@@ -253,7 +276,8 @@ impl Pipeline {
             surface::reconstruct(&solver, step, manifest, &ctx.frame, &out)
         })?;
         (t.dpsr, t.mesh) = (surf.dpsr, surf.mc);
-        let mut warnings = plausibility;
+        let mut warnings: Vec<String> = case.margin_source.warning().into_iter().collect();
+        warnings.extend(plausibility);
         warnings.extend(context::cropped_arch_warning(case, &ctx.frame));
         warnings.extend(surf.warnings.iter().cloned());
         let local = Local::of(case, &ctx, manifest);
@@ -384,6 +408,7 @@ impl Pipeline {
         }
         let mut crown = assemble(finished, qa, t, warnings, &surf, &ctx.frame, options);
         crown.adaptation = adaptation;
+        crown.margin_source = case.margin_source.clone();
         Ok(crown)
     }
 
@@ -574,6 +599,7 @@ fn assemble(
         warnings,
         predicted,
         frame: *frame,
+        margin_source: MarginSource::Given,
     }
 }
 

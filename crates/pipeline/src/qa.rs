@@ -129,6 +129,11 @@ pub struct DieClearance {
     /// the die has no inside there, so no clearance can be told.
     #[serde(default)]
     pub folded_area_mm2: f64,
+    /// Smallest clearance over that folded area, measured apart on the same dense samples
+    /// (the closed solid's ray parity needs no inside of the die), mm; `None` without folds.
+    /// Negative: the fold — a fin of the scan or real die — stands that deep in the material.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub folded_min_mm: Option<f64>,
 }
 
 /// Whether the preparation leaves room for the material under the antagonist (issue 23 part 4,
@@ -627,10 +632,16 @@ pub(crate) fn assess(
     if let Some(c) = &die_clearance
         && c.folded_area_mm2 > 0.0
     {
-        warnings.push(format!(
-            "the die crosses itself over {:.2} mm² above the margin (a fold of the scan): the crown's clearance is not measured there; check the die scan",
-            c.folded_area_mm2
-        ));
+        match c.folded_min_mm {
+            Some(m) if m < -DIE_INSIDE_TOLERANCE_MM => warnings.push(format!(
+                "the die crosses itself over {:.2} mm² above the margin (a fold of the scan), and there it stands up to {:.3} mm inside the crown material: the intaglio is not relieved over folds; if the fold is real die, relieve it, else rescan",
+                c.folded_area_mm2, -m
+            )),
+            _ => warnings.push(format!(
+                "the die crosses itself over {:.2} mm² above the margin (a fold of the scan): it stays outside the crown material there, but the clearance figures above leave it out; check the die scan",
+                c.folded_area_mm2
+            )),
+        }
     }
     let preparation = {
         let _g = tracing::info_span!("qa_preparation").entered();
@@ -790,19 +801,30 @@ fn die_clearance(
     let spacing = options
         .sample_spacing_mm
         .max(0.5 * crate::finish::median_edge_of(finished.intaglio_surface.as_ref()?));
+    let clearance = |p: V3| {
+        let c = solid.closest_within(p, 1.0)?;
+        // The solid is closed: an inside answer of the pseudo-normal test (which a sliver or
+        // a flipped face next to the closest point can turn) is confirmed by ray parity.
+        let inside = c.inside
+            && (c.distance <= DIE_INSIDE_TOLERANCE_MM || solid.inside_by_parity(p).unwrap_or(true));
+        Some(if inside { -c.distance } else { c.distance })
+    };
+    let folded_min_mm = (folded_area_mm2 > 0.0)
+        .then(|| {
+            let _g = tracing::debug_span!("die_fold_samples").entered();
+            let on_folds = measure_dense(
+                die,
+                |fi| reaches_above(fi) && on_fold(fi),
+                &levels,
+                spacing,
+                clearance,
+            );
+            lowest(&on_folds).map(|x| x.value).filter(|v| v.is_finite())
+        })
+        .flatten();
     let m = {
         let _g = tracing::debug_span!("die_samples").entered();
-        measure_dense(die, above, &levels, spacing, |p| {
-            let c = solid.closest_within(p, 1.0)?;
-            // The solid is closed: an inside answer of the pseudo-normal test is confirmed by
-            // ray parity, which a tiny fold or flipped face next to the closest point cannot
-            // fool (held-out tooth 26: 0.23 mm "inside" at a tented fin that a brute-force
-            // winding number put outside).
-            let inside = c.inside
-                && (c.distance <= DIE_INSIDE_TOLERANCE_MM
-                    || solid.inside_by_parity(p).unwrap_or(true));
-            Some(if inside { -c.distance } else { c.distance })
-        })
+        measure_dense(die, above, &levels, spacing, clearance)
     };
     let _g = tracing::debug_span!("die_shares").entered();
     let (low, low_h) = {
@@ -842,6 +864,7 @@ fn die_clearance(
         count: m.len(),
         spacing_mm: spacing,
         folded_area_mm2,
+        folded_min_mm,
     })
 }
 

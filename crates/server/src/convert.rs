@@ -4,12 +4,13 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crownsmith_margin::MarginError;
 use crownsmith_mesh::{MeshFormat, ReadLimits, TriMesh, io};
 use crownsmith_model::Model;
 use crownsmith_pipeline::context::Frame;
 use crownsmith_pipeline::{
-    AdaptOptions, AdaptReport, Case, ConflictPolicy, Crown, ErrorKind, FinishOptions, Material,
-    Options, OutputKind, Pipeline, PipelineError, QaOptions, Side,
+    AdaptOptions, AdaptReport, Case, ConflictPolicy, Crown, ErrorKind, FinishOptions, MarginSource,
+    Material, Options, OutputKind, Pipeline, PipelineError, QaOptions, Side,
 };
 use tonic::Status;
 
@@ -100,6 +101,7 @@ pub(crate) fn case_of(
         antagonist,
         die,
         margin,
+        margin_source: MarginSource::Given,
         crown_gt: None,
     })
 }
@@ -349,6 +351,7 @@ fn qa_of(qa: &crownsmith_pipeline::Qa, frame: &Frame) -> proto::QaReport {
             area_mm2: c.area_mm2,
             spacing_mm: c.spacing_mm,
             folded_area_mm2: c.folded_area_mm2,
+            folded_min_mm: c.folded_min_mm,
         }),
         outer_roughness: qa.outer_roughness.map(|r| proto::Roughness {
             finished_deg: r.finished_deg,
@@ -394,7 +397,16 @@ pub(crate) fn generate(
     let opts = req.options.unwrap_or_default();
     check_output_format(opts.output_format)?;
     let decode_t = Instant::now();
-    let case = case_of(&mut req, &limits).map_err(|e| status_of(&e))?;
+    let mut case = case_of(&mut req, &limits).map_err(|e| status_of(&e))?;
+    // Issue 22: no margin line in the request → detected on the die first.
+    if case.margin.is_empty() {
+        case.detect_margin().map_err(|e| {
+            margin_status(
+                "field `margin_line` is empty and no margin line could be detected on `die`",
+                &e,
+            )
+        })?;
+    }
     let decode_ms = ms(decode_t.elapsed());
     let crown: Crown = pipeline
         .generate(
@@ -463,6 +475,98 @@ pub(crate) fn generate(
             .adaptation
             .as_ref()
             .map(|a| adaptation_of(a, &crown.frame)),
+        detected_margin: detected_margin_of(&case.margin, &case.margin_source),
+    })
+}
+
+/// The response's `detected_margin` (`None` when the margin was given).
+fn detected_margin_of(margin: &[[f64; 3]], source: &MarginSource) -> Option<proto::DetectedMargin> {
+    let MarginSource::Detected {
+        confidence,
+        axis,
+        reason,
+    } = source
+    else {
+        return None;
+    };
+    Some(proto::DetectedMargin {
+        margin_line: margin
+            .iter()
+            .map(|p| proto::Point3 {
+                x: p[0] as f32,
+                y: p[1] as f32,
+                z: p[2] as f32,
+            })
+            .collect(),
+        axis: Some(proto::Point3 {
+            x: axis[0] as f32,
+            y: axis[1] as f32,
+            z: axis[2] as f32,
+        }),
+        confidence: *confidence,
+        reason: reason.clone().unwrap_or_default(),
+    })
+}
+
+/// Maps a margin-detection error to a status: FAILED_PRECONDITION when the die holds no margin
+/// loop (too flat, no crest around its axis), INVALID_ARGUMENT when the die itself is unusable
+/// (invalid, a point cloud, too few or too many triangles, not a single tooth in mm).
+pub(crate) fn margin_status(context: &str, e: &MarginError) -> Status {
+    match e {
+        MarginError::DieTooSmall { .. } | MarginError::NoCrest { .. } => {
+            Status::failed_precondition(format!("{context}: {e}"))
+        }
+        _ => Status::invalid_argument(format!("{context}: {e}")),
+    }
+}
+
+/// Runs one DetectMargin request (blocking; call from `spawn_blocking`).
+pub(crate) fn detect(
+    state: &AppState,
+    req: proto::DetectMarginRequest,
+) -> Result<proto::DetectMarginResponse, Status> {
+    let started = Instant::now();
+    let limits = ReadLimits {
+        max_vertices: state.config.max_mesh_vertices as u64,
+        max_faces: state.config.max_mesh_faces as u64,
+        max_bytes: state.config.max_message_bytes as u64,
+    };
+    if req.request_id.len() > 128 {
+        return Err(Status::invalid_argument(
+            "field `request_id`: is longer than 128 bytes",
+        ));
+    }
+    let fdi = req.tooth_fdi;
+    if fdi != 0 && !((11..=48).contains(&fdi) && (1..=8).contains(&(fdi % 10))) {
+        return Err(Status::invalid_argument(format!(
+            "field `tooth_fdi`: {fdi} is not an FDI tooth number 11–48 (or 0 = unknown)"
+        )));
+    }
+    check_input_format("die", req.die.as_ref()).map_err(|e| status_of(&e))?;
+    let die = decode("die", req.die, &limits).map_err(|e| status_of(&e))?;
+    if die.faces.is_empty() {
+        return Err(Status::invalid_argument(
+            "field `die`: has no triangles (a point cloud); margin detection needs the die as a triangle mesh",
+        ));
+    }
+    let d = crownsmith_margin::detect_margin(
+        &die,
+        u8::try_from(fdi).ok().filter(|&f| f != 0),
+        &crownsmith_margin::DetectOptions::default(),
+    )
+    .map_err(|e| margin_status("field `die`: no margin line detected", &e))?;
+    let margin = detected_margin_of(
+        &d.points,
+        &MarginSource::Detected {
+            confidence: d.confidence,
+            axis: d.axis,
+            reason: d.reason,
+        },
+    );
+    Ok(proto::DetectMarginResponse {
+        margin,
+        request_id: req.request_id,
+        detect_ms: ms(started.elapsed()),
     })
 }
 

@@ -293,6 +293,68 @@ impl proto::crownsmith_server::Crownsmith for CrownsmithService {
         self.count("GetModelInfo", tonic::Code::Ok);
         Ok(Response::new(info))
     }
+
+    async fn detect_margin(
+        &self,
+        request: Request<proto::DetectMarginRequest>,
+    ) -> Result<Response<proto::DetectMarginResponse>, Status> {
+        let deadline = self.deadline(&request);
+        let req = request.into_inner();
+        let id = log_safe(&req.request_id);
+        let span = tracing::info_span!("DetectMargin", request_id = %id);
+        let r =
+            tracing::Instrument::instrument(detect_guarded(&self.state, req, deadline), span).await;
+        let code = r.as_ref().map_or_else(|s| s.code(), |_| tonic::Code::Ok);
+        self.count("DetectMargin", code);
+        match &r {
+            Ok(resp) => tracing::info!(
+                request_id = %id,
+                detect_ms = resp.detect_ms,
+                confidence = resp.margin.as_ref().map_or(0.0, |m| m.confidence),
+                "margin detected"
+            ),
+            Err(s) => {
+                tracing::warn!(request_id = %id, code = ?s.code(), message = s.message(), "request failed")
+            }
+        }
+        r.map(Response::new)
+    }
+}
+
+/// Runs one margin detection under admission control (it shares the processing slots with
+/// generation: both are CPU-bound) and the deadline. Needs no model.
+async fn detect_guarded(
+    state: &Arc<AppState>,
+    req: proto::DetectMarginRequest,
+    deadline: Instant,
+) -> Result<proto::DetectMarginResponse, Status> {
+    if state.draining.load(Ordering::Acquire) {
+        return Err(Status::unavailable(
+            "server is draining (shutting down); retry on another replica",
+        ));
+    }
+    let slot = state.admission.acquire(deadline).await.map_err(|r| match r {
+        Refused::Full { running, queued } => Status::resource_exhausted(format!(
+            "server busy: {running} requests running and {queued} queued (the limit); retry with backoff"
+        )),
+        Refused::Deadline => Status::deadline_exceeded("deadline passed while queued for a processing slot"),
+    })?;
+    let st = Arc::clone(state);
+    let span = tracing::Span::current();
+    let work = tokio::task::spawn_blocking(move || {
+        let _slot = slot;
+        let _span = span.entered();
+        crate::convert::detect(&st, req)
+    });
+    match tokio::time::timeout_at(deadline, work).await {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => Err(Status::internal(format!(
+            "margin detection task failed: {e}"
+        ))),
+        Err(_) => Err(Status::deadline_exceeded(
+            "deadline passed while detecting the margin",
+        )),
+    }
 }
 
 #[cfg(test)]

@@ -24,7 +24,8 @@ use crownsmith_pipeline::{Options, load_case};
 use rayon::prelude::*;
 
 use super::common::{
-    CaseReport, FinishArgs, ModelArgs, ModelId, SurfaceArgs, case_dirs, timings_json, write_json,
+    CaseReport, FinishArgs, MarginReport, ModelArgs, ModelId, SurfaceArgs, case_dirs, timings_json,
+    write_json,
 };
 
 /// Options of `crownsmith batch`.
@@ -33,7 +34,8 @@ use super::common::{
     after_help = "Example:\n  crownsmith batch --cases cases/ --out runs/batch1 --jobs 2\n  (kill it and run the same command again: finished cases are kept and skipped)"
 )]
 pub struct Args {
-    /// Folder of case folders (each with case.json).
+    /// Folder of case folders (each with case.json). A case without a "margin_line" entry has
+    /// its margin detected on the die; its report's `margin` says so, with the confidence.
     #[arg(long, value_name = "DIR")]
     pub cases: PathBuf,
     /// Output folder (created).
@@ -237,6 +239,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                             adaptation: crown.adaptation.clone(),
                             timings_ms: Some(timings_json(&crown)),
                             warnings: crown.warnings.clone(),
+                            margin: Some(MarginReport::of(&crown.margin_source)),
                             crown: Some("crown.stl".into()),
                         }
                     }
@@ -252,6 +255,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                             adaptation: None,
                             timings_ms: None,
                             warnings: Vec::new(),
+                            margin: None,
                             crown: None,
                         }
                     }

@@ -249,8 +249,34 @@ pub struct CaseReport {
     pub timings_ms: Option<serde_json::Value>,
     /// Warnings.
     pub warnings: Vec<String>,
+    /// Where the margin line came from (`None` when the case could not be read).
+    pub margin: Option<MarginReport>,
     /// The crown file, relative to the report.
     pub crown: Option<String>,
+}
+
+/// The report's `margin` entry: given, or detected on the die with its confidence (issue 22).
+#[derive(Debug, Serialize)]
+pub struct MarginReport {
+    /// "margin given" or "margin detected (confidence 0.94)".
+    pub summary: String,
+    /// `source` ("given" or "detected") and, when detected, `confidence` (0–1), `axis` (unit,
+    /// case frame, occlusal) and `reason` (why the confidence is low, else null).
+    #[serde(flatten)]
+    pub source: crownsmith_pipeline::MarginSource,
+    /// Confidence below [`crownsmith_pipeline::LOW_MARGIN_CONFIDENCE`] (0.7): also a warning.
+    pub low_confidence: bool,
+}
+
+impl MarginReport {
+    /// Of a crown's or a case's margin source.
+    pub fn of(source: &crownsmith_pipeline::MarginSource) -> MarginReport {
+        MarginReport {
+            summary: source.summary(),
+            low_confidence: source.warning().is_some(),
+            source: source.clone(),
+        }
+    }
 }
 
 /// A model's identity.

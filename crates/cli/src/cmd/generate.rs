@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use crownsmith_mesh::ReadLimits;
 use crownsmith_mesh::io::{read_path, write_mesh, write_point_cloud};
-use crownsmith_pipeline::{Case, Options, case::read_margin, load_case};
+use crownsmith_pipeline::{Case, MarginSource, Options, case::read_margin, load_case};
 
 use super::common::{
-    CaseReport, FinishArgs, ModelArgs, ModelId, SurfaceArgs, timings_json, write_json,
+    CaseReport, FinishArgs, MarginReport, ModelArgs, ModelId, SurfaceArgs, timings_json, write_json,
 };
 
 /// Options of `crownsmith generate`.
@@ -17,11 +17,12 @@ use super::common::{
     after_help = "Examples:\n  crownsmith generate --case tests/data/sample_case -o crown.stl\n  crownsmith generate --master m.ply --antagonist a.ply --die d.ply --margin margin.xyz --tooth 36 -o crown.ply"
 )]
 pub struct Args {
-    /// A case folder (case.json + meshes + margin line; see CASE_FORMAT.md).
+    /// A case folder (case.json + meshes + margin line; see CASE_FORMAT.md). Without a
+    /// "margin_line" entry in case.json the margin is detected on the die (see `crownsmith margin`).
     #[arg(long, value_name = "DIR", conflicts_with_all = ["master", "antagonist", "die", "margin"])]
     pub case: Option<PathBuf>,
     /// Master arch mesh (.ply/.stl/.obj, mm), instead of --case.
-    #[arg(long, value_name = "FILE", requires_all = ["antagonist", "die", "margin"])]
+    #[arg(long, value_name = "FILE", requires_all = ["antagonist", "die"])]
     pub master: Option<PathBuf>,
     /// Antagonist arch mesh, instead of --case.
     #[arg(long, value_name = "FILE")]
@@ -29,7 +30,8 @@ pub struct Args {
     /// Die mesh, instead of --case.
     #[arg(long, value_name = "FILE")]
     pub die: Option<PathBuf>,
-    /// Margin line (.xyz: one "x y z" per line, mm), instead of --case.
+    /// Margin line (.xyz: one "x y z" per line, mm), with explicit files; without it the margin
+    /// is detected on the die (the report says so, with its confidence; below 0.7 a warning).
     #[arg(long, value_name = "FILE")]
     pub margin: Option<PathBuf>,
     /// FDI tooth number (11–48; 0 = unknown), with explicit files.
@@ -67,13 +69,13 @@ fn read_case(args: &Args) -> anyhow::Result<Case> {
     if let Some(dir) = &args.case {
         return Ok(load_case(dir, &limits)?);
     }
-    let (Some(m), Some(a), Some(d), Some(l)) =
-        (&args.master, &args.antagonist, &args.die, &args.margin)
-    else {
-        bail!("give --case DIR, or all of --master, --antagonist, --die and --margin");
+    let (Some(m), Some(a), Some(d)) = (&args.master, &args.antagonist, &args.die) else {
+        bail!(
+            "give --case DIR, or all of --master, --antagonist and --die (and --margin, else the margin is detected on the die)"
+        );
     };
     let mesh = |p: &PathBuf| -> anyhow::Result<_> { Ok(read_path(p, &limits)?.into_mesh()) };
-    Ok(Case {
+    let mut case = Case {
         case_id: args
             .output
             .file_stem()
@@ -83,9 +85,20 @@ fn read_case(args: &Args) -> anyhow::Result<Case> {
         master: mesh(m)?,
         antagonist: mesh(a)?,
         die: mesh(d)?,
-        margin: read_margin(l)?,
+        margin: Vec::new(),
+        margin_source: MarginSource::Given,
         crown_gt: None,
-    })
+    };
+    match &args.margin {
+        Some(l) => case.margin = read_margin(l)?,
+        None => case.detect_margin().with_context(|| {
+            format!(
+                "no --margin given and the margin could not be detected on {}; give --margin FILE.xyz",
+                d.display()
+            )
+        })?,
+    }
+    Ok(case)
 }
 
 /// Run the command.
@@ -134,6 +147,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         adaptation: crown.adaptation.clone(),
         timings_ms: Some(timings_json(&crown)),
         warnings: crown.warnings.clone(),
+        margin: Some(MarginReport::of(&crown.margin_source)),
         crown: args
             .output
             .file_name()
@@ -141,6 +155,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     };
     write_json(&report_path, &report)?;
     let total = crown.timings.total().as_secs_f64() * 1e3;
+    if crown.margin_source != MarginSource::Given {
+        eprintln!("{}", crown.margin_source.summary());
+    }
     eprintln!(
         "crown: {} ({} triangles, {:.0} ms); report: {}",
         args.output.display(),

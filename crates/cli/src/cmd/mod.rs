@@ -8,6 +8,7 @@ pub mod doctor;
 pub mod eval;
 pub mod generate;
 pub mod health;
+pub mod margin;
 pub mod model;
 pub mod render;
 pub mod serve;

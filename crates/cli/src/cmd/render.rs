@@ -1,4 +1,5 @@
-//! PNG render of a crown in its context (used by `batch --png` and `generate --png`).
+//! PNG render of a crown in its context (used by `batch --png` and `generate --png`), and of a
+//! die with its detected margin line (`margin --png`).
 //!
 //! Orthographic view in the model frame (origin at the margin centroid, z toward the
 //! antagonist, x along the arch), looking from the buccal side along −y (falls back to +y):
@@ -281,6 +282,130 @@ pub fn render_contact_png(
             .map(|&i| d[i as usize])
             .fold(f64::INFINITY, f64::min);
         cv.triangle(f.map(|i| view(local[i as usize])), contact_colour(dmin));
+    }
+    write_rgb(path, &cv.rgb)
+}
+
+/// Renders `die` (mm, any frame) with a margin line drawn on it (`margin`: `#N × 3` mm, the die's
+/// frame, implicitly closed) to a PNG file, for `crownsmith margin --png`.
+///
+/// The view: the die seen from 40° above the margin plane (`axis`: unit, die frame, pointing
+/// occlusally; image up ≈ `axis`), orthographic, zoomed to fit (at most 2× the 24 mm view of
+/// [`render_png`]); the die in grey, the margin in red where it is visible and in pale red where
+/// the die hides it.
+pub fn render_margin_png(
+    path: &Path,
+    die: &TriMesh,
+    margin: &[[f64; 3]],
+    axis: [f64; 3],
+) -> anyhow::Result<()> {
+    let norm = |v: [f64; 3]| {
+        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if l > 0.0 {
+            v.map(|c| c / l)
+        } else {
+            [0.0, 0.0, 1.0]
+        }
+    };
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let z = norm(axis);
+    let helper = if z[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let x = norm(cross(helper, z));
+    let y = cross(z, x);
+    let n = margin.len().max(1) as f64;
+    let c = margin.iter().fold([0.0; 3], |a, p| {
+        [a[0] + p[0] / n, a[1] + p[1] / n, a[2] + p[2] / n]
+    });
+    // Local (x, y, z = axis) coordinates tilted so that the canvas's viewer at −y looks down at
+    // 40°: (y, z) → (y cos θ − z sin θ, y sin θ + z cos θ).
+    let (st, ct) = 40f64.to_radians().sin_cos();
+    let tilt = |p: [f64; 3]| {
+        let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        let (lx, ly, lz) = (dot(d, x), dot(d, y), dot(d, z));
+        [lx, ly * ct - lz * st, ly * st + lz * ct]
+    };
+    let tilted: Vec<[f64; 3]> = die
+        .positions
+        .iter()
+        .map(|p| tilt(p.map(f64::from)))
+        .collect();
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let tilted_margin: Vec<[f64; 3]> = margin.iter().map(|p| tilt(*p)).collect();
+    for p in tilted.iter().chain(&tilted_margin) {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    if !lo[0].is_finite() {
+        anyhow::bail!("the die has no vertices to render");
+    }
+    let extent = (hi[0] - lo[0]).max(hi[2] - lo[2]).max(1e-3);
+    let zoom = (0.8 * VIEW_MM / extent).min(2.0);
+    let mid = [(lo[0] + hi[0]) / 2.0, 0.0, (lo[2] + hi[2]) / 2.0];
+    // Canvas coordinates: the box centre at the image centre (z = 0 sits at 0.55 of the height).
+    let to_canvas = |p: [f64; 3]| {
+        [
+            ((p[0] - mid[0]) * zoom) as f32,
+            (p[1] * zoom) as f32,
+            ((p[2] - mid[2]) * zoom + 0.05 * VIEW_MM) as f32,
+        ]
+    };
+    let local = TriMesh {
+        positions: tilted.iter().map(|p| to_canvas(*p)).collect(),
+        faces: die.faces.clone(),
+    };
+    let mut cv = Canvas::new();
+    cv.mesh(&local, [0.78, 0.78, 0.76]);
+    // The line: visible where it is no deeper than 0.15 mm behind the die's surface there.
+    let tol = 0.15 * zoom;
+    let pts: Vec<(f64, f64, f64)> = tilted_margin
+        .iter()
+        .map(|p| Canvas::project(to_canvas(*p)))
+        .collect();
+    let mut line = vec![0u8; WIDTH * HEIGHT]; // 0 none, 1 hidden, 2 visible
+    for k in 0..pts.len() {
+        let (a, b) = (pts[k], pts[(k + 1) % pts.len()]);
+        let steps = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+        for s in 0..=steps {
+            let t = s as f64 / steps as f64;
+            let (px, py, d) = (
+                a.0 + t * (b.0 - a.0),
+                a.1 + t * (b.1 - a.1),
+                a.2 + t * (b.2 - a.2),
+            );
+            if px < 0.0 || py < 0.0 || px as usize >= WIDTH || py as usize >= HEIGHT {
+                continue;
+            }
+            let (cx, cy) = (px as usize, py as usize);
+            let visible = d + tol >= cv.depth[cy * WIDTH + cx];
+            let mark = if visible { 2 } else { 1 };
+            for yy in cy.saturating_sub(1)..=(cy + 1).min(HEIGHT - 1) {
+                for xx in cx.saturating_sub(1)..=(cx + 1).min(WIDTH - 1) {
+                    let m = &mut line[yy * WIDTH + xx];
+                    *m = (*m).max(mark);
+                }
+            }
+        }
+    }
+    for (i, &m) in line.iter().enumerate() {
+        let c: [u8; 3] = match m {
+            2 => [215, 25, 25],
+            1 => [240, 160, 160],
+            _ => continue,
+        };
+        cv.rgb[i * 3..i * 3 + 3].copy_from_slice(&c);
     }
     write_rgb(path, &cv.rgb)
 }

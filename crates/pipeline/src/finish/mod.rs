@@ -551,6 +551,10 @@ fn finish_with(
         let _g = tracing::info_span!("collar").entered();
         collar::refine(&mut outer.mesh, &outer.rim, collar::COLLAR_MM);
     }
+    if tracing::enabled!(tracing::Level::DEBUG) {
+        let deg = crownsmith_metrics::roughness_deg(&outer.mesh, |_| true);
+        tracing::debug!(step = "collar", roughness_deg = ?deg, "outer roughness");
+    }
     let mut intaglio_index =
         std::sync::Arc::new(crownsmith_metrics::SurfaceIndex::new(&inner.mesh, |_| true));
     let thickened = {
@@ -563,6 +567,23 @@ fn finish_with(
             options.min_thickness_mm,
         )
     };
+    // Where finishing roughens the outer surface, step by step (debug logs only: each figure
+    // costs a roughness pass).
+    let trace_roughness = |step: &str, m: &TriMesh| {
+        if tracing::enabled!(tracing::Level::DEBUG) {
+            let deg = crownsmith_metrics::roughness_deg(m, |_| true);
+            let centroid_h = |f: usize| {
+                let t = m.faces[f].map(|v| to_v3(&m.positions[v as usize]));
+                frame
+                    .locate([0, 1, 2].map(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0))
+                    .h
+            };
+            let low = crownsmith_metrics::roughness_deg(m, |f| centroid_h(f) < 1.0);
+            let high = crownsmith_metrics::roughness_deg(m, |f| centroid_h(f) >= 1.0);
+            tracing::debug!(step, roughness_deg = ?deg, below_1mm = ?low, above_1mm = ?high, shell_deg = ?shell_roughness_deg, "outer roughness");
+        }
+    };
+    trace_roughness("thickened", &outer.mesh);
     let uneven = outer.mesh.positions.clone();
     if options.min_thickness_mm > 0.0 {
         let _g = tracing::info_span!("even_emergence").entered();
@@ -574,6 +595,7 @@ fn finish_with(
             options.min_thickness_mm,
         );
         tracing::debug!(moved, "emergence evened");
+        trace_roughness("evened", &outer.mesh);
     }
     if thickened.short_vertices > 0 {
         warnings.push(format!(
@@ -749,6 +771,7 @@ fn finish_with(
             "relief taken back where the solid crossed"
         );
     }
+    trace_roughness("separated", &outer.mesh);
     let outer_pts: Vec<V3> = outer.mesh.positions.iter().map(to_v3).collect();
     let crossing_only = SolidReport {
         self_intersections: 0,
