@@ -163,13 +163,11 @@ fn check_die_clearance(case_dir: &Path, options: &Options) -> f64 {
         }
     }
     let mut values = Vec::new();
+    // The folds are measured apart (`folded_min_mm`), the same way.
+    let mut fold_values = Vec::new();
     let mut on_folds = 0usize;
     for (q, face) in random_area_samples(die, 6000, 7) {
         if height(q) < 0.02 {
-            continue;
-        }
-        if die.faces[face].iter().any(|&v| fold_vertex[v as usize]) {
-            on_folds += 1;
             continue;
         }
         let d = tris
@@ -178,7 +176,17 @@ fn check_die_clearance(case_dir: &Path, options: &Options) -> f64 {
             .fold(f64::INFINITY, f64::min);
         // Only points near the crown can be inside it.
         let inside = d < 1.0 && winding(q, &tris) > 0.5;
-        values.push(if inside { -d } else { d });
+        let value = if inside { -d } else { d };
+        if die.faces[face].iter().any(|&v| fold_vertex[v as usize]) {
+            on_folds += 1;
+            // QA measures the folds on their own faces only (not the rim of faces around
+            // them that the reference also leaves out of the main figure).
+            if on_fold[face] {
+                fold_values.push(value);
+            }
+            continue;
+        }
+        values.push(value);
     }
     assert!(
         values.len() > 500,
@@ -206,6 +214,20 @@ fn check_die_clearance(case_dir: &Path, options: &Options) -> f64 {
         "QA left out {:.2} mm² of folds, the reference {on_folds} samples",
         clearance.folded_area_mm2
     );
+    // On the folds, QA's own figure finds the deepest point the reference finds there.
+    if let Some(ref_fold_min) = fold_values
+        .iter()
+        .copied()
+        .filter(|v| v.abs() < 1.0)
+        .reduce(f64::min)
+    {
+        let qa_fold_min = clearance.folded_min_mm.expect("folds measured apart");
+        eprintln!("folds: QA min {qa_fold_min:.4} mm, reference {ref_fold_min:.4} mm");
+        assert!(
+            qa_fold_min <= ref_fold_min + 0.02,
+            "QA says the folds are at least {qa_fold_min:.4} mm clear, the reference finds {ref_fold_min:.4} mm"
+        );
+    }
     // QA's lattice is denser than the reference's random samples: it finds the deepest point
     // the reference finds, up to the clearance's change over one lattice step.
     assert!(
