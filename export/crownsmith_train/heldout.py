@@ -19,6 +19,7 @@ FDI group (incisors, canines, premolars, molars) with the metric functions of ``
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import json
 import sys
 import time
@@ -137,6 +138,37 @@ def die_opening_problem(case, hole_fraction: float = DIE_HOLE_FRACTION) -> str |
     return None
 
 
+def heldout_case(upper, lower, fdi: int, seed: int = 0, crop_mm: float = 0.0,
+                 version: int = DEFAULT_HELDOUT_VERSION, prep_override: dict[str, float] | None = None):
+    """The held-out case of tooth ``fdi`` (a ``Case``, id ``real-ref1-<fdi>``) from the jaws
+    :func:`heldout_dentition` returns. The preparation parameters are redrawn (up to 4 draws) when a
+    margin comes out degenerate; ``prep_override`` sets ``PrepParams`` fields after each draw (the
+    stress set's reductions and tapers). Raises ``ValueError`` with the reason when every draw fails."""
+    from crownsmith_train.data.anatomical import HELDOUT_SOURCE, PREP_GRID, PREP_MIN_RISE_MM, TOOTH_GRID
+    from crownsmith_train.data.synth import assemble_case
+
+    cid = f"real-ref{HELDOUT_SOURCE}-{fdi}"
+    last: ValueError | None = None
+    for attempt in range(4):
+        rng = np.random.default_rng([seed, fdi, 3, attempt])
+        try:
+            case = assemble_case(upper, lower, fdi, rng, cid, "crownsmith real held-out set", crop_mm=crop_mm,
+                                 tooth_grid=TOOTH_GRID, prep_grid=PREP_GRID, close=False,
+                                 min_rise_mm=0.0 if version == 1 else PREP_MIN_RISE_MM, prep_override=prep_override)
+            why = None if version == 1 else die_opening_problem(case)
+            if why is not None:
+                raise ValueError(f"tooth {fdi}: {why}")
+        except ValueError as exc:
+            last = exc
+            continue
+        case.extra["generator"].update({"shape_source": "real", "real_source": f"ref{HELDOUT_SOURCE}",
+                                        "split": "heldout", "heldout_version": version})
+        if prep_override:
+            case.extra["generator"]["prep_override"] = dict(prep_override)
+        return case
+    raise ValueError(str(last))
+
+
 def generate_heldout(out: str | Path, fdis: list[int] | None = None, ssm_dir: str | None = None,
                      crop_mm: float = 0.0, seed: int = 0, quiet: bool = False,
                      version: int = DEFAULT_HELDOUT_VERSION) -> list[dict[str, Any]]:
@@ -149,10 +181,9 @@ def generate_heldout(out: str | Path, fdis: list[int] | None = None, ssm_dir: st
     A tooth whose preparation fails on 4 draws of the preparation parameters (a degenerate margin on
     an unusual real crown) is skipped and listed under ``skipped`` in ``index.json`` with the reason.
     """
-    from crownsmith_train.data.anatomical import HELDOUT_SOURCE, PREP_GRID, PREP_MIN_RISE_MM, TOOTH_GRID
+    from crownsmith_train.data.anatomical import HELDOUT_SOURCE
     from crownsmith_train.data.case_io import write_case
     from crownsmith_train.data.dentition import ALL_FDI
-    from crownsmith_train.data.synth import assemble_case
 
     fdis = list(ALL_FDI) if fdis is None else fdis
     out = Path(out)
@@ -169,25 +200,13 @@ def generate_heldout(out: str | Path, fdis: list[int] | None = None, ssm_dir: st
         prov = (f"crownsmith real held-out set v{version}: real crown meshes of teeth-ssm reference dentition "
                 f"{HELDOUT_SOURCE} (CHEN Yizhou 2023, MIT; {caps}) in their own arches, tooth {fdi}; "
                 f"constructed bite, synthetic gingiva and preparation (seed {seed})")
-        last: ValueError | None = None
-        for attempt in range(4):  # the preparation parameters are redrawn if a margin is degenerate
-            rng = np.random.default_rng([seed, fdi, 3, attempt])
-            try:
-                case = assemble_case(upper, lower, fdi, rng, cid, prov, crop_mm=crop_mm, tooth_grid=TOOTH_GRID,
-                                     prep_grid=PREP_GRID, close=False,
-                                     min_rise_mm=0.0 if version == 1 else PREP_MIN_RISE_MM)
-                why = None if version == 1 else die_opening_problem(case)
-                if why is not None:
-                    raise ValueError(f"tooth {fdi}: {why}")
-                break
-            except ValueError as exc:
-                last = exc
-        else:  # a real crown the synthetic preparation cannot handle: reported, not hidden
-            skipped.append({"tooth_fdi": fdi, "reason": str(last)})
-            print(f"[{i + 1}/{len(fdis)}] {cid}: skipped ({last})", file=sys.stderr, flush=True)
+        try:
+            case = heldout_case(upper, lower, fdi, seed=seed, crop_mm=crop_mm, version=version)
+        except ValueError as exc:  # a real crown the synthetic preparation cannot handle: reported, not hidden
+            skipped.append({"tooth_fdi": fdi, "reason": str(exc)})
+            print(f"[{i + 1}/{len(fdis)}] {cid}: skipped ({exc})", file=sys.stderr, flush=True)
             continue
-        case.extra["generator"].update({"shape_source": "real", "real_source": f"ref{HELDOUT_SOURCE}",
-                                        "split": "heldout", "heldout_version": version})
+        case = replace(case, case_id=cid, provenance=prov)
         write_case(case, out / cid)
         rows.append({"case_id": cid, "tooth_fdi": fdi, "source": f"real-ref{HELDOUT_SOURCE}", "seed": seed,
                      "group": fdi_group(fdi), "augment": None})

@@ -11,6 +11,22 @@ generator never makes:
 * ``rotated`` — the whole case under a random rigid motion (another scanner frame).
 * ``deep1``, ``deep2`` — the antagonist moved 1.0 / 2.0 mm into the bite (a crown designed in too
   little occlusal space; the model still sees the real antagonist).
+* ``overlap`` — the antagonist moved 0.15 mm into the bite: its scan overlaps the arch, as real bite
+  scans do.
+* ``small``, ``large`` — the whole case scaled by 0.85 / 1.15 about the margin's centroid (teeth
+  15 % smaller or larger than the dentition the generator knows).
+* ``tipped`` — the master arch's neighbours tipped 6° into the gap (their tops lean over the die;
+  the crown must narrow below the contact).
+
+With ``--prep-variants`` the selected teeth are also prepared again from the real dentition
+(``--data``, default ``../shared/data``) with other preparation geometry, the rest of the case drawn
+as the held-out set draws it:
+
+* ``reduce0.8`` — occlusal and axial reduction 0.8 mm (too little room for a 0.5 mm wall over the
+  cement gap on cusp slopes: QA should report the preparation).
+* ``reduce2.0`` — occlusal reduction 2.0 mm, axial 1.5 mm (an axial 2.0 mm cuts premolar and molar
+  stumps down to the margin).
+* ``taper0``, ``taper12`` — axial walls converging by 0° / 12°.
 
 ``stress-table`` reads the reports ``crownsmith batch`` wrote for such a set and prints, per
 variant, how many cases pass each check (the checks and their bounds are the ones of issue 23).
@@ -44,7 +60,16 @@ I64 = NDArray[np.int64]
 DEFAULT_TEETH = (11, 13, 14, 16, 26, 36, 45, 47)
 STUMP_MM = 6.0
 NOISE_SIGMA_MM = 0.015
-DEEP_MM = {"deep1": 1.0, "deep2": 2.0}
+DEEP_MM = {"deep1": 1.0, "deep2": 2.0, "overlap": 0.15}
+SCALES = {"small": 0.85, "large": 1.15}
+TIP_DEG = 6.0
+#: preparation parameters of the ``--prep-variants`` (``PrepParams`` fields)
+PREP_VARIANTS: dict[str, dict[str, float]] = {
+    "reduce0.8": {"occlusal_mm": 0.8, "axial_mm": 0.8},
+    "reduce2.0": {"occlusal_mm": 2.0, "axial_mm": 1.5},
+    "taper0": {"taper_deg": 0.0},
+    "taper12": {"taper_deg": 12.0},
+}
 
 
 def boundary_loops(faces: I64) -> list[list[int]]:
@@ -157,6 +182,43 @@ def random_rotation(rng: np.random.Generator) -> F64:
     return q
 
 
+def _smoothstep(x: F64) -> F64:
+    t = np.clip(x, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def tip_neighbours(master: Mesh, margin: F64, up: F64, deg: float = TIP_DEG) -> Mesh:
+    """The master arch with the teeth beside the margin tipped ``deg`` degrees into the gap.
+
+    In the margin plane the arch runs along the main horizontal direction of the scan within 12 mm
+    of the margin's centroid. A vertex beside the die along it (from 0.3 mm past the margin's reach
+    to 9 mm, fading out over 2 mm, and within 6 mm of that line) moves toward the die by
+    ``tan(deg)`` times its height over a pivot 1 mm below the margin: a rotation of the neighbour's
+    crown about its cervical line, small-angle, its shape kept. The die region does not move.
+    """
+    m = np.asarray(margin, dtype=np.float64)
+    c = m.mean(axis=0)
+    flat = lambda d: d - np.outer(d @ up, up)  # noqa: E731
+    reach = float(np.linalg.norm(flat(m - c), axis=1).max())
+    d = master.vertices - c
+    h = flat(d)
+    r = np.linalg.norm(h, axis=1)
+    near = (r > reach + 1.0) & (r < reach + 12.0)
+    if near.sum() < 3:
+        return master
+    _, _, vt = np.linalg.svd(h[near] - h[near].mean(axis=0), full_matrices=False)
+    md = flat(vt[0][None, :])[0]
+    md /= np.linalg.norm(md)
+    along = h @ md
+    side = np.linalg.norm(h - np.outer(along, md), axis=1)
+    a = np.abs(along)
+    w = _smoothstep((a - reach - 0.3) / 1.0) * (1.0 - _smoothstep((a - reach - 9.0) / 2.0))
+    w *= 1.0 - _smoothstep((side - 6.0) / 1.0)
+    lift = np.maximum(d @ up + 1.0, 0.0)
+    move = -np.sign(along)[:, None] * md[None, :] * (np.tan(np.radians(deg)) * lift * w)[:, None]
+    return Mesh(master.vertices + move, master.faces, None)
+
+
 def variants(case: Case, rng: np.random.Generator) -> dict[str, Case]:
     """Every stress variant of ``case`` by name (the unchanged case as ``base``)."""
     up = up_direction(case)
@@ -170,7 +232,28 @@ def variants(case: Case, rng: np.random.Generator) -> dict[str, Case]:
     for name, d in DEEP_MM.items():
         ant = case.antagonist
         out[name] = replace(case, antagonist=Mesh(ant.vertices - d * up, ant.faces, ant.normals))
+    c = np.asarray(case.margin, dtype=np.float64).mean(axis=0)
+    for name, k in SCALES.items():
+        out[name] = case.transformed(np.eye(3), c - k * c, k)
+    out["tipped"] = replace(case, master=tip_neighbours(case.master, case.margin, up))
     return out
+
+
+def prep_variants(fdi: int, data: Path | None, seed: int = 0, jaws=None) -> tuple[dict[str, Case], dict[str, str]]:
+    """The held-out case of tooth ``fdi`` prepared again with each of :data:`PREP_VARIANTS` (the
+    dentition read from ``data``/teeth-ssm unless ``jaws`` gives it), and the reason for each
+    variant whose preparation failed (a 2 mm reduction that cuts through a molar's fissure)."""
+    from crownsmith_train.heldout import heldout_case, heldout_dentition
+
+    upper, lower = jaws if jaws is not None else heldout_dentition(None if data is None else str(data / "teeth-ssm"))
+    cases: dict[str, Case] = {}
+    failed: dict[str, str] = {}
+    for name, override in PREP_VARIANTS.items():
+        try:
+            cases[name] = heldout_case(upper, lower, fdi, seed=seed, prep_override=override)
+        except ValueError as exc:
+            failed[name] = str(exc)
+    return cases, failed
 
 
 def main_data(argv: list[str] | None = None) -> int:
@@ -179,25 +262,46 @@ def main_data(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True, help="folder to write <case>--<variant> case folders to")
     ap.add_argument("--teeth", default=",".join(map(str, DEFAULT_TEETH)), help="FDI numbers to take (comma list)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--prep-variants", action="store_true",
+                    help="also prepare the teeth again with other reductions and tapers (needs --data)")
+    ap.add_argument("--data", type=Path, default=Path("../shared/data"),
+                    help="the shared data folder with teeth-ssm/ (for --prep-variants; default ../shared/data)")
     args = ap.parse_args(argv)
     teeth = {int(t) for t in args.teeth.split(",") if t}
     rng = np.random.default_rng(args.seed)
+    if args.prep_variants and not (args.data / "teeth-ssm").is_dir():
+        print(f"error: --prep-variants needs the dentition data: {args.data / 'teeth-ssm'} is missing "
+              "(pass --data with the shared data folder)", file=sys.stderr)
+        return 2
     folders = sorted(p.parent for p in args.cases.glob("*/case.json"))
     if not folders:
         print(f"error: no case folders (*/case.json) under {args.cases}", file=sys.stderr)
         return 2
     index = []
+    skipped: list[dict[str, str]] = []
+    jaws = None
     for folder in folders:
         case = read_case(folder)
         if case.tooth_fdi not in teeth:
             continue
-        for name, var in variants(case, rng).items():
+        named = variants(case, rng)
+        if args.prep_variants:
+            if jaws is None:
+                from crownsmith_train.heldout import heldout_dentition
+
+                jaws = heldout_dentition(str(args.data / "teeth-ssm"))
+            prepared, failed = prep_variants(case.tooth_fdi, args.data, jaws=jaws)
+            named.update(prepared)
+            for name, why in failed.items():
+                print(f"{case.case_id}--{name}: not written ({why})", file=sys.stderr)
+                skipped.append({"case": f"{case.case_id}--{name}", "reason": why})
+        for name, var in named.items():
             cid = f"{case.case_id}--{name}"
             var = replace(var, case_id=cid, provenance=f"stress variant {name!r} of {case.case_id}: {case.provenance}")
             var.extra = {**var.extra, "stress_variant": name, "stress_of": case.case_id}
             write_case(var, args.out / cid)
             index.append({"case": cid, "variant": name, "of": case.case_id, "faces_die": 0 if var.die.faces is None else len(var.die.faces)})
-    (args.out / "index.json").write_text(json.dumps({"cases": index}, indent=1) + "\n")
+    (args.out / "index.json").write_text(json.dumps({"cases": index, "skipped": skipped}, indent=1) + "\n")
     print(f"wrote {len(index)} stress cases to {args.out}")
     return 0
 

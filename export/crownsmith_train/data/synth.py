@@ -53,6 +53,7 @@ def assemble_case(
     close: bool = True,
     min_rise_mm: float = 0.0,
     margin_above_mm: tuple[float, float] = (0.3, 0.8),
+    prep_override: dict[str, float] | None = None,
 ) -> Case:
     """Build a :class:`Case` with the tooth ``fdi`` prepared.
 
@@ -70,6 +71,8 @@ def assemble_case(
         close: close the proximal contacts along each arch (``False`` keeps a real arrangement).
         min_rise_mm: ``PrepParams.min_rise_mm`` of the die (0 = off, the data of models 2.0–2.3).
         margin_above_mm: range of the margin's height above the gingiva line (uniform), mm.
+        prep_override: ``PrepParams`` fields set after the parameters are drawn (the draw itself,
+            and so the rest of the case, unchanged).
     """
     gap = float(rng.uniform(0.05, 0.1)) if gap_mm is None else gap_mm
     if close:
@@ -89,7 +92,7 @@ def assemble_case(
     params = PrepParams.sample(rng, margin_above_mm)
     if prep_grid is not None:
         params = replace(params, n_theta=prep_grid[0], n_rows=prep_grid[1])
-    params = replace(params, min_rise_mm=min_rise_mm)
+    params = replace(params, min_rise_mm=min_rise_mm, **(prep_override or {}))
     prep = prepare(tooth, master_curve, params)
     band_m, teeth_m = arch_surface_mesh(master_teeth, master_curve, *tooth_grid, skip_fdi=fdi)
     band_a, teeth_a = arch_surface_mesh(antag_teeth, antag_curve, *tooth_grid)

@@ -19,7 +19,9 @@
 //!    surface is lifted where dense samples of it are nearer than the minimum wall to the
 //!    intaglio: the shortfalls source one smooth displacement field applied along smoothed
 //!    directions (`thicken`, [`push`]), so the anatomy moves as a whole instead of vertex by
-//!    vertex (which crumpled it into facets).
+//!    vertex (which crumpled it into facets); then the first 0.8 mm above the rim is rebuilt
+//!    as a structured strip of Hermite profiles from the rim to the surface above, bowed out
+//!    where the band's wall asks (`emergence`), and evened (`even_emergence`).
 //! 4. **Stitch** ([`stitch`]): one strip joins the two rims by their parameter along the
 //!    margin line (the margin face, as wide as the margin gap).
 //! 5. **Check** ([`check`]): closed, edge- and vertex-manifold, outward, one component, no
@@ -48,6 +50,7 @@ pub(crate) mod axis;
 pub mod check;
 mod collar;
 mod cut;
+mod emergence;
 mod intaglio;
 pub(crate) mod margin;
 mod push;
@@ -584,6 +587,22 @@ fn finish_with(
         }
     };
     trace_roughness("thickened", &outer.mesh);
+    if options.min_thickness_mm > 0.0 {
+        let _g = tracing::info_span!("emergence_strip").entered();
+        match emergence::rebuild(&outer, &frame, &intaglio_index, options.min_thickness_mm) {
+            Ok((rebuilt, strip)) => {
+                tracing::debug!(
+                    columns = strip.columns,
+                    bowed = strip.bowed,
+                    max_bow_mm = strip.max_bow_mm,
+                    "emergence strip built"
+                );
+                outer = rebuilt;
+            }
+            Err(why) => tracing::debug!(why = why.0, "emergence strip skipped"),
+        }
+        trace_roughness("strip", &outer.mesh);
+    }
     let uneven = outer.mesh.positions.clone();
     if options.min_thickness_mm > 0.0 {
         let _g = tracing::info_span!("even_emergence").entered();

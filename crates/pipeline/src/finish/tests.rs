@@ -851,3 +851,84 @@ fn evening_the_emergence_smooths_a_crease_above_the_rim_keeping_rim_and_wall() {
         }
     }
 }
+
+#[test]
+fn the_emergence_strip_replaces_a_crumpled_band_keeping_rim_wall_and_the_surface_above() {
+    let (crown, die, _) = case(false);
+    let f = finish(&crown, &margin(), &die, &FinishOptions::default()).expect("solid");
+    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
+    let inner = f.intaglio_surface.as_ref().expect("intaglio");
+    let idx = crownsmith_metrics::SurfaceIndex::new(inner, |_| true);
+    let mut mesh = f.outer_surface.clone();
+    let rim = cut::boundary_loops_strict(&mesh).expect("loops")[0].clone();
+    // Crumple the band: every other vertex between 0.05 and 0.7 mm up goes out by 0.06 mm.
+    let h = |p: [f32; 3]| frame.locate(p.map(f64::from)).h;
+    for (v, p) in mesh.positions.iter_mut().enumerate() {
+        let hv = h(*p);
+        if v % 2 == 0 && hv > 0.05 && hv < 0.7 {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            let r = x.hypot(y);
+            p[0] = (x + 0.06 * x / r) as f32;
+            p[1] = (y + 0.06 * y / r) as f32;
+        }
+    }
+    let band = |m: &TriMesh, fi: usize| {
+        m.faces[fi]
+            .iter()
+            .all(|&v| h(m.positions[v as usize]) < emergence::STRIP_MM)
+    };
+    let before = crownsmith_metrics::roughness_deg(&mesh, |fi| band(&mesh, fi)).expect("band");
+    let crumpled = trim::Outer {
+        mesh: mesh.clone(),
+        rim: rim.clone(),
+    };
+    let (rebuilt, strip) =
+        emergence::rebuild(&crumpled, &frame, &idx, 0.5).expect("the strip is built");
+    let out = &rebuilt.mesh;
+    let after = crownsmith_metrics::roughness_deg(out, |fi| band(out, fi)).expect("band");
+    eprintln!("band roughness {before:.2}° → {after:.2}°, {strip:?}");
+    assert!(after < 0.5 * before, "roughness {before:.2}° → {after:.2}°");
+    // The rim keeps its positions, in order, and stays the only opening; every edge is used once
+    // each way (the strip continues the surface above).
+    assert_eq!(rebuilt.rim.len(), rim.len());
+    for (&a, &b) in rebuilt.rim.iter().zip(&rim) {
+        assert_eq!(out.positions[a as usize], mesh.positions[b as usize]);
+    }
+    let loops = cut::boundary_loops_strict(out).expect("loops");
+    assert_eq!(loops.len(), 1);
+    let mut directed: HashMap<(u32, u32), u32> = HashMap::new();
+    for t in &out.faces {
+        for k in 0..3 {
+            *directed.entry((t[k], t[(k + 1) % 3])).or_default() += 1;
+        }
+    }
+    assert!(
+        directed.values().all(|&n| n == 1),
+        "an edge is used twice the same way"
+    );
+    assert!(solid_report(out).degenerate_faces == 0);
+    // The surface above the strip is kept vertex for vertex.
+    let kept: std::collections::HashSet<[u32; 3]> =
+        out.positions.iter().map(|p| p.map(f32::to_bits)).collect();
+    for p in &mesh.positions {
+        if h(*p) > emergence::STRIP_MM + 0.05 {
+            assert!(kept.contains(&p.map(f32::to_bits)), "vertex at {p:?} lost");
+        }
+    }
+    // The wall the band asks, on the strip's vertices up to three quarters of the way.
+    for p in &out.positions {
+        let hv = h(*p);
+        if hv <= 0.0 || hv > 0.75 * emergence::STRIP_MM {
+            continue;
+        }
+        let want = 0.5f64.min(0.6 * hv);
+        let c = idx
+            .closest_within(p.map(f64::from), 1.0)
+            .expect("near the intaglio");
+        let wall = if c.inside { c.distance } else { -c.distance };
+        assert!(
+            wall >= want - 0.005,
+            "wall {wall:.3} mm at h {hv:.2} where {want:.3} is wanted"
+        );
+    }
+}
