@@ -789,6 +789,20 @@ fn a_fold_of_an_adaptation_move_is_taken_back_by_its_share() {
 /// vertex between 0.05 and 0.6 mm above the margin pushed 0.06 mm out, as the collar's own
 /// shortfalls push it) comes out of [`even_emergence`] smoother, with the rim where it was and
 /// no vertex under the wall thickening wants there.
+/// Crumples the emergence of an outer surface about z: every other vertex between 0.05 mm and
+/// `up_to` mm above the margin goes out by 0.06 mm (radially).
+fn crumple_band(outer: &mut TriMesh, frame: &margin::MarginFrame, up_to: f64) {
+    for (v, p) in outer.positions.iter_mut().enumerate() {
+        let hv = frame.locate(p.map(f64::from)).h;
+        if v % 2 == 0 && hv > 0.05 && hv < up_to {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            let r = x.hypot(y);
+            p[0] = (x + 0.06 * x / r) as f32;
+            p[1] = (y + 0.06 * y / r) as f32;
+        }
+    }
+}
+
 #[test]
 fn evening_the_emergence_smooths_a_crease_above_the_rim_keeping_rim_and_wall() {
     let (crown, die, _) = case(false);
@@ -812,15 +826,7 @@ fn evening_the_emergence_smooths_a_crease_above_the_rim_keeping_rim_and_wall() {
     rim.sort_unstable();
     rim.dedup();
     let h = |p: [f32; 3]| frame.locate(p.map(f64::from)).h;
-    for (v, p) in outer.positions.iter_mut().enumerate() {
-        let hv = h(*p);
-        if v % 2 == 0 && hv > 0.05 && hv < 0.6 {
-            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
-            let r = x.hypot(y);
-            p[0] = (x + 0.06 * x / r) as f32;
-            p[1] = (y + 0.06 * y / r) as f32;
-        }
-    }
+    crumple_band(&mut outer, &frame, 0.6);
     let band = |m: &TriMesh, fi: usize| {
         m.faces[fi]
             .iter()
@@ -861,17 +867,8 @@ fn the_emergence_strip_replaces_a_crumpled_band_keeping_rim_wall_and_the_surface
     let idx = crownsmith_metrics::SurfaceIndex::new(inner, |_| true);
     let mut mesh = f.outer_surface.clone();
     let rim = cut::boundary_loops_strict(&mesh).expect("loops")[0].clone();
-    // Crumple the band: every other vertex between 0.05 and 0.7 mm up goes out by 0.06 mm.
     let h = |p: [f32; 3]| frame.locate(p.map(f64::from)).h;
-    for (v, p) in mesh.positions.iter_mut().enumerate() {
-        let hv = h(*p);
-        if v % 2 == 0 && hv > 0.05 && hv < 0.7 {
-            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
-            let r = x.hypot(y);
-            p[0] = (x + 0.06 * x / r) as f32;
-            p[1] = (y + 0.06 * y / r) as f32;
-        }
-    }
+    crumple_band(&mut mesh, &frame, 0.7);
     let band = |m: &TriMesh, fi: usize| {
         m.faces[fi]
             .iter()
