@@ -67,7 +67,7 @@ fn detect_on(
         std::fs::File::open(&png).expect("png written"),
     ));
     let info = decoder.read_info().expect("a PNG").info().clone();
-    assert_eq!((info.width, info.height), (640, 480));
+    assert_eq!((info.width, info.height), (1280, 960));
     (stdout, line, truth)
 }
 

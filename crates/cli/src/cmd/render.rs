@@ -3,8 +3,11 @@
 //!
 //! Orthographic view in the model frame (origin at the margin centroid, z toward the
 //! antagonist, x along the arch), looking from the buccal side along −y (falls back to +y):
-//! image right = +x, image up = +z, 20 mm tall. Z-buffered triangles with Lambert shading;
-//! the crown in gold, the master arch in grey, the antagonist in blue; point clouds as dots.
+//! image right = +x, image up = +z, 24 mm tall at 1280 × 960 pixels (0.025 mm a pixel, so a
+//! fissure shows). Z-buffered triangles, smooth-shaded: Lambert on the per-vertex normals
+//! (area-weighted) interpolated across each triangle, so the picture shows the surface rather
+//! than its facets; the crown in gold, the master arch in grey, the antagonist in blue; point
+//! clouds as dots.
 
 use std::path::Path;
 
@@ -14,9 +17,9 @@ use crownsmith_pipeline::context::Frame;
 use crownsmith_pipeline::{Case, qa::local_crop};
 
 /// Image size, pixels.
-pub const WIDTH: usize = 640;
+pub const WIDTH: usize = 1280;
 /// Image size, pixels.
-pub const HEIGHT: usize = 480;
+pub const HEIGHT: usize = 960;
 const VIEW_MM: f64 = 24.0;
 
 struct Canvas {
@@ -48,22 +51,15 @@ impl Canvas {
         }
     }
 
-    fn triangle(&mut self, t: [[f32; 3]; 3], base: [f32; 3]) {
+    /// Draws triangle `t` (model-frame mm) in colour `base`, shaded by the normals `n` at its
+    /// corners interpolated per pixel (the face normal where `n` is `None`).
+    fn triangle(&mut self, t: [[f32; 3]; 3], n: Option<[[f32; 3]; 3]>, base: [f32; 3]) {
         let p = t.map(Canvas::project);
-        let e1 = [t[1][0] - t[0][0], t[1][1] - t[0][1], t[1][2] - t[0][2]];
-        let e2 = [t[2][0] - t[0][0], t[2][1] - t[0][1], t[2][2] - t[0][2]];
-        let n = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
-        let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-        if l <= 0.0 {
+        let face = face_normal(t);
+        if face == [0.0; 3] {
             return;
         }
-        // Light from the viewer (−y) and a bit from above; two-sided.
-        let shade = (0.25 + 0.75 * ((-n[1] * 0.8 + n[2] * 0.6) / l).abs()).min(1.0);
-        let c = base.map(|v| (v * shade * 255.0) as u8);
+        let n = n.unwrap_or([face; 3]).map(|v| v.map(f64::from));
         let (minx, maxx) = (
             p.iter().map(|q| q.0).fold(f64::INFINITY, f64::min),
             p.iter().map(|q| q.0).fold(f64::NEG_INFINITY, f64::max),
@@ -90,6 +86,8 @@ impl Canvas {
                 let w1 = ((p[2].0 - px) * (p[0].1 - py) - (p[0].0 - px) * (p[2].1 - py)) / area;
                 let w2 = 1.0 - w0 - w1;
                 if w0 >= 0.0 && w1 >= 0.0 && w2 >= 0.0 {
+                    let m = [0, 1, 2].map(|k| w0 * n[0][k] + w1 * n[1][k] + w2 * n[2][k]);
+                    let c = base.map(|v| (v * shade(m) * 255.0) as u8);
                     self.put(x, y, w0 * p[0].2 + w1 * p[1].2 + w2 * p[2].2, c);
                 }
             }
@@ -107,10 +105,50 @@ impl Canvas {
             }
             return;
         }
+        let normals = vertex_normals(m);
         for f in &m.faces {
-            self.triangle(f.map(|i| m.positions[i as usize]), base);
+            self.triangle(
+                f.map(|i| m.positions[i as usize]),
+                Some(f.map(|i| normals[i as usize])),
+                base,
+            );
         }
     }
+}
+
+/// The (unnormalised) normal of triangle `t`, `[0; 3]` when it has no area.
+fn face_normal(t: [[f32; 3]; 3]) -> [f32; 3] {
+    let e1 = [t[1][0] - t[0][0], t[1][1] - t[0][1], t[1][2] - t[0][2]];
+    let e2 = [t[2][0] - t[0][0], t[2][1] - t[0][1], t[2][2] - t[0][2]];
+    [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ]
+}
+
+/// Area-weighted vertex normals of `m` (unnormalised; `[0; 3]` at an unused vertex).
+fn vertex_normals(m: &TriMesh) -> Vec<[f32; 3]> {
+    let mut n = vec![[0.0f32; 3]; m.positions.len()];
+    for f in &m.faces {
+        let fn_ = face_normal(f.map(|i| m.positions[i as usize]));
+        for &i in f {
+            for k in 0..3 {
+                n[i as usize][k] += fn_[k];
+            }
+        }
+    }
+    n
+}
+
+/// Lambert shade (0.25 ambient) of a surface with normal `n` (any length) under light from the
+/// viewer (−y) and a bit from above; two-sided. 1 where `n` vanishes.
+fn shade(n: [f64; 3]) -> f32 {
+    let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    if l <= 0.0 {
+        return 1.0;
+    }
+    (0.25 + 0.75 * ((-n[1] * 0.8 + n[2] * 0.6) / l).abs()).min(1.0) as f32
 }
 
 /// Renders `crown` (mm, case frame) over the case's arches to a PNG file.
@@ -275,13 +313,22 @@ pub fn render_contact_png(
     let d: Vec<f64> = local.iter().map(|p| index.signed_distance(*p)).collect();
     // (x, y, z) → (x, −z, y): the buccal projection of `Canvas` then shows the occlusal view.
     let view = |p: [f64; 3]| [p[0] as f32, -p[2] as f32, p[1] as f32];
+    let viewed = TriMesh {
+        positions: local.iter().map(|&p| view(p)).collect(),
+        faces: crown.faces.clone(),
+    };
+    let normals = vertex_normals(&viewed);
     let mut cv = Canvas::new();
     for f in &crown.faces {
         let dmin = f
             .iter()
             .map(|&i| d[i as usize])
             .fold(f64::INFINITY, f64::min);
-        cv.triangle(f.map(|i| view(local[i as usize])), contact_colour(dmin));
+        cv.triangle(
+            f.map(|i| viewed.positions[i as usize]),
+            Some(f.map(|i| normals[i as usize])),
+            contact_colour(dmin),
+        );
     }
     write_rgb(path, &cv.rgb)
 }
@@ -408,4 +455,82 @@ pub fn render_margin_png(
         cv.rgb[i * 3..i * 3 + 3].copy_from_slice(&c);
     }
     write_rgb(path, &cv.rgb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A UV sphere of radius `r` mm about the origin, `n` segments around, outward faces.
+    fn sphere(r: f32, n: usize) -> TriMesh {
+        let rows = n / 2;
+        let mut positions = vec![[0.0, 0.0, -r]];
+        for j in 1..rows {
+            let phi = std::f32::consts::PI * (j as f32 / rows as f32 - 0.5);
+            for i in 0..n {
+                let t = std::f32::consts::TAU * i as f32 / n as f32;
+                positions.push([
+                    r * phi.cos() * t.cos(),
+                    r * phi.cos() * t.sin(),
+                    r * phi.sin(),
+                ]);
+            }
+        }
+        positions.push([0.0, 0.0, r]);
+        let top = (positions.len() - 1) as u32;
+        let at = |j: usize, i: usize| (1 + (j - 1) * n + i % n) as u32;
+        let mut faces = Vec::new();
+        for i in 0..n {
+            faces.push([0, at(1, i + 1), at(1, i)]);
+            faces.push([top, at(rows - 1, i), at(rows - 1, i + 1)]);
+        }
+        for j in 1..rows - 1 {
+            for i in 0..n {
+                let (a, b, c, d) = (at(j, i), at(j, i + 1), at(j + 1, i + 1), at(j + 1, i));
+                faces.push([a, b, c]);
+                faces.push([a, c, d]);
+            }
+        }
+        TriMesh { positions, faces }
+    }
+
+    /// Sum of the squared intensity steps between neighbouring pixels on the object (a ramp and a
+    /// staircase climb the same total; the staircase's steps are the larger).
+    fn steps(cv: &Canvas) -> f64 {
+        let mut sum = 0.0;
+        for y in 0..HEIGHT {
+            for x in 1..WIDTH {
+                let (i, j) = (y * WIDTH + x, y * WIDTH + x - 1);
+                if cv.depth[i].is_finite() && cv.depth[j].is_finite() {
+                    sum += (f64::from(cv.rgb[i * 3]) - f64::from(cv.rgb[j * 3])).powi(2);
+                }
+            }
+        }
+        sum
+    }
+
+    #[test]
+    fn smooth_shading_hides_the_facets_of_a_coarse_sphere() {
+        let m = sphere(8.0, 24);
+        let mut flat = Canvas::new();
+        for f in &m.faces {
+            flat.triangle(f.map(|i| m.positions[i as usize]), None, [1.0, 1.0, 1.0]);
+        }
+        let mut smooth = Canvas::new();
+        smooth.mesh(&m, [1.0, 1.0, 1.0]);
+        // The same pixels are covered either way; the smooth picture has no facet edges, only
+        // the gradual fall-off of the light.
+        eprintln!(
+            "squared intensity steps: smooth {}, flat {}",
+            steps(&smooth),
+            steps(&flat)
+        );
+        let covered = |cv: &Canvas| cv.depth.iter().filter(|d| d.is_finite()).count();
+        assert_eq!(covered(&flat), covered(&smooth));
+        let (f, s) = (steps(&flat), steps(&smooth));
+        assert!(
+            s < 0.25 * f,
+            "squared intensity steps: smooth {s}, flat {f}"
+        );
+    }
 }
