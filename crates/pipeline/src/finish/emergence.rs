@@ -35,7 +35,8 @@ use super::margin::MarginFrame;
 use super::trim::Outer;
 use crate::linalg::{V3, cross, dot, norm, scale, sub};
 
-/// Height above the margin the strip covers, mm.
+/// Height above the margin the strip covers at most, mm (less where the emergence band is
+/// lower).
 pub(crate) const STRIP_MM: f64 = 0.8;
 /// Row spacing of the strip along its columns, mm (about; rows are even in the curve's
 /// parameter).
@@ -79,7 +80,8 @@ pub(crate) struct Strip {
     pub max_bow_mm: f64,
 }
 
-/// Rebuilds the emergence of `outer` (thickened, model-frame mm) below [`STRIP_MM`] as a
+/// Rebuilds the emergence of `outer` (thickened, model-frame mm) below `height` mm (at most
+/// [`STRIP_MM`]: the emergence band of the finish options, which the trim blended) as a
 /// designed strip (see the module doc); `idx` indexes the intaglio. The rim keeps its vertices
 /// and positions (new indices in the returned `Outer`).
 pub(crate) fn rebuild(
@@ -87,7 +89,12 @@ pub(crate) fn rebuild(
     frame: &MarginFrame,
     idx: &SurfaceIndex,
     min_thickness: f64,
+    height: f64,
 ) -> Result<(Outer, Strip), Skipped> {
+    let height = height.min(STRIP_MM);
+    if height < 2.0 * ROW_MM {
+        return Err(Skipped("emergence band under two rows"));
+    }
     let mesh = &outer.mesh;
     let len = frame.length();
     let wrapped = |d: f64| (d + 0.5 * len).rem_euclid(len) - 0.5 * len;
@@ -131,7 +138,7 @@ pub(crate) fn rebuild(
     let h: Vec<f64> = mesh
         .positions
         .iter()
-        .map(|p| frame.locate(p.map(f64::from)).h - STRIP_MM)
+        .map(|p| frame.locate(p.map(f64::from)).h - height)
         .collect();
     let (piece, _) = cut_positive(mesh, &h, 0.02);
     let (upper, _) = largest_by_area(&piece);
@@ -214,7 +221,7 @@ pub(crate) fn rebuild(
     // The columns: Hermite curves from each rim vertex to the cut, bowed out along the
     // outward normal of the margin there.
     let n_rim = rim.len();
-    let rows = ((STRIP_MM / ROW_MM).round() as usize).max(2);
+    let rows = ((height / ROW_MM).round() as usize).max(2);
     struct Column {
         r: V3,
         t: V3,

@@ -19,7 +19,8 @@
 //!    surface is lifted where dense samples of it are nearer than the minimum wall to the
 //!    intaglio: the shortfalls source one smooth displacement field applied along smoothed
 //!    directions (`thicken`, [`push`]), so the anatomy moves as a whole instead of vertex by
-//!    vertex (which crumpled it into facets); then the first 0.8 mm above the rim is rebuilt
+//!    vertex (which crumpled it into facets); then the first 0.8 mm above the rim (at most the
+//!    emergence band) is rebuilt
 //!    as a structured strip of Hermite profiles from the rim to the surface above, bowed out
 //!    where the band's wall asks (`emergence`), and evened (`even_emergence`).
 //! 4. **Stitch** ([`stitch`]): one strip joins the two rims by their parameter along the
@@ -105,7 +106,8 @@ pub struct FinishOptions {
     /// triangles than the normal's; a warning names the tilt). Must be within 72° of that
     /// normal.
     pub insertion_axis: Option<V3>,
-    /// Height of the emergence band blended onto the margin, mm (default 1.0).
+    /// Height of the emergence band blended onto the margin, mm (default 1.0); its first 0.8 mm
+    /// at most are rebuilt as a designed strip after thickening (none below 0.2 mm).
     pub emergence_band_mm: f64,
     /// Minimum wall the outer surface is pushed out to over the intaglio, mm (default 0.5; 0
     /// turns it off). Within the emergence band it tapers to 0 at the rim (0.6 mm per mm of
@@ -589,7 +591,13 @@ fn finish_with(
     trace_roughness("thickened", &outer.mesh);
     if options.min_thickness_mm > 0.0 {
         let _g = tracing::info_span!("emergence_strip").entered();
-        match emergence::rebuild(&outer, &frame, &intaglio_index, options.min_thickness_mm) {
+        match emergence::rebuild(
+            &outer,
+            &frame,
+            &intaglio_index,
+            options.min_thickness_mm,
+            options.emergence_band_mm,
+        ) {
             Ok((rebuilt, strip)) => {
                 tracing::debug!(
                     columns = strip.columns,

@@ -880,7 +880,7 @@ fn the_emergence_strip_replaces_a_crumpled_band_keeping_rim_wall_and_the_surface
         rim: rim.clone(),
     };
     let (rebuilt, strip) =
-        emergence::rebuild(&crumpled, &frame, &idx, 0.5).expect("the strip is built");
+        emergence::rebuild(&crumpled, &frame, &idx, 0.5, 1.0).expect("the strip is built");
     let out = &rebuilt.mesh;
     let after = crownsmith_metrics::roughness_deg(out, |fi| band(out, fi)).expect("band");
     eprintln!("band roughness {before:.2}° → {after:.2}°, {strip:?}");
@@ -928,4 +928,35 @@ fn the_emergence_strip_replaces_a_crumpled_band_keeping_rim_wall_and_the_surface
             "wall {wall:.3} mm at h {hv:.2} where {want:.3} is wanted"
         );
     }
+}
+
+#[test]
+fn the_emergence_strip_stays_within_a_lower_emergence_band() {
+    let (crown, die, _) = case(false);
+    let f = finish(&crown, &margin(), &die, &FinishOptions::default()).expect("solid");
+    let frame = margin::MarginFrame::new(&margin(), [0.0, 0.0, 1.0]).expect("frame");
+    let idx = crownsmith_metrics::SurfaceIndex::new(
+        f.intaglio_surface.as_ref().expect("intaglio"),
+        |_| true,
+    );
+    let mesh = f.outer_surface.clone();
+    let rim = cut::boundary_loops_strict(&mesh).expect("loops")[0].clone();
+    let outer = trim::Outer {
+        mesh: mesh.clone(),
+        rim,
+    };
+    let (rebuilt, _) = emergence::rebuild(&outer, &frame, &idx, 0.5, 0.4).expect("a 0.4 mm strip");
+    // Every vertex of the input above the 0.4 mm band is kept where it was.
+    let kept: std::collections::HashSet<[u32; 3]> = rebuilt
+        .mesh
+        .positions
+        .iter()
+        .map(|p| p.map(f32::to_bits))
+        .collect();
+    let h = |p: [f32; 3]| frame.locate(p.map(f64::from)).h;
+    let above: Vec<_> = mesh.positions.iter().filter(|p| h(**p) > 0.45).collect();
+    assert!(!above.is_empty());
+    assert!(above.iter().all(|p| kept.contains(&p.map(f32::to_bits))));
+    // A band too low for two rows is left to the trim's blend.
+    assert!(emergence::rebuild(&outer, &frame, &idx, 0.5, 0.15).is_err());
 }
